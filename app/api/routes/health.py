@@ -1,0 +1,34 @@
+"""Liveness and readiness probes."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Request
+from fastapi.responses import JSONResponse
+
+router = APIRouter(tags=["health"])
+
+
+@router.get("/healthz")
+def healthz() -> dict[str, str]:
+    """Alive: the process answers."""
+    return {"status": "ok"}
+
+
+@router.get("/readyz")
+def readyz(request: Request) -> JSONResponse:
+    """Ready: every registered readiness check passes (database reachable, schema at head, supervisor alive)."""
+    checks: dict[str, Any] = {}
+    ok = True
+    for name, check in getattr(request.app.state, "readiness_checks", {}).items():
+        try:
+            checks[name] = check()
+        except Exception as exc:
+            checks[name] = f"failed: {exc}"
+            ok = False
+        else:
+            ok = ok and checks[name] in (True, "ok")
+    return JSONResponse(
+        {"status": "ok" if ok else "unavailable", "checks": checks}, status_code=200 if ok else 503
+    )

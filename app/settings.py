@@ -1,0 +1,75 @@
+"""One typed Settings object, read from the environment (prefix ``SOFTMPC_``); CLI flags override it."""
+
+from __future__ import annotations
+
+import os
+from functools import lru_cache
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+#: The repository root (web/ and migrations/ live here).
+ROOT = Path(os.environ.get("SOFTMPC_ROOT") or Path(__file__).resolve().parent.parent)
+LOOPBACK = {"127.0.0.1", "localhost", "::1"}
+
+
+class Settings(BaseSettings):
+    """Service configuration. Every field maps to ``SOFTMPC_<NAME>``."""
+
+    model_config = SettingsConfigDict(env_prefix="SOFTMPC_", extra="ignore")
+
+    data_dir: Path = Field(Path("var"), description="Database, artifacts and job logs live here")
+    database_url: str | None = Field(
+        None, description="SQLAlchemy URL; default sqlite:///<data_dir>/softmpc.db"
+    )
+    host: str = Field("127.0.0.1", description="Bind address of the REST API and dashboard")
+    port: int = Field(8000, ge=0, le=65535, description="Port of the REST API and dashboard")
+    viser_port: int = Field(
+        8080, ge=0, le=65535, description="Port of the viser live view (0: any free port)"
+    )
+    api_token: str | None = Field(None, description="Bearer token; required when binding beyond loopback")
+    device: Literal["cpu", "cuda", "auto"] = Field("auto", description="Tensor device for jobs")
+    workers: int = Field(
+        default_factory=lambda: os.cpu_count() or 1, ge=1, le=64, description="Concurrent jobs"
+    )
+    live: bool = Field(True, description="Start the viser live view with the service")
+    migrate_on_start: bool = Field(True, description="Upgrade the database schema to head at start")
+    heartbeat_s: float = Field(2.0, gt=0, le=60, description="Worker heartbeat period (s)")
+    lease_s: float = Field(15.0, gt=0, le=600, description="A job whose heartbeat is older than this is lost")
+
+    @model_validator(mode="after")
+    def _require_token_beyond_loopback(self) -> Settings:
+        if self.host not in LOOPBACK and not self.api_token:
+            raise ValueError(
+                f"SOFTMPC_API_TOKEN is required when binding to {self.host!r} (anything but loopback)"
+            )
+        return self
+
+    @property
+    def resolved_data_dir(self) -> Path:
+        return self.data_dir.expanduser().resolve()
+
+    @property
+    def db_url(self) -> str:
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{self.resolved_data_dir / 'softmpc.db'}"
+
+    @property
+    def artifacts_dir(self) -> Path:
+        return self.resolved_data_dir / "artifacts"
+
+    @property
+    def torch_device(self) -> str:
+        if self.device != "auto":
+            return self.device
+        import torch
+
+        return "cuda" if torch.cuda.is_available() else "cpu"
+
+
+@lru_cache
+def get_settings() -> Settings:
+    return Settings()
