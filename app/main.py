@@ -7,8 +7,11 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 
-from app.api.routes import health
+from app.api import register as register_api
+from app.api.routes import health, safety
+from app.live.service import register as register_live
 from app.settings import Settings, get_settings
+from app.web import register as register_web
 from core.version import __version__
 
 
@@ -38,4 +41,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.startup_hooks = []
     app.state.shutdown_hooks = []
     app.include_router(health.router)
+    register_api(app)  # records, jobs and the REST API under /api/v1 (app/api, app/db, app/jobs)
+    register_web(app)  # the dashboard's pages and static files (app/web)
+    register_live(app)  # the live 3D view: viser server, /viser relay (app/live)
+    app.include_router(safety.router)  # POST /api/v1/estop (app/api/routes/safety.py, core/hardware)
     return app

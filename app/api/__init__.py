@@ -1,0 +1,43 @@
+"""The REST API under /api/v1 and the service's records and jobs."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Depends, FastAPI
+
+from app.api.deps import require_token
+from app.api.errors import (
+    PROBLEM_RESPONSES,
+    BodyLimit,
+    StrictJSONRoute,
+    install_error_handlers,
+    problem_openapi,
+)
+
+API_PREFIX = "/api/v1"
+
+
+def register(app: FastAPI) -> None:
+    """Mount /api/v1 (token-protected when configured), error handlers, start-up hooks, readiness checks."""
+    from app.api import service
+    from app.api.routes import analysis, jobs, resources, simulate
+
+    if not hasattr(app.state, "readiness_checks"):
+        app.state.readiness_checks = {}
+    api = APIRouter(
+        prefix=API_PREFIX,
+        dependencies=[Depends(require_token)],
+        responses=PROBLEM_RESPONSES,
+        route_class=StrictJSONRoute,
+    )
+    for router in resources.build_routers():
+        api.include_router(router)
+    api.include_router(jobs.router)
+    api.include_router(analysis.router)
+    api.include_router(simulate.router)
+    app.include_router(api)
+    install_error_handlers(app)
+    app.add_middleware(BodyLimit)
+    app.openapi = problem_openapi(app)  # type: ignore[method-assign]
+    app.state.startup_hooks.append(service.startup)
+    app.state.shutdown_hooks.append(service.shutdown)
+    service.register_readiness(app)

@@ -1,9 +1,242 @@
-"""CLI commands of this area (registered by app.cli.main)."""
+"""CLI commands of the control area: ``experiment``, ``reproduce`` and ``bench nempc``."""
 
 from __future__ import annotations
 
+import json
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
 import typer
+from pydantic import ValidationError
+
+from app.cli.common import bench, fail, parse_json
+from core.progress import ProgressCallback, ProgressEvent
+
+DEFAULT_DLMPC = Path(__file__).resolve().parents[3] / "shared" / "data" / "dlmpc"
+
+
+@contextmanager
+def _progress_bar(desc: str) -> Iterator[ProgressCallback]:
+    """A tqdm bar on stderr fed by ProgressEvents."""
+    from tqdm import tqdm
+
+    bar = tqdm(
+        total=1000, desc=desc, file=sys.stderr, unit="‰", leave=True, dynamic_ncols=True, mininterval=0.5
+    )
+
+    def cb(ev: ProgressEvent) -> None:
+        bar.set_postfix_str(ev.message[:60], refresh=False)
+        bar.update(int(ev.fraction * 1000) - bar.n)  # redraws at most every mininterval
+
+    try:
+        yield cb
+    finally:
+        bar.close()
+
+
+def _first_error(exc: ValidationError) -> str:
+    err = exc.errors()[0]
+    loc = ".".join(str(p) for p in err["loc"]) or "value"
+    return f"{loc}: {err['msg']}"
+
+
+def load_model(spec: str, device: str, dlmpc_dir: Path) -> Any:
+    """A controller model from ``spec``: ``dlmpc:surrogate`` | ``dlmpc:combined`` (the paper's networks),
+    ``analytical`` (the batched analytical model) or a bundle directory."""
+    if spec in ("dlmpc:surrogate", "dlmpc:combined"):
+        from core.learning.dlmpc import load_dlmpc
+
+        return load_dlmpc(dlmpc_dir, with_error=spec.endswith("combined"), device=device)
+    if spec == "analytical":
+        from core.physics.model import AnalyticalStepModel
+
+        return AnalyticalStepModel().to(device)
+    from core.learning.bundle import load_bundle
+
+    return load_bundle(spec, device=device)
 
 
 def register(cli: typer.Typer) -> None:
     """Add this area's commands to ``cli``."""
+
+    @cli.command("experiment")
+    def experiment(
+        plant: str = typer.Option('{"plant": "analytical"}', help="Plant spec JSON (make_plant)."),
+        model: str = typer.Option(
+            "dlmpc:surrogate", help="dlmpc:surrogate | dlmpc:combined | analytical | a bundle directory."
+        ),
+        reference: str = typer.Option(
+            '{"kind": "random_steps", "n": 4, "hold_s": 4.0}', help="Reference spec JSON (steps, sine, ramp)."
+        ),
+        controller: str = typer.Option("{}", help="NEMPCConfig fields as JSON."),
+        duration: float | None = typer.Option(None, help="Seconds (default: the reference's duration)."),
+        mode: str = typer.Option("simulated", help="simulated | realtime."),
+        preview: bool = typer.Option(False, help="Preview the reference along the horizon."),
+        seed: int = typer.Option(0, help="Plant seed (the controller's seed is in --controller)."),
+        device: str = typer.Option("cpu", help="cpu | cuda."),
+        threads: int | None = typer.Option(1, help="torch CPU threads."),
+        dlmpc_dir: Path = typer.Option(DEFAULT_DLMPC, help="The paper's networks (for dlmpc:*)."),
+        out: Path | None = typer.Option(None, help="Write timeseries.csv and result.json here."),
+    ) -> None:
+        """Run one closed-loop experiment; print its metrics as one JSON line."""
+        import torch
+
+        from core.control import NEMPC, NEMPCConfig
+        from core.experiments.references import make_reference
+        from core.experiments.reproduce import build_plant
+        from core.experiments.runner import run_closed_loop
+
+        if mode not in ("simulated", "realtime"):
+            fail(f"--mode: {mode!r} is not simulated or realtime")
+        if duration is not None and duration <= 0:
+            fail("--duration: must be > 0")
+        try:
+            cfg = NEMPCConfig(**parse_json("--controller", controller, {}))
+        except ValidationError as exc:
+            fail(f"--controller: {_first_error(exc)}")
+        except TypeError as exc:
+            fail(f"--controller: {exc}")
+        try:
+            ref = make_reference(parse_json("--reference", reference))
+        except ValidationError as exc:
+            fail(f"--reference: {_first_error(exc)}")
+        pspec = parse_json("--plant", plant)
+        if not isinstance(pspec, dict):
+            fail("--plant: must be a JSON object")
+        if threads is not None:
+            torch.set_num_threads(threads)
+        try:
+            the_plant = build_plant(pspec)
+        except (ValueError, KeyError, ValidationError) as exc:
+            fail(f"--plant: {exc}".splitlines()[0])
+        try:
+            net = load_model(model, device, dlmpc_dir)
+        except (FileNotFoundError, ValueError) as exc:
+            fail(f"--model: {exc}")
+        ctrl = NEMPC(net, cfg, device)
+        with _progress_bar("experiment") as cb:
+            res = run_closed_loop(
+                the_plant,
+                ctrl,
+                ref,
+                duration_s=duration,
+                control_dt=cfg.control_dt,
+                mode=mode,  # type: ignore[arg-type]
+                preview=preview,
+                seed=seed,
+                progress=cb,
+            )
+        the_plant.close()
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+            res.write_csv(out / "timeseries.csv")
+            (out / "result.json").write_text(
+                json.dumps({"metrics": res.metrics, "meta": res.meta}, indent=2, default=str)
+            )
+        typer.echo(json.dumps(res.metrics))
+
+    @cli.command("reproduce")
+    def reproduce_cmd(
+        preset: str = typer.Option("smoke", help="smoke (≤ 60 s, meaningless numbers) | quick | paper."),
+        out: Path = typer.Option(Path("out/reproduce"), help="Output directory."),
+        seed: int = typer.Option(0, help="Seed of every draw."),
+        device: str = typer.Option("cpu", help="cpu | cuda."),
+        rig: str | None = typer.Option(
+            None,
+            help='Rig overrides JSON, e.g. {"instance_seed": 7}, or {"plant": "learned", "dlmpc_dir": DIR}.',
+        ),
+        threads: int | None = typer.Option(1, help="torch CPU threads (1 is fastest on a shared machine)."),
+        figures: bool = typer.Option(True, help="Write figures/*.png."),
+        hybrid: bool | None = typer.Option(
+            None,
+            "--hybrid/--no-hybrid",
+            help="Train and run analytical + N_err (default: the preset's choice).",
+        ),
+    ) -> None:
+        """Data → N_sim → N_err → closed-loop experiments → results.json, table2.md, figures (Table 2)."""
+        from core.experiments.reproduce import EXPERIMENT_PRESETS, reproduce
+
+        if preset not in EXPERIMENT_PRESETS:
+            fail(f"--preset: {preset!r} is not one of {', '.join(EXPERIMENT_PRESETS)}")
+        if device not in ("cpu", "cuda") and not device.startswith("cuda:"):
+            fail(f"--device: {device!r} is not cpu or cuda")
+        rig_over = parse_json("--rig", rig, None)
+        if rig_over is not None and not isinstance(rig_over, dict):
+            fail("--rig: must be a JSON object")
+        with _progress_bar(f"reproduce {preset}") as cb:
+            try:
+                result = reproduce(
+                    preset,  # type: ignore[arg-type]
+                    out,
+                    seed,
+                    device,
+                    rig_over,
+                    cb,
+                    threads=threads,
+                    figures=figures,
+                    hybrid=hybrid,
+                )
+            except ValidationError as exc:
+                fail(f"--rig: {_first_error(exc)}")
+        imp = result["improvement"]
+        typer.echo(
+            json.dumps(
+                {
+                    "out": str(out),
+                    "improvement": imp,
+                    "rig_surrogate": {
+                        k: result["experiments"]["rig_surrogate"][k]
+                        for k in ("mean_error", "median_error", "itae")
+                    },
+                    "rig_combined": {
+                        k: result["experiments"]["rig_combined"][k]
+                        for k in ("mean_error", "median_error", "itae")
+                    },
+                    "meaningless": result["meaningless"],
+                }
+            )
+        )
+
+    @bench.command("nempc")
+    def bench_nempc_cmd(
+        population: int = typer.Option(1500, help="Population size."),
+        horizon: int = typer.Option(5, help="Horizon (model steps of 0.02 s)."),
+        model: str = typer.Option("combined", help="surrogate | combined | analytical (paper-size)."),
+        device: str = typer.Option("cpu", help="cpu | cuda."),
+        dtype: str = typer.Option("float32", help="float32 | bfloat16."),
+        threads: int | None = typer.Option(None, help="torch CPU threads (default: torch's)."),
+        repeats: int = typer.Option(20, help="Timed generations."),
+        dlmpc_dir: Path = typer.Option(DEFAULT_DLMPC, help="The paper's networks."),
+        as_json: bool = typer.Option(False, "--json", help="Print one JSON line."),
+    ) -> None:
+        """Time one NEMPC generation; compare with a GEMM of the same dtype in the same run."""
+        from core.experiments.bench import bench_nempc
+
+        if model not in ("surrogate", "combined", "analytical"):
+            fail(f"--model: {model!r} is not surrogate, combined or analytical")
+        if dtype not in ("float32", "bfloat16"):
+            fail(f"--dtype: {dtype!r} is not float32 or bfloat16")
+        if not 8 <= population <= 200_000:
+            fail("--population: must be in 8..200000")
+        if not 1 <= horizon <= 200:
+            fail("--horizon: must be in 1..200")
+        if repeats < 1:
+            fail("--repeats: must be ≥ 1")
+        r = bench_nempc(
+            population,
+            horizon,
+            model,  # type: ignore[arg-type]
+            device=device,
+            dtype=dtype,  # type: ignore[arg-type]
+            threads=threads,
+            repeats=repeats,
+            dlmpc_dir=dlmpc_dir,
+        )
+        if as_json:
+            typer.echo(json.dumps(r))
+        else:
+            for k, v in r.items():
+                typer.echo(f"{k:28s} {v:.4g}" if isinstance(v, float) else f"{k:28s} {v}")

@@ -1,9 +1,287 @@
-"""CLI commands of this area (registered by app.cli.main)."""
+"""CLI commands of the physics area: ``simulate``, ``dataset generate`` and ``bench sim``."""
 
 from __future__ import annotations
 
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
 import typer
+from pydantic import ValidationError
+
+from app.cli.common import bench, fail, parse_json
+from core.state import P_MAX, P_MIN, STATE_NAMES, STATE_UNITS, default_x0
+
+dataset_app = typer.Typer(
+    help="Datasets: generate runs from the analytical model or the rig.", no_args_is_help=True
+)
+
+
+def _validation_message(option: str, exc: ValidationError) -> str:
+    err = exc.errors()[0]
+    loc = ".".join(str(x) for x in err["loc"])
+    return f"{option}: {loc}: {err['msg']}"
+
+
+def _vector(option: str, value: Any, n: int) -> np.ndarray:
+    if not isinstance(value, list) or len(value) != n:
+        fail(f"{option}: expected a list of {n} numbers")
+    try:
+        arr = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        fail(f"{option}: expected a list of {n} numbers")
+    if not np.all(np.isfinite(arr)):
+        fail(f"{option}: values must be finite (no NaN or infinity)")
+    return arr
+
+
+def _commands(text: str, steps: int) -> np.ndarray:
+    raw = parse_json("--u", text)
+    if isinstance(raw, list) and raw and all(isinstance(r, list) for r in raw):
+        if len(raw) != steps:
+            fail(f"--u: a list of commands must have one 4-vector per step ({steps}), got {len(raw)}")
+        u = np.stack([_vector(f"--u[{i}]", r, 4) for i, r in enumerate(raw)])
+    else:
+        u = np.tile(_vector("--u", raw, 4), (steps, 1))
+    bad = np.argwhere((u < P_MIN) | (u > P_MAX))
+    if len(bad):
+        i, j = bad[0]
+        fail(f"--u: command {u[i, j]:g} kPa (step {i}, chamber {j + 1}) outside {P_MIN:g}–{P_MAX:g} kPa")
+    return u
+
+
+def _x0(text: str | None) -> np.ndarray:
+    if text is None:
+        return default_x0()
+    x = _vector("--x0", parse_json("--x0", text), 8)
+    if np.any(x[:4] < 0) or np.any(x[:4] > 600):
+        fail("--x0: pressures must lie in 0–600 kPa")
+    if np.any(np.abs(x[6:]) > math.pi):
+        fail("--x0: angles must lie within ±π rad")
+    return x
+
+
+def _make(plant: str, params: dict[str, Any], dt: float, seed: int) -> Any:
+    if plant == "analytical":
+        from core.physics.params import JointParams
+        from core.plants.analytical import AnalyticalPlant
+
+        try:
+            jp = JointParams(**params)
+        except ValidationError as exc:
+            fail(_validation_message("--params", exc))
+        n_sub = max(1, math.ceil(dt / 1e-3 - 1e-9))
+        return AnalyticalPlant(jp, dt=dt / n_sub, record=False)
+    if plant == "rig":
+        from core.plants.rig import RigConfig, RigPlant
+
+        try:
+            cfg = RigConfig(**params)
+            return RigPlant(cfg, seed=seed)
+        except ValidationError as exc:
+            fail(_validation_message("--params", exc))
+        except ValueError as exc:
+            fail(f"--params: {exc}")
+    from core.plants.learned import LearnedPlant
+
+    try:
+        pl = LearnedPlant.from_spec({**params, "seed": seed})
+    except FileNotFoundError as exc:
+        fail(f"--params: {exc}")
+    except (ValueError, KeyError, RuntimeError) as exc:
+        fail(f"--params: {exc}")
+    if abs(pl.dt - dt) > 1e-9:
+        fail(f"--dt: must equal the learned model's step ({pl.dt:g} s)")
+    return pl
+
+
+def simulate(
+    plant: str = typer.Option(..., "--plant", help="analytical | rig | learned"),
+    params: str | None = typer.Option(None, "--params", help="JSON object of parameter overrides"),
+    x0: str | None = typer.Option(
+        None, "--x0", help="JSON list of 8 numbers (default: 8 kPa, at rest, straight)"
+    ),
+    u: str = typer.Option(
+        ..., "--u", help="JSON 4-vector held for all steps, or a list of `steps` 4-vectors"
+    ),
+    dt: float = typer.Option(..., "--dt", help="output step (s)"),
+    steps: int = typer.Option(..., "--steps", help="number of steps"),
+    seed: int = typer.Option(
+        0, "--seed", help="seed of every random draw (rig sensors, learned-plant noise)"
+    ),
+    truth: bool = typer.Option(False, "--truth", help="report the rig's true state instead of its sensors"),
+) -> None:
+    """Simulate a plant; print JSON {"t", "x", "state_names", "units"} (x: steps + 1 rows, x0 first)."""
+    if plant not in ("analytical", "rig", "learned"):
+        fail(f"--plant: unknown plant {plant!r} (analytical, rig or learned)")
+    if not (math.isfinite(dt) and 0 < dt <= 10):
+        fail("--dt: must be in (0, 10] s")
+    if not 1 <= steps <= 1_000_000:
+        fail("--steps: must be in 1–1000000")
+    p = parse_json("--params", params, {})
+    if not isinstance(p, dict):
+        fail("--params: expected a JSON object")
+    cmds = _commands(u, steps)
+    x_init = _x0(x0)
+    pl = _make(plant, p, dt, seed)
+    try:
+        s = pl.reset(x_init, seed=seed)
+    except ValueError as exc:
+        fail(f"--x0: {exc}")
+    use_truth = truth and pl.ground_truth() is not None
+
+    def row(sample: Any) -> list[float]:
+        x = pl.ground_truth() if use_truth else sample.x
+        return [float(v) for v in x]
+
+    xs = [[float(v) for v in x_init]]
+    ts = [0.0]
+    for i in range(steps):
+        s = pl.step(cmds[i], dt)
+        xs.append(row(s))
+        ts.append(round((i + 1) * dt, 12))
+    typer.echo(json.dumps({"t": ts, "x": xs, "state_names": list(STATE_NAMES), "units": list(STATE_UNITS)}))
+
+
+@dataset_app.command("generate")
+def dataset_generate(
+    plant: str = typer.Option(..., "--plant", help="analytical | rig"),
+    preset: str = typer.Option("smoke", "--preset", help="smoke | quick | paper"),
+    runs: int | None = typer.Option(None, "--runs", help="override the preset's number of runs"),
+    duration: float | None = typer.Option(None, "--duration", help="override the preset's run length (s)"),
+    seed: int = typer.Option(0, "--seed"),
+    rig: str | None = typer.Option(None, "--rig", help="JSON object of RigConfig fields (rig only)"),
+    signal: str | None = typer.Option(None, "--signal", help="JSON signal spec (core.signals)"),
+    out: Path | None = typer.Option(None, "--out", help="output directory (default: DATA_DIR/datasets/...)"),
+) -> None:
+    """Generate a dataset with a progress bar; print a JSON summary."""
+    from core.data.format import save_dataset
+    from core.data.generate import generate_dataset
+    from core.data.presets import DATASET_PRESETS, preset_size
+    from core.signals import SignalError
+
+    if plant not in ("analytical", "rig"):
+        fail(f"--plant: unknown plant {plant!r} (analytical or rig)")
+    if preset not in DATASET_PRESETS:
+        fail(f"--preset: unknown preset {preset!r} (one of {', '.join(DATASET_PRESETS)})")
+    n_runs, dur = preset_size(preset, plant)
+    if runs is not None:
+        if not 1 <= runs <= 1000:
+            fail("--runs: must be in 1–1000")
+        n_runs = runs
+    if duration is not None:
+        if not (math.isfinite(duration) and 0 < duration <= 3600):
+            fail("--duration: must be in (0, 3600] s")
+        dur = duration
+    rig_opts = parse_json("--rig", rig, None)
+    if rig_opts is not None:
+        if not isinstance(rig_opts, dict):
+            fail("--rig: expected a JSON object")
+        if plant != "rig":
+            fail("--rig: only for --plant rig")
+        from core.plants.rig import RigConfig
+
+        try:
+            RigConfig(**rig_opts)
+        except ValidationError as exc:
+            fail(_validation_message("--rig", exc))
+    sig = parse_json("--signal", signal, None)
+    if sig is not None and not isinstance(sig, dict):
+        fail("--signal: expected a JSON object")
+    if out is None:
+        from app.settings import get_settings
+
+        out = Path(get_settings().data_dir) / "datasets" / f"{plant}-{preset}-seed{seed}"
+    from tqdm import tqdm
+
+    from core.progress import ProgressEvent
+
+    bar = tqdm(total=1000, desc=f"{plant} {n_runs}×{dur:g} s", unit="‰", leave=False)
+
+    def on_progress(ev: ProgressEvent) -> None:
+        bar.n = int(ev.fraction * 1000)
+        bar.refresh()
+
+    t0 = time.perf_counter()
+    try:
+        ds = generate_dataset(plant, n_runs, dur, seed, signal=sig, rig=rig_opts, progress=on_progress)
+    except SignalError as exc:
+        bar.close()
+        fail(f"--signal: {exc}")
+    except ValueError as exc:
+        bar.close()
+        fail(str(exc))
+    bar.close()
+    gen_s = time.perf_counter() - t0
+    path = save_dataset(ds, out)
+    summary = {
+        "out": str(path),
+        "plant": plant,
+        "runs": n_runs,
+        "duration_s": dur,
+        "samples": ds.n_samples,
+        "generate_s": round(gen_s, 2),
+        "total_s": round(time.perf_counter() - t0, 2),
+    }
+    typer.echo(json.dumps(summary))
+
+
+def bench_sim(
+    runs: int = typer.Option(12, "--runs"),
+    duration: float = typer.Option(250.0, "--duration", help="seconds per run (the paper: 12 × 250 s)"),
+    baseline_s: float = typer.Option(
+        2.0, "--baseline-seconds", help="simulated seconds of the per-step loop"
+    ),
+) -> None:
+    """Time the paper's analytical dataset (segmented batched RK4) against a plain per-step loop, same run."""
+    import torch
+
+    from core.data.generate import generate_dataset
+    from core.physics.params import JointParams
+    from core.physics.simulate import simulate_continuous, simulate_segmented
+    from core.signals import make_signal
+
+    if runs < 1 or not duration > 0 or not baseline_s > 0:
+        fail("--runs/--duration/--baseline-seconds: must be positive")
+    steps = runs * round(duration / 1e-3)
+    t0 = time.perf_counter()
+    generate_dataset("analytical", runs, duration, 0)
+    fast_s = time.perf_counter() - t0
+    # baseline: the same model stepped once per 1 ms in a plain Python loop (batched over the runs)
+    n_base = round(baseline_s / 1e-3)
+    t = 1e-3 * np.arange(n_base)
+    u = np.stack([make_signal(None, baseline_s, s)(t) for s in range(runs)])
+    x0 = np.tile(default_x0(), (runs, 1))
+    t1 = time.perf_counter()
+    cont = simulate_continuous(JointParams(), x0, u, backend="torch")
+    base_s = time.perf_counter() - t1
+    base_rate = runs * n_base / base_s
+    seg = simulate_segmented(JointParams(), x0, u, segment_s=0.5)  # default warm-up
+    agree = np.abs(seg - cont).max(axis=(0, 1))
+    result = {
+        "dataset": f"analytical {runs} × {duration:g} s at 1 kHz",
+        "rk4_steps": steps,
+        "seconds": round(fast_s, 2),
+        "steps_per_s": round(steps / fast_s),
+        "baseline_per_step_loop_steps_per_s": round(base_rate),
+        "baseline_extrapolated_s": round(steps / base_rate, 1),
+        "speedup": round(steps / fast_s / base_rate, 1),
+        "segmented_vs_continuous_max_abs": {
+            "pressure_kpa": float(agree[:4].max()),
+            "velocity_rad_s": float(agree[4:6].max()),
+            "angle_rad": float(agree[6:].max()),
+        },
+        "torch_threads": torch.get_num_threads(),
+        "note": "timings on a shared machine; compare the ratio",
+    }
+    typer.echo(json.dumps(result))
 
 
 def register(cli: typer.Typer) -> None:
     """Add this area's commands to ``cli``."""
+    cli.command("simulate")(simulate)
+    cli.add_typer(dataset_app, name="dataset")
+    bench.command("sim")(bench_sim)

@@ -1,0 +1,249 @@
+"""Request and response bodies of the REST API.
+
+Request bodies forbid unknown fields, bound every number and reuse the typed configs of core (NEMPCConfig,
+the reference specs, TrainConfig overrides, RigConfig): one definition serves the CLI, the API and the GUI.
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Annotated, Any, Generic, Literal, TypeVar
+
+from fastapi import Path as PathParam
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstraints, model_validator
+
+from core.control.config import NEMPCConfig
+from core.experiments.references import RandomStepsSpec, ReferenceSpec
+
+
+def _as_utc(d: datetime) -> datetime:
+    return d if d.tzinfo is not None else d.replace(tzinfo=UTC)
+
+
+#: Times are stored naive in UTC; the API sends them with their offset (RFC 3339).
+UTCDateTime = Annotated[datetime, AfterValidator(_as_utc)]
+Status = Literal["queued", "running", "succeeded", "failed", "cancelled", "lost"]
+Preset = Literal["smoke", "quick", "paper"]
+Tag = Annotated[str, StringConstraints(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.:+-]+$")]
+Seed = Annotated[int, Field(ge=0, le=2**31 - 1, description="Seed of every random draw, recorded")]
+RecordId = Annotated[int, Field(ge=1, le=2**53)]
+#: A record or job id in a URL path.
+IdPath = Annotated[int, PathParam(ge=1, le=2**53, description="Record or job id")]
+#: A free-form JSON object of overrides, validated by the core config it overrides (size-limited here).
+Overrides = Annotated[dict[str, Any], Field(max_length=64)]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class RecordMeta(Strict):
+    name: str = Field("", max_length=200, description="A label for people")
+    tags: list[Tag] = Field(default_factory=list, max_length=32)
+    notes: str = Field("", max_length=10_000)
+
+
+class RecordPatch(Strict):
+    """What may change on a record after creation: labels, never parameters."""
+
+    name: str | None = Field(None, max_length=200)
+    tags: list[Tag] | None = Field(None, max_length=32)
+    notes: str | None = Field(None, max_length=10_000)
+
+
+# ----------------------------------------------------------------------------------------------- creates
+class DatasetCreate(RecordMeta):
+    """A dataset of open-loop runs on the analytical model or the virtual rig.
+
+    ``runs`` and ``duration_s`` may be left out when ``preset`` gives them (core.data.presets).
+    """
+
+    plant: Literal["analytical", "rig"]
+    runs: int | None = Field(None, ge=1, le=1000)
+    duration_s: float | None = Field(None, gt=0, le=3600, description="Length of each run (s)")
+    seed: Seed = 0
+    preset: Preset | None = None
+    signal: Overrides | None = Field(None, description="Excitation signal spec (core.signals)")
+    rig: Overrides | None = Field(None, description="RigConfig overrides (plant = rig)")
+
+    @model_validator(mode="after")
+    def _sizes(self) -> DatasetCreate:
+        if self.preset is None:
+            if self.runs is None:
+                raise ValueError("runs: required unless preset is given")
+            if self.duration_s is None:
+                raise ValueError("duration_s: required unless preset is given")
+        if self.rig is not None and self.plant != "rig":
+            raise ValueError("rig: only with plant = rig")
+        if self.runs is not None and self.duration_s is not None and self.runs * self.duration_s > 36_000:
+            raise ValueError("runs: runs × duration_s must be at most 36000 s")
+        return self
+
+
+class ModelCreate(RecordMeta):
+    """Train a surrogate N_sim (``kind = surrogate``) or an error model N_err on top of a base model."""
+
+    kind: Literal["surrogate", "error"]
+    dataset_id: RecordId
+    base_model_id: RecordId | None = Field(None, description="The surrogate under N_err (kind = error)")
+    preset: Preset = "smoke"
+    overrides: Overrides | None = Field(None, description="TrainConfig fields to override (validated)")
+    seed: Seed = 0
+
+    @model_validator(mode="after")
+    def _base(self) -> ModelCreate:
+        if self.kind == "error" and self.base_model_id is None:
+            raise ValueError("base_model_id: required for kind = error")
+        if self.kind == "surrogate" and self.base_model_id is not None:
+            raise ValueError("base_model_id: only for kind = error")
+        return self
+
+
+class ExperimentCreate(RecordMeta):
+    """A closed-loop run: NEMPC with a model (a recorded bundle, or the analytical model) on a plant."""
+
+    plant: Literal["analytical", "rig"] = "rig"
+    rig: Overrides | None = Field(None, description="RigConfig overrides (plant = rig)")
+    model_id: RecordId | None = Field(None, description="Model record for the controller; None: analytical")
+    nempc: NEMPCConfig = Field(default_factory=NEMPCConfig)
+    reference: ReferenceSpec = Field(default_factory=RandomStepsSpec)
+    duration_s: float | None = Field(None, gt=0, le=3600, description="Default: the reference's length")
+    seed: Seed = 0
+
+    @model_validator(mode="after")
+    def _rig(self) -> ExperimentCreate:
+        if self.rig is not None and self.plant != "rig":
+            raise ValueError("rig: only with plant = rig")
+        return self
+
+
+class PipelineCreate(RecordMeta):
+    """The whole reproduce: data → N_sim → N_err → experiments → Table 2 (core.experiments.reproduce)."""
+
+    preset: Preset = "smoke"
+    seed: Seed = 0
+    rig: Overrides | None = Field(None, description="RigConfig overrides")
+
+
+class SleepJobCreate(Strict):
+    """The diagnostic job kind: sleeps in steps, reports progress, writes metric points; no science."""
+
+    kind: Literal["sleep"] = "sleep"
+    seconds: float = Field(1.0, gt=0, le=600)
+    steps: int = Field(10, ge=1, le=10_000)
+    metrics_per_step: int = Field(1, ge=0, le=1000)
+    fail_at_step: int | None = Field(None, ge=0, le=10_000)
+
+
+# ----------------------------------------------------------------------------------------------- outputs
+class RecordPublic(BaseModel):
+    id: int
+    type: str
+    name: str
+    status: Status
+    params: dict[str, Any]
+    metrics: dict[str, Any]
+    tags: list[str]
+    notes: str
+    created_at: UTCDateTime
+    started_at: UTCDateTime | None
+    finished_at: UTCDateTime | None
+    seed: int | None
+    software_version: str
+    code_revision: str
+    origin: str
+    error: str | None
+    job_id: int | None
+    pipeline_id: int | None = None
+    links: dict[str, str] = Field(default_factory=dict)
+
+
+class DatasetPublic(RecordPublic):
+    plant: str
+    runs: int | None
+    duration_s: float | None
+    content_hash: str | None
+
+
+class ModelPublic(RecordPublic):
+    kind: str
+    dataset_id: int | None
+    base_model_id: int | None
+
+
+class ExperimentPublic(RecordPublic):
+    plant: str
+    model_id: int | None
+
+
+class PipelinePublic(RecordPublic):
+    preset: str
+    children: dict[str, list[int]] = Field(default_factory=dict)
+
+
+class JobPublic(BaseModel):
+    id: int
+    kind: str
+    status: Status
+    params: dict[str, Any]
+    record_type: str | None
+    record_id: int | None
+    attempt: int
+    pid: int | None
+    heartbeat_at: UTCDateTime | None
+    progress: float
+    message: str
+    eta_s: float | None
+    error: str | None
+    exit_code: int | None
+    cancel_requested: bool
+    created_at: UTCDateTime
+    started_at: UTCDateTime | None
+    finished_at: UTCDateTime | None
+    links: dict[str, str] = Field(default_factory=dict)
+
+
+T = TypeVar("T")
+
+
+class Page(BaseModel, Generic[T]):
+    items: list[T]
+    total: int
+    limit: int
+    offset: int
+
+
+class ArtifactFile(BaseModel):
+    name: str = Field(description="Path relative to the record's artifact directory")
+    size: int
+    url: str
+
+
+class MetricSeries(BaseModel):
+    name: str
+    step: list[float]
+    value: list[float]
+
+
+class RecordMetrics(BaseModel):
+    id: int
+    type: str
+    metrics: dict[str, Any]
+    series: list[MetricSeries]
+
+
+class CompareRow(BaseModel):
+    """One row of Table 2 (Johnson et al. 2021): ITAE, mean and median tracking error, execution time."""
+
+    experiment_id: int
+    name: str
+    model: str
+    itae: float | None = Field(None, description="rad·s² (paper's unit label: rad² s)")
+    mean_error: float | None = Field(None, description="rad")
+    median_error: float | None = Field(None, description="rad")
+    execution_time_s: float | None = Field(None, description="Median controller step time (s)")
+
+
+class Compare(BaseModel):
+    columns: list[str]
+    rows: list[CompareRow]

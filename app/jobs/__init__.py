@@ -1,0 +1,1 @@
+"""Supervised jobs: one spawned worker process per job, leases and heartbeats with attempt fencing."""

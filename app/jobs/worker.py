@@ -1,0 +1,336 @@
+"""The worker process: runs one attempt of one job, reports progress, logs and metrics, honours cancel.
+
+Started by the supervisor with the spawn context. It writes to the database itself, in short batched
+transactions (one per flush: heartbeat + progress + events + metric points), every write fenced by
+``(job id, attempt, status == running)``: once the supervisor has given up on this attempt (lost, cancelled,
+requeued) the next write fails the fence and the worker exits without touching anything.
+
+Exit codes: 0 the job reached a terminal state it recorded; 70 the parent (the service) died; 75 fenced out.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import sys
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from sqlalchemy import insert
+
+from app.db.base import utcnow
+from app.db.engine import Database
+from app.db.models import RECORD_CLASSES, Job, JobEvent, MetricPoint
+from app.jobs import store
+from core.progress import ProgressEvent
+from core.version import __version__, code_revision
+
+EXIT_PARENT_GONE = 70
+EXIT_FENCED = 75
+#: Progress events are sent at most this often (the last one always).
+PROGRESS_MIN_INTERVAL_S = 0.25
+FLUSH_INTERVAL_S = 0.5
+
+
+class JobCancelled(Exception):
+    """Raised inside the job when a cancel (SIGTERM from the supervisor) arrives."""
+
+
+@dataclass(frozen=True)
+class WorkerSpec:
+    """What the supervisor hands to a worker (picklable)."""
+
+    db_url: str
+    job_id: int
+    attempt: int
+    data_dir: str
+    heartbeat_s: float
+    device: str
+    parent_pid: int
+    torch_threads: int = 1
+
+
+@dataclass
+class JobContext:
+    """What a job kind sees: its parameters, where to write, and how to report.
+
+    ``artifact_dir`` (created) is ``<data_dir>/artifacts/<type>s/<record id>`` (``jobs/<job id>`` without a
+    record). ``progress`` is a :data:`core.progress.ProgressCallback` that also raises :class:`JobCancelled`
+    once a cancel has arrived. ``metric(name, step, value)`` adds a point to the record's metric series.
+    """
+
+    job_id: int
+    attempt: int
+    kind: str
+    params: dict[str, Any]
+    record_type: str | None
+    record_id: int | None
+    data_dir: Path
+    artifact_dir: Path
+    device: str
+    db: Database
+    log: logging.Logger
+    _reporter: _Reporter
+    cancelled: threading.Event = field(default_factory=threading.Event)
+    #: The kind stops by itself when ``cancelled`` is set (saving what it has) instead of being interrupted.
+    soft_cancel: bool = False
+
+    def progress(self, ev: ProgressEvent) -> None:
+        if self.cancelled.is_set() and not self.soft_cancel:
+            raise JobCancelled("cancelled")
+        self._reporter.progress(ev)
+
+    def metric(self, name: str, step: float, value: float) -> None:
+        """A point of series ``name`` of this job's record (of the job itself, type "job", without one)."""
+        if self.record_type is not None and self.record_id is not None:
+            owner = (self.record_type, self.record_id)
+        else:
+            owner = ("job", self.job_id)
+        self._reporter.metric(*owner, name, float(step), float(value))
+
+    def metrics(self, name: str, points: list[tuple[float, float]]) -> None:
+        for step, value in points:
+            self.metric(name, step, value)
+
+    def flush(self) -> None:
+        self._reporter.flush()
+
+    def relative(self, path: Path) -> str:
+        """``path`` relative to the data directory (how records store artifact locations)."""
+        return str(path.resolve().relative_to(self.data_dir))
+
+
+class _Reporter:
+    """Buffers progress, log events and metric points; one fenced transaction per flush."""
+
+    def __init__(self, db: Database, job_id: int, attempt: int, heartbeat_s: float, parent_pid: int) -> None:
+        self.db, self.job_id, self.attempt = db, job_id, attempt
+        self.heartbeat_s = heartbeat_s
+        self.parent_pid = parent_pid
+        self.lock = threading.Lock()
+        self.events: list[dict[str, Any]] = []
+        self.points: list[dict[str, Any]] = []
+        self.latest: ProgressEvent | None = None
+        self.last_progress_sent = 0.0
+        self.last_flush = 0.0
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._loop, name="job-reporter", daemon=True)
+
+    def progress(self, ev: ProgressEvent) -> None:
+        now = time.monotonic()
+        data = {
+            "fraction": ev.fraction,
+            "message": ev.message,
+            "eta_s": ev.eta_s,
+            "metrics": dict(ev.metrics),
+        }
+        with self.lock:
+            self.latest = ev
+            if now - self.last_progress_sent >= PROGRESS_MIN_INTERVAL_S or ev.fraction >= 1.0:
+                self.events.append({"type": "progress", "data": data})
+                self.last_progress_sent = now
+
+    def log(self, level: str, message: str) -> None:
+        with self.lock:
+            self.events.append({"type": "log", "data": {"level": level, "message": message[:2000]}})
+
+    def metric(self, record_type: str, record_id: int, name: str, step: float, value: float) -> None:
+        with self.lock:
+            self.points.append(
+                {
+                    "record_type": record_type,
+                    "record_id": record_id,
+                    "name": name,
+                    "step": step,
+                    "value": value,
+                }
+            )
+
+    def _take(self) -> tuple[list[dict[str, Any]], list[dict[str, Any]], ProgressEvent | None]:
+        with self.lock:
+            events, points, latest = self.events, self.points, self.latest
+            self.events, self.points = [], []
+            return events, points, latest
+
+    def write(
+        self, session: Any, events: list[dict[str, Any]], points: list[dict[str, Any]], latest: Any
+    ) -> bool:
+        values: dict[str, Any] = {"heartbeat_at": utcnow()}
+        if latest is not None:
+            values.update(progress=latest.fraction, message=latest.message[:500], eta_s=latest.eta_s)
+        if not store.fenced(session, self.job_id, self.attempt, **values):
+            return False
+        now = utcnow()
+        if events:
+            session.execute(
+                insert(JobEvent),
+                [{"job_id": self.job_id, "attempt": self.attempt, "created_at": now, **e} for e in events],
+            )
+        if points:
+            session.execute(insert(MetricPoint), points)
+        return True
+
+    def flush(self) -> None:
+        events, points, latest = self._take()
+        with self.db.write() as session:
+            ok = self.write(session, events, points, latest)
+        self.last_flush = time.monotonic()
+        if not ok:
+            # The supervisor gave this attempt up (lost, cancelled or requeued): stop at once, write nothing.
+            os._exit(EXIT_FENCED)
+
+    def _loop(self) -> None:
+        while not self.stop.wait(0.1):
+            if os.getppid() != self.parent_pid:
+                os._exit(EXIT_PARENT_GONE)  # the service died: a new one will resolve this attempt
+            due = time.monotonic() - self.last_flush
+            with self.lock:
+                pending = bool(self.events or self.points)
+            if due >= self.heartbeat_s or (pending and due >= FLUSH_INTERVAL_S):
+                try:
+                    self.flush()
+                except Exception as exc:  # a busy database must not kill the job; the lease has slack
+                    sys.stderr.write(f"reporter flush failed: {exc}\n")
+
+
+class _EventLogHandler(logging.Handler):
+    def __init__(self, reporter: _Reporter) -> None:
+        super().__init__(logging.INFO)
+        self.reporter = reporter
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            self.reporter.log(record.levelname.lower(), record.getMessage())
+        except Exception:
+            self.handleError(record)
+
+
+def _setup_logging(log_path: Path, reporter: _Reporter, job_id: int, attempt: int) -> logging.Logger:
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+    # Anything printed or any traceback from C extensions lands in the job's log too.
+    os.dup2(fd, 1)
+    os.dup2(fd, 2)
+    os.close(fd)
+    sys.stdout = os.fdopen(1, "w", buffering=1, closefd=False)
+    sys.stderr = os.fdopen(2, "w", buffering=1, closefd=False)
+    root = logging.getLogger()
+    root.handlers.clear()
+    stream = logging.StreamHandler(sys.stderr)
+    stream.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    root.addHandler(stream)
+    root.addHandler(_EventLogHandler(reporter))
+    root.setLevel(logging.INFO)
+    log = logging.getLogger(f"softmpc.job.{job_id}")
+    log.info("job %d attempt %d: worker pid %d, softmpc %s", job_id, attempt, os.getpid(), __version__)
+    return log
+
+
+def artifact_dir_for(data_dir: Path, record_type: str | None, record_id: int | None, job_id: int) -> Path:
+    if record_type is None or record_id is None:
+        return data_dir / "artifacts" / "jobs" / str(job_id)
+    return data_dir / "artifacts" / f"{record_type}s" / str(record_id)
+
+
+def run_worker(spec: WorkerSpec) -> None:
+    """Entry point of the spawned process."""
+    from app.jobs.kinds import KINDS
+
+    db = Database(spec.db_url, pool_size=2, max_overflow=2)
+    data_dir = Path(spec.data_dir)
+    with db.read() as session:
+        job = session.get(Job, spec.job_id)
+        if job is None or job.attempt != spec.attempt or job.status != "running":
+            os._exit(EXIT_FENCED)
+        kind, params = job.kind, dict(job.params)
+        record_type, record_id = job.record_type, job.record_id
+        log_path = data_dir / (job.log_path or f"jobs/{job.id}/job.log")
+    reporter = _Reporter(db, spec.job_id, spec.attempt, spec.heartbeat_s, spec.parent_pid)
+    log = _setup_logging(log_path, reporter, spec.job_id, spec.attempt)
+    with db.write() as session:
+        if not store.fenced(session, spec.job_id, spec.attempt, pid=os.getpid(), heartbeat_at=utcnow()):
+            os._exit(EXIT_FENCED)
+    reporter.thread.start()  # heartbeats from here on, also while heavy imports (torch) load
+    art = artifact_dir_for(data_dir, record_type, record_id, spec.job_id)
+    art.mkdir(parents=True, exist_ok=True)
+    device = spec.device
+    if kind != "sleep":
+        import torch
+
+        if device == "auto":
+            device = "cuda" if torch.cuda.is_available() else "cpu"
+        # The cores are shared by up to `workers` jobs: oversubscribed OpenMP threads spin against each other.
+        torch.set_num_threads(spec.torch_threads)
+    ctx = JobContext(
+        spec.job_id,
+        spec.attempt,
+        kind,
+        params,
+        record_type,
+        record_id,
+        data_dir,
+        art,
+        device,
+        db,
+        log,
+        reporter,
+        soft_cancel=KINDS[kind].soft_cancel,
+    )
+
+    def on_term(_sig: int, _frame: FrameType | None) -> None:
+        if not ctx.cancelled.is_set():
+            ctx.cancelled.set()
+            if not ctx.soft_cancel:
+                raise JobCancelled("cancel requested")
+
+    signal.signal(signal.SIGTERM, on_term)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the service, which decides
+
+    status, error, result = "succeeded", None, None
+    try:
+        result = KINDS[kind].run(ctx)
+    except JobCancelled:
+        status, error = "cancelled", "cancelled on request; partial results kept"
+        log.warning("job cancelled; partial artifacts kept in %s", art)
+    except BaseException as exc:
+        status, error = "failed", f"{type(exc).__name__}: {exc}"[:2000]
+        log.error("job failed:\n%s", traceback.format_exc())
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # nothing interrupts the final transaction
+    reporter.stop.set()
+    reporter.thread.join(timeout=5)
+    _finish(ctx, reporter, status, error, result or {})
+    logging.shutdown()
+    sys.stdout.flush()
+    os._exit(0)
+
+
+def _finish(
+    ctx: JobContext, reporter: _Reporter, status: str, error: str | None, result: dict[str, Any]
+) -> None:
+    """Results first, then the terminal status, in one fenced transaction."""
+    events, points, latest = reporter._take()
+    with ctx.db.write() as session:
+        if not reporter.write(session, events, points, latest):
+            os._exit(EXIT_FENCED)
+        job = session.get(Job, ctx.job_id)
+        assert job is not None
+        if ctx.record_type is not None and ctx.record_id is not None:
+            rec = session.get(RECORD_CLASSES[ctx.record_type], ctx.record_id)
+            if rec is not None:
+                rec.artifact_dir = ctx.relative(ctx.artifact_dir)
+                rec.software_version = __version__
+                rec.code_revision = code_revision()
+                metrics = result.get("metrics")
+                if metrics:
+                    rec.metrics = {**(rec.metrics or {}), **metrics}
+                for key, value in (result.get("fields") or {}).items():
+                    setattr(rec, key, value)
+        job.exit_code = 0
+        store.finish(session, job, status, error=error, exit_code=0)
+    ctx.log.info("job %d attempt %d: %s", ctx.job_id, ctx.attempt, status)

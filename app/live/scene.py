@@ -1,0 +1,274 @@
+"""The viser scene of the joint: built once, then updated by assigning handle properties inside ``atomic()``.
+
+Node names (stable; tests and the browser read them):
+
+- ``/joint/base``, ``/joint/tip``: frames of the measured pose (tip at the PCC position for the measured q).
+- ``/joint/disks``: batched disk meshes along the measured arc; ``/joint/bellows``: the four chambers as
+  line segments coloured by pressure (8 kPa blue → 400 kPa red).
+- ``/reference/disks``, ``/reference/tip``: the reference pose as a translucent ghost.
+- ``/true/disks``, ``/true/tip``: the true pose (shown only when the frame carries a different ``x_true``).
+- ``/plan/best``: the best member's predicted tip path; ``/plan/elites``: a few elites, fainter.
+- ``/trail/measured``: the last tip positions.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import viser
+
+from app.live.geometry import rotation_to_wxyz
+from core.physics import kinematics as kin
+from core.state import P_MAX, P_MIN
+
+#: Chamber directions in the base frame (rad about +z): p1 at +y, p2 at −y, p3 at −x, p4 at +x (physics.md).
+CHAMBER_ANGLES = np.array([np.pi / 2, -np.pi / 2, np.pi, 0.0])
+
+MEASURED_COLOR = (120, 150, 190)
+REFERENCE_COLOR = (40, 200, 90)
+TRUE_COLOR = (250, 150, 30)
+PLAN_COLOR = (230, 40, 200)
+TRAIL_COLOR = (250, 220, 40)
+
+
+@dataclass(frozen=True)
+class JointGeometry:
+    """Drawing geometry (m). The length is the joint's nominal h = 0.21 m; the disks are drawn smaller than the
+    model's inertia radius r = 0.16 m so the bellows, tip frame and plan stay visible."""
+
+    length: float = 0.21
+    disk_radius: float = 0.075
+    disk_thickness: float = 0.004
+    n_disks: int = 15
+    chamber_offset: float = 0.045
+    bellows_thickness: float = 0.022
+    trail_length: int = 120
+    max_elites: int = 4
+
+
+def pressure_colors(p: np.ndarray) -> np.ndarray:
+    """RGB uint8 colours for pressures ``p`` (kPa, any shape): blue at P_MIN to red at P_MAX. → (..., 3)."""
+    f = np.clip((np.asarray(p, dtype=float) - P_MIN) / (P_MAX - P_MIN), 0.0, 1.0)[..., None]
+    lo = np.array([40.0, 90.0, 255.0])
+    hi = np.array([255.0, 40.0, 30.0])
+    return (lo + (hi - lo) * f).astype(np.uint8)
+
+
+def _disk_mesh(radius: float, thickness: float, segments: int = 32) -> tuple[np.ndarray, np.ndarray]:
+    """A closed cylinder along z centred on the origin: vertices (V, 3) float32, faces (F, 3) uint32."""
+    a = np.linspace(0.0, 2 * np.pi, segments, endpoint=False)
+    ring = np.stack([radius * np.cos(a), radius * np.sin(a)], axis=-1)
+    top = np.concatenate([ring, np.full((segments, 1), thickness / 2)], axis=1)
+    bot = np.concatenate([ring, np.full((segments, 1), -thickness / 2)], axis=1)
+    verts = np.concatenate([top, bot, [[0, 0, thickness / 2]], [[0, 0, -thickness / 2]]])
+    i = np.arange(segments)
+    j = (i + 1) % segments
+    ct, cb = 2 * segments, 2 * segments + 1
+    faces = np.concatenate(
+        [
+            np.stack([i, j, segments + j], -1),
+            np.stack([i, segments + j, segments + i], -1),
+            np.stack([np.full(segments, ct), j, i], -1),
+            np.stack([np.full(segments, cb), segments + i, segments + j], -1),
+        ]
+    )
+    return verts.astype(np.float32), faces.astype(np.uint32)
+
+
+def _angles_of(value: Any) -> np.ndarray | None:
+    """(u, v) in rad from a state (8,), a pair (2,) or the first row of a trajectory (T, 8) / (T, 2)."""
+    if value is None:
+        return None
+    a = np.asarray(value, dtype=float)
+    if a.ndim == 2:
+        a = a[0]
+    if a.shape == (8,):
+        return a[6:8]
+    if a.shape == (2,):
+        return a
+    return None
+
+
+def _polyline_segments(points: np.ndarray) -> np.ndarray:
+    """Consecutive points (N, 3) → segments (N−1, 2, 3); a single point becomes one degenerate segment."""
+    if len(points) < 2:
+        points = np.repeat(points[:1], 2, axis=0) if len(points) else np.zeros((2, 3))
+    return np.stack([points[:-1], points[1:]], axis=1)
+
+
+class JointScene:
+    """The scene of one viser server. Build once with ``JointScene(server)``, then call ``show(...)``."""
+
+    def __init__(self, server: viser.ViserServer, geometry: JointGeometry | None = None) -> None:
+        self.server = server
+        self.geometry = g = geometry or JointGeometry()
+        self._trail: deque[np.ndarray] = deque(maxlen=g.trail_length)
+        verts, faces = _disk_mesh(g.disk_radius, g.disk_thickness)
+        n = g.n_disks
+        pos0, rot0 = kin.disk_frames(np.zeros(2), g.length, n)
+        wxyz0 = rotation_to_wxyz(rot0)
+        tip0 = (0.0, 0.0, g.length)
+        scene = server.scene
+        scene.set_up_direction("+z")
+        self.grid = scene.add_grid("/ground", width=1.0, height=1.0, cell_size=0.05, position=(0, 0, -0.001))
+        self.base = scene.add_frame("/joint/base", axes_length=0.08, axes_radius=0.004)
+        self.tip = scene.add_frame("/joint/tip", axes_length=0.08, axes_radius=0.004, position=tip0)
+        self.disks = scene.add_batched_meshes_simple(
+            "/joint/disks",
+            verts,
+            faces,
+            batched_wxyzs=wxyz0,
+            batched_positions=pos0,
+            batched_colors=MEASURED_COLOR,
+            opacity=0.85,
+        )
+        self.bellows = scene.add_line_segments(
+            "/joint/bellows",
+            self._bellows_segments(pos0, rot0),
+            colors=self._bellows_colors(np.full(4, P_MIN)),
+            thickness=g.bellows_thickness,
+        )
+        self.ref_disks = scene.add_batched_meshes_simple(
+            "/reference/disks",
+            verts,
+            faces,
+            batched_wxyzs=wxyz0,
+            batched_positions=pos0,
+            batched_colors=REFERENCE_COLOR,
+            opacity=0.2,
+            cast_shadow=False,
+            receive_shadow=False,
+        )
+        self.ref_tip = scene.add_frame(
+            "/reference/tip", axes_length=0.05, axes_radius=0.003, position=tip0, origin_color=REFERENCE_COLOR
+        )
+        self.true_disks = scene.add_batched_meshes_simple(
+            "/true/disks",
+            verts,
+            faces,
+            batched_wxyzs=wxyz0,
+            batched_positions=pos0,
+            batched_colors=TRUE_COLOR,
+            opacity=0.35,
+            visible=False,
+            cast_shadow=False,
+        )
+        self.true_tip = scene.add_frame(
+            "/true/tip",
+            axes_length=0.05,
+            axes_radius=0.003,
+            position=tip0,
+            origin_color=TRUE_COLOR,
+            visible=False,
+        )
+        seg0 = _polyline_segments(np.array([tip0, tip0]))
+        self.plan = scene.add_line_segments("/plan/best", seg0, colors=PLAN_COLOR, thickness=0.006)
+        self.elites = scene.add_line_segments(
+            "/plan/elites", seg0, colors=(200, 140, 210), thickness=0.002, visible=False
+        )
+        self.trail = scene.add_line_segments("/trail/measured", seg0, colors=TRAIL_COLOR, thickness=0.004)
+        self._frames_shown = 0
+
+    # ----- geometry helpers -------------------------------------------------------------------------------
+    def _bellows_segments(self, pos: np.ndarray, rot: np.ndarray) -> np.ndarray:
+        """Chamber centre lines: (4·(n−1), 2, 3) segments, chamber-major."""
+        d = self.geometry.chamber_offset
+        offsets = np.stack(
+            [d * np.cos(CHAMBER_ANGLES), d * np.sin(CHAMBER_ANGLES), np.zeros(4)], -1
+        )  # (4, 3)
+        pts = pos[None, :, :] + np.einsum("nij,cj->cni", rot, offsets)  # (4, n, 3)
+        segs = np.stack([pts[:, :-1], pts[:, 1:]], axis=2)  # (4, n-1, 2, 3)
+        return segs.reshape(-1, 2, 3)
+
+    def _bellows_colors(self, p: np.ndarray) -> np.ndarray:
+        n_seg = self.geometry.n_disks - 1
+        c = pressure_colors(np.asarray(p, dtype=float)[:4])  # (4, 3)
+        return np.broadcast_to(c[:, None, None, :], (4, n_seg, 2, 3)).reshape(-1, 2, 3).copy()
+
+    def _pose(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Disk positions and rotations, tip position and tip quaternion for angles ``q`` = (u, v)."""
+        g = self.geometry
+        pos, rot = kin.disk_frames(np.asarray(q[:2], dtype=float), g.length, g.n_disks)
+        return pos, rot, pos[-1], rotation_to_wxyz(rot[-1])
+
+    def tip_path(self, plan: Sequence[Sequence[float]] | np.ndarray) -> np.ndarray:
+        """Predicted tip positions (T, 3) in m for a plan of angles (T, 2) rad (or states (T, 8))."""
+        a = np.asarray(plan, dtype=float)
+        if a.ndim != 2 or len(a) == 0:
+            return np.zeros((0, 3))
+        if a.shape[1] == 8:
+            a = a[:, 6:8]
+        return kin.tip_position(a[:, :2], self.geometry.length)
+
+    # ----- update ---------------------------------------------------------------------------------------------
+    def reset_trail(self) -> None:
+        self._trail.clear()
+
+    def show(
+        self,
+        x: Sequence[float] | np.ndarray,
+        *,
+        ref: Any = None,
+        x_true: Sequence[float] | np.ndarray | None = None,
+        plan: Sequence[Sequence[float]] | np.ndarray | None = None,
+        elites: Sequence[Any] | None = None,
+    ) -> None:
+        """Show a state ``x`` (8,) = [p1..p4 kPa, du, dv rad/s, u, v rad], with optional reference (state,
+        (u, v) pair or trajectory), true state (8,), predicted plan (T, 2) of (u, v) and elite plans."""
+        xm = np.asarray(x, dtype=float)
+        pos, rot, tip, tip_q = self._pose(xm[6:8])
+        self._trail.append(tip)
+        q_ref = _angles_of(ref)
+        xt = None if x_true is None else np.asarray(x_true, dtype=float)
+        show_true = xt is not None and xt.shape == (8,) and not np.allclose(xt[6:8], xm[6:8], atol=1e-6)
+        path = self.tip_path(plan) if plan is not None else np.zeros((0, 3))
+        elite_paths = [self.tip_path(e) for e in (elites or [])[: self.geometry.max_elites]]
+        elite_paths = [p for p in elite_paths if len(p) >= 2]
+        wxyz = rotation_to_wxyz(rot)
+        with self.server.atomic():
+            self.disks.batched_positions = pos
+            self.disks.batched_wxyzs = wxyz.astype(np.float32)
+            self.bellows.points = self._bellows_segments(pos, rot)
+            self.bellows.colors = self._bellows_colors(xm[:4])
+            self.tip.position = tip
+            self.tip.wxyz = tip_q
+            if q_ref is not None:
+                rpos, rrot, rtip, rtip_q = self._pose(q_ref)
+                self.ref_disks.batched_positions = rpos
+                self.ref_disks.batched_wxyzs = rotation_to_wxyz(rrot).astype(np.float32)
+                self.ref_tip.position = rtip
+                self.ref_tip.wxyz = rtip_q
+            if show_true and xt is not None:
+                tpos, trot, ttip, ttip_q = self._pose(xt[6:8])
+                self.true_disks.batched_positions = tpos
+                self.true_disks.batched_wxyzs = rotation_to_wxyz(trot).astype(np.float32)
+                self.true_tip.position = ttip
+                self.true_tip.wxyz = ttip_q
+            self.true_disks.visible = show_true
+            self.true_tip.visible = show_true
+            if len(path) >= 1:
+                self.plan.points = _polyline_segments(np.concatenate([tip[None], path]))
+                self.plan.visible = True
+            else:
+                self.plan.visible = False
+            if elite_paths:
+                self.elites.points = np.concatenate([_polyline_segments(p) for p in elite_paths])
+                self.elites.visible = True
+            else:
+                self.elites.visible = False
+            self.trail.points = _polyline_segments(np.array(self._trail))
+        self._frames_shown += 1
+
+    def show_frame(self, frame: dict[str, Any]) -> None:
+        """Show a streamed frame ``{"x_meas", "x_true", "ref", "plan", "elites"?...}`` (see docs/live-view.md)."""
+        self.show(
+            frame["x_meas"],
+            ref=frame.get("ref"),
+            x_true=frame.get("x_true"),
+            plan=frame.get("plan"),
+            elites=frame.get("elites"),
+        )

@@ -1,0 +1,218 @@
+"""HTML pages of the operator dashboard. Server-rendered shells; the browser fills them from ``/api/v1``.
+
+Every page is a Jinja2 template in ``web/templates`` plus a small ES module in ``web/static/js`` that calls the
+JSON API (same origin; the session cookie authenticates it) and draws plots with the vendored uPlot. Pages send
+a strict Content-Security-Policy: nothing is fetched from, or sent to, anywhere but this service.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Form, HTTPException, Request
+from fastapi.responses import HTMLResponse, RedirectResponse, Response
+from fastapi.templating import Jinja2Templates
+
+from app.settings import ROOT
+from app.web.auth import (
+    SESSION_COOKIE,
+    SESSION_MAX_AGE_S,
+    logged_in,
+    safe_next,
+    token_matches,
+    token_required,
+)
+from app.web.forms import FORMS, factory_defaults, fields_from_schema, request_schema
+from core.version import __version__
+
+templates = Jinja2Templates(directory=str(ROOT / "web" / "templates"))
+
+#: Sent with every page. 'self' only: the vendored libraries, our scripts, the API and the /viser/ iframe.
+CSP = (
+    "default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data: blob:; "
+    "connect-src 'self'; frame-src 'self'; object-src 'none'; base-uri 'self'; form-action 'self'; "
+    "frame-ancestors 'self'"
+)
+
+#: The navigation bar: (path, label).
+NAV: list[tuple[str, str]] = [
+    ("/", "Overview"),
+    ("/datasets", "Datasets"),
+    ("/models", "Models"),
+    ("/experiments", "Experiments"),
+    ("/pipelines", "Pipelines"),
+    ("/compare", "Compare"),
+    ("/new/reproduce", "Reproduce the paper"),
+]
+
+#: Record kinds with a list page and a detail page: kind → (API collection, singular label).
+RECORDS: dict[str, tuple[str, str]] = {
+    "datasets": ("/api/v1/datasets", "Dataset"),
+    "models": ("/api/v1/models", "Model"),
+    "experiments": ("/api/v1/experiments", "Experiment"),
+    "pipelines": ("/api/v1/pipelines", "Pipeline"),
+    "jobs": ("/api/v1/jobs", "Job"),
+}
+
+router = APIRouter(include_in_schema=False)
+
+
+def _render(request: Request, template: str, status_code: int = 200, **context: Any) -> Response:
+    if not logged_in(request):
+        target = request.url.path + (f"?{request.url.query}" if request.url.query else "")
+        return RedirectResponse(f"/login?next={_quote(target)}", status_code=303)
+    return _page(request, template, status_code, **context)
+
+
+def _page(request: Request, template: str, status_code: int = 200, **context: Any) -> Response:
+    base = {
+        "nav": NAV,
+        "path": request.url.path,
+        "version": __version__,
+        "token_required": token_required(request),
+        "show_logout": token_required(request) and logged_in(request),
+        "api": "/api/v1",
+    }
+    response = templates.TemplateResponse(request, template, {**base, **context}, status_code=status_code)
+    response.headers["Content-Security-Policy"] = CSP
+    response.headers["X-Content-Type-Options"] = "nosniff"
+    response.headers["Referrer-Policy"] = "same-origin"
+    response.headers["Cache-Control"] = "no-store"
+    return response
+
+
+def _quote(text: str) -> str:
+    from urllib.parse import quote
+
+    return quote(text, safe="/")
+
+
+@router.get("/", response_class=HTMLResponse)
+def overview(request: Request) -> Response:
+    return _render(request, "overview.html", page="overview", title="Overview")
+
+
+@router.get("/compare", response_class=HTMLResponse)
+def compare(request: Request) -> Response:
+    return _render(request, "compare.html", page="compare", title="Compare experiments")
+
+
+@router.get("/new/{form}", response_class=HTMLResponse)
+def new_form(request: Request, form: str) -> Response:
+    if form not in FORMS:
+        raise HTTPException(404, f"no form {form!r}")
+    api_path, title, redirect = FORMS[form]
+    openapi = request.app.openapi()
+    schema = request_schema(openapi, api_path)
+    fields = fields_from_schema(openapi, schema, defaults=factory_defaults(form)) if schema else []
+    return _render(
+        request,
+        "form.html",
+        page="form",
+        title=title,
+        form=form,
+        api_path=api_path,
+        redirect=redirect,
+        fields=fields,
+        description=" ".join((schema or {}).get("description", "").split("\n\n")[0].split()),
+        available=schema is not None,
+    )
+
+
+def _list_page(kind: str) -> Any:
+    api_path, label = RECORDS[kind]
+
+    def page(request: Request) -> Response:
+        return _render(
+            request,
+            "list.html",
+            page="list",
+            title=label + "s",
+            kind=kind,
+            label=label,
+            api_path=api_path,
+            new_form=_new_form_for(kind),
+        )
+
+    return page
+
+
+def _detail_page(kind: str) -> Any:
+    api_path, label = RECORDS[kind]
+
+    def page(request: Request, record_id: str) -> Response:
+        if not record_id.replace("-", "").replace("_", "").isalnum():
+            raise HTTPException(404, "page not found")
+        return _render(
+            request,
+            f"{kind}_detail.html",
+            page="detail",
+            title=f"{label} {record_id}",
+            kind=kind,
+            label=label,
+            api_path=api_path,
+            record_id=record_id,
+        )
+
+    return page
+
+
+# Explicit routes per kind (no catch-all "/{kind}", which would shadow routes other parts register later).
+for _kind in RECORDS:
+    router.add_api_route(f"/{_kind}", _list_page(_kind), methods=["GET"], response_class=HTMLResponse)
+    router.add_api_route(
+        f"/{_kind}/{{record_id}}", _detail_page(_kind), methods=["GET"], response_class=HTMLResponse
+    )
+
+
+def _new_form_for(kind: str) -> tuple[str, str] | None:
+    return {
+        "datasets": ("/new/dataset", "New dataset"),
+        "models": ("/new/model", "Train a model"),
+        "experiments": ("/new/experiment", "New experiment"),
+        "pipelines": ("/new/reproduce", "Reproduce the paper"),
+    }.get(kind)
+
+
+# ---------------------------------------------------------------------------------------------- login
+
+
+login_router = APIRouter(include_in_schema=False)
+
+
+@login_router.get("/login", response_class=HTMLResponse)
+def login_page(request: Request, next: str = "/") -> Response:
+    return _page(request, "login.html", page="login", title="Log in", next=safe_next(next), error=None)
+
+
+@login_router.post("/login", response_class=HTMLResponse)
+def login(request: Request, token: str = Form(""), next: str = Form("/")) -> Response:
+    if not token_matches(request, token):
+        return _page(
+            request,
+            "login.html",
+            status_code=401,
+            page="login",
+            title="Log in",
+            next=safe_next(next),
+            error="That token is not the one this service was started with.",
+        )
+    response = RedirectResponse(safe_next(next), status_code=303)
+    if token_required(request):
+        response.set_cookie(
+            SESSION_COOKIE,
+            token,
+            max_age=SESSION_MAX_AGE_S,
+            httponly=True,
+            samesite="strict",
+            secure=request.url.scheme == "https",
+            path="/",
+        )
+    return response
+
+
+@login_router.post("/logout")
+def logout() -> Response:
+    response = RedirectResponse("/login", status_code=303)
+    response.delete_cookie(SESSION_COOKIE, path="/")
+    return response

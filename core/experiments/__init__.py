@@ -1,0 +1,1 @@
+"""Closed-loop experiments: references, the runner, metrics, the reproduce pipeline and benchmarks."""

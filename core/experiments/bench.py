@@ -1,0 +1,116 @@
+"""``softmpc bench nempc``: the speed of one NEMPC generation against the device's GEMM rate, in the same run.
+
+roofline_ratio = generation time ÷ (model FLOP per generation ÷ measured GEMM rate): 1.0 means the generation
+runs as fast as the model's matrix products could at the GEMM peak; the rest (elementwise work, the genetic
+operators, per-op overhead) shows as the ratio above 1.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+
+from core.control import NEMPC, NEMPCConfig
+from core.state import default_x0
+from core.version import code_revision
+
+DEFAULT_DLMPC_DIR = Path(__file__).resolve().parents[3] / "shared" / "data" / "dlmpc"
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def gemm_gflops(
+    device: torch.device, dtype: torch.dtype, n: int = 2048, repeats: int = 5, precision: str = "float32"
+) -> float:
+    """Median GFLOP/s of an (n × n) @ (n × n) product in ``dtype`` on ``device``."""
+    a = torch.randn(n, n, device=device).to(dtype)
+    b = torch.randn(n, n, device=device).to(dtype)
+    for _ in range(2):
+        a @ b
+    _sync(device)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        a @ b
+        _sync(device)
+        times.append(time.perf_counter() - t0)
+    return 2.0 * n**3 / statistics.median(times) / 1e9
+
+
+def bench_model(
+    kind: Literal["surrogate", "combined", "analytical"], device: torch.device, dlmpc_dir: Path | None = None
+) -> Any:
+    """The paper-size model to benchmark: the published N_sim (+ N_err), or the batched analytical model."""
+    if kind == "analytical":
+        from core.physics.model import AnalyticalStepModel
+
+        return AnalyticalStepModel().to(device)
+    from core.learning.dlmpc import load_dlmpc
+
+    return load_dlmpc(dlmpc_dir or DEFAULT_DLMPC_DIR, with_error=kind == "combined", device=device)
+
+
+def bench_nempc(
+    population: int = 1500,
+    horizon: int = 5,
+    model: Literal["surrogate", "combined", "analytical"] = "combined",
+    *,
+    device: str = "cpu",
+    dtype: Literal["float32", "bfloat16"] = "float32",
+    knots: int = 1,
+    repeats: int = 20,
+    threads: int | None = None,
+    dlmpc_dir: Path | None = None,
+) -> dict[str, Any]:
+    """Median time of one generation and the figures around it (one JSON-able dict)."""
+    if threads is not None:
+        torch.set_num_threads(threads)
+    dev = torch.device(device)
+    net = bench_model(model, dev, dlmpc_dir)
+    cfg = NEMPCConfig(population=population, horizon=horizon, knots=min(knots, horizon), precision=dtype)
+    ctrl = NEMPC(net, cfg, dev)
+    rng = np.random.default_rng(0)
+    x0 = default_x0()
+    x0[:4] = 200.0
+    ctrl.reset(x0)
+    goal = np.zeros(8)
+    goal[6:] = (0.4, -0.3)
+    for _ in range(3):
+        ctrl.step(x0, goal)
+    times = []
+    for _ in range(repeats):
+        x = x0.copy()
+        x[6:] += rng.normal(0, 0.05, 2)
+        _sync(dev)
+        t0 = time.perf_counter()
+        ctrl.step(x, goal)
+        _sync(dev)
+        times.append(time.perf_counter() - t0)
+    gen_s = statistics.median(times)
+    flop = ctrl.generation_flops()
+    tdtype = torch.bfloat16 if dtype == "bfloat16" else torch.float32
+    gemm = gemm_gflops(dev, tdtype)
+    return {
+        "population": population,
+        "horizon": horizon,
+        "model": model,
+        "device": str(dev),
+        "dtype": dtype,
+        "threads": torch.get_num_threads(),
+        "generation_ms": gen_s * 1e3,
+        "generation_ms_p90": float(np.percentile(times, 90)) * 1e3,
+        "model_gflop_per_generation": None if flop is None else flop / 1e9,
+        "gemm_gflops": gemm,
+        "roofline_ratio": None if flop is None else gen_s / (flop / (gemm * 1e9)),
+        "rollouts_per_s": population / gen_s,
+        "repeats": repeats,
+        "code_revision": code_revision(),
+    }

@@ -1,0 +1,200 @@
+"""Typed configurations of the learned models and their training, and the presets smoke / quick / paper.
+
+Every field is used exactly as recorded: a bundle's metadata holds ``model_dump()`` of these objects, and
+:func:`core.learning.networks.build_net` / :mod:`core.learning.train` read nothing else.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from core.state import Q_LIMIT
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class PaperNetConfig(_Strict):
+    """The paper's architecture (section 2.2, Table 1): N_x and N_u in parallel, concatenated, then N_out.
+
+    N_x: 8 → ``x_layers`` hidden layers of ``x_hidden`` → ``x_hidden`` (o_x); N_u likewise for the input;
+    N_out: concat(o_x, o_u) → ``out_layers`` hidden layers of ``out_hidden`` → 8. Dropout after every hidden
+    activation. ``history`` > 1 feeds the last k states to N_x (beyond the paper; 1 = the paper).
+    """
+
+    arch: Literal["paper"] = "paper"
+    x_hidden: int = Field(256, ge=1)
+    x_layers: int = Field(2, ge=1)
+    u_hidden: int = Field(256, ge=1)
+    u_layers: int = Field(2, ge=1)
+    out_hidden: int = Field(512, ge=1)
+    out_layers: int = Field(2, ge=1)
+    activation: Literal["leaky_relu", "relu", "tanh", "elu", "silu"] = "leaky_relu"
+    negative_slope: float = 0.01
+    dropout: float = Field(0.0, ge=0.0, lt=1.0)
+    history: int = Field(1, ge=1, le=1)
+
+
+class PublicNetConfig(_Strict):
+    """The public implementation's single path: 12 → ``hidden`` → ``hidden`` → 8 (LeakyReLU 0.01, one dropout)."""
+
+    arch: Literal["public"] = "public"
+    hidden: int = Field(505, ge=1)
+    dropout: float = Field(0.0, ge=0.0, lt=1.0)
+
+
+NetConfig = Annotated[PaperNetConfig | PublicNetConfig, Field(discriminator="arch")]
+
+
+class GuardConfig(_Strict):
+    """Physical output guards (beyond the paper): the predicted next state is projected into the box
+    pressures ∈ [pressure_min, pressure_max] kPa, angles ∈ [−angle_limit, angle_limit] rad."""
+
+    enabled: bool = True
+    pressure_min: float = 0.0
+    pressure_max: float = 500.0
+    angle_limit: float = Field(Q_LIMIT, gt=0.0)
+
+
+class Stage(_Strict):
+    """One stage of the rollout curriculum: rollouts of ``horizon`` steps (0.02 s each) for ≤ ``epochs`` epochs."""
+
+    horizon: int = Field(ge=1)
+    epochs: int = Field(ge=1)
+
+
+class TrainConfig(_Strict):
+    """Hyper-parameters of one training (Algorithm 1 for N_sim, Algorithm 2 for N_err).
+
+    An epoch draws ``windows_per_epoch`` training windows (all of them when None) without replacement; the
+    validation loss is the rollout loss at the stage's horizon over ``val_windows`` fixed validation windows.
+    Early stopping: a stage ends when the validation loss has not improved for ``patience`` epochs; its best
+    checkpoint is kept and the next stage starts from it.
+    """
+
+    name: str = "custom"
+    net: NetConfig = Field(default_factory=PaperNetConfig)
+    guards: GuardConfig = Field(default_factory=GuardConfig)
+    stages: tuple[Stage, ...] = (Stage(horizon=100, epochs=30),)
+    lr: float = Field(1.89e-4, gt=0.0)
+    lr_decay: float = Field(1.0, gt=0.0, le=1.0)
+    batch_size: int = Field(128, ge=1)
+    windows_per_epoch: int | None = Field(None, ge=1)
+    window_stride: int = Field(1, ge=1)
+    phases: int = Field(1, ge=1, le=20)
+    val_fraction: float = Field(0.3, gt=0.0, lt=1.0)
+    split: Literal["runs", "blocks"] = "runs"
+    val_windows: int = Field(512, ge=1)
+    patience: int = Field(5, ge=1)
+    grad_clip: float | None = Field(1.0, gt=0.0)
+    cosine_weight: float = Field(1.0, ge=0.0)
+    state_source: Literal["measured", "true"] = "measured"
+    max_runs: int | None = Field(None, ge=1)
+    max_seconds_per_run: float | None = Field(None, gt=0.0)
+    zero_init_output: bool = False
+    final_eval: bool = True
+
+    @model_validator(mode="after")
+    def _check(self) -> TrainConfig:
+        if not self.stages:
+            raise ValueError("stages: at least one stage")
+        return self
+
+    @property
+    def max_horizon(self) -> int:
+        return max(s.horizon for s in self.stages)
+
+
+SMALL_NET = PaperNetConfig(x_hidden=128, u_hidden=128, out_hidden=256)
+CURRICULUM_QUICK = (
+    Stage(horizon=5, epochs=6),
+    Stage(horizon=10, epochs=6),
+    Stage(horizon=20, epochs=8),
+    Stage(horizon=30, epochs=8),
+)
+
+#: Presets for the surrogate N_sim. ``paper``: Table 1 (256/512, dropout 0.396, lr 1.89e-4), n = 100, all data,
+#: 70/30 split by runs. ``quick``: scaled down for 2 CPU cores (128/256 nets, no dropout, a curriculum
+#: 5 → 10 → 20 → 30, sub-sampled epochs). ``smoke``: seconds, for tests.
+SURROGATE_PRESETS: dict[str, TrainConfig] = {
+    "paper": TrainConfig(
+        name="paper",
+        net=PaperNetConfig(dropout=0.396),
+        stages=(Stage(horizon=100, epochs=30),),
+        lr=1.89e-4,
+        batch_size=128,
+        phases=20,
+        val_fraction=0.3,
+        val_windows=4096,
+        patience=5,
+    ),
+    "quick": TrainConfig(
+        name="quick",
+        net=SMALL_NET,
+        stages=CURRICULUM_QUICK,
+        lr=1e-3,
+        lr_decay=0.9,
+        batch_size=128,
+        windows_per_epoch=6144,
+        window_stride=1,
+        phases=4,
+        val_fraction=0.25,
+        val_windows=512,
+        patience=3,
+    ),
+    "smoke": TrainConfig(
+        name="smoke",
+        net=PaperNetConfig(x_hidden=32, u_hidden=32, out_hidden=64),
+        stages=(Stage(horizon=3, epochs=2), Stage(horizon=6, epochs=2)),
+        lr=2e-3,
+        batch_size=64,
+        windows_per_epoch=256,
+        val_fraction=0.3,
+        val_windows=64,
+        patience=2,
+    ),
+}
+
+#: Presets for the error network N_err (same architecture family as the base, zero-initialised output so that
+#: training starts from N_sim). ``paper``: lr 7.99e-4, n = 100, 80/20 split.
+ERROR_PRESETS: dict[str, TrainConfig] = {
+    "paper": SURROGATE_PRESETS["paper"].model_copy(
+        update={"lr": 7.99e-4, "val_fraction": 0.2, "zero_init_output": True}
+    ),
+    "quick": SURROGATE_PRESETS["quick"].model_copy(
+        update={
+            "lr": 2e-3,
+            "lr_decay": 0.93,
+            "val_fraction": 0.2,
+            "zero_init_output": True,
+            "phases": 8,
+            "stages": (
+                Stage(horizon=5, epochs=5),
+                Stage(horizon=10, epochs=5),
+                Stage(horizon=20, epochs=6),
+                Stage(horizon=30, epochs=6),
+            ),
+        }
+    ),
+    "smoke": SURROGATE_PRESETS["smoke"].model_copy(update={"val_fraction": 0.3, "zero_init_output": True}),
+}
+
+PresetName = Literal["smoke", "quick", "paper"]
+
+
+def resolve_config(
+    preset: str | TrainConfig, presets: dict[str, TrainConfig], overrides: dict | None = None
+) -> TrainConfig:
+    """A preset name or a config, with ``overrides`` (field → value, validated) applied."""
+    if isinstance(preset, TrainConfig):
+        cfg = preset
+    elif preset in presets:
+        cfg = presets[preset]
+    else:
+        raise ValueError(f"preset: {preset!r} is not one of {sorted(presets)}")
+    if overrides:
+        cfg = TrainConfig.model_validate({**cfg.model_dump(), **overrides})
+    return cfg

@@ -1,0 +1,174 @@
+"""The calibration checks of reality-gap.md, measured on a rig and on the paper's real-robot networks.
+
+- :func:`pressure_times`: time to 63 % of pressure steps (fill 200→400, 50→350; vent 200→30, 350→50 kPa).
+- :func:`steady_angles`: angles after holding commands for 4 s from 200 kPa at rest.
+- :func:`open_loop_gap`: 2 s open-loop angle MAE of the analytical model from the rig's true state.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from core.physics.model import JointKernel, static_equilibrium
+from core.physics.params import JointParams
+from core.plants.rig.config import RigConfig, resolve
+from core.plants.rig.sim import RigSim
+from core.signals import make_signal
+from core.state import DT_MODEL, clamp_pressure
+
+PRESSURE_STEPS = ((200.0, 400.0), (50.0, 350.0), (200.0, 30.0), (350.0, 50.0))
+README_COMMANDS = ((300, 100, 250, 150), (100, 300, 150, 250), (30, 305, 200, 200), (200, 200, 200, 200))
+
+
+def calibration_commands(n: int = 36, seed: int = 7) -> np.ndarray:
+    """README's examples plus ``n`` random held commands in 30–360 kPa: (4 + n, 4)."""
+    rng = np.random.default_rng(seed)
+    return np.concatenate([np.array(README_COMMANDS, float), rng.uniform(30, 360, (n, 4))])
+
+
+def _start(n: int) -> np.ndarray:
+    x = np.zeros((n, 8))
+    x[:, :4] = 200.0
+    return x
+
+
+def rig_pressure_times(config: RigConfig, hold_s: float = 3.0, window_s: float = 1.5) -> np.ndarray:
+    """t63 (s) of the PRESSURE_STEPS on chamber 1 (others at 200 kPa): (4,)."""
+    rp = resolve(config)
+    sim = RigSim(rp, list(range(len(PRESSURE_STEPS))))
+    sim.reset(_start(len(PRESSURE_STEPS)))
+    dt = sim.dt
+    u0 = np.full((len(PRESSURE_STEPS), 4), 200.0)
+    u0[:, 0] = [a for a, _ in PRESSURE_STEPS]
+    sim.advance(np.repeat(u0[:, None], round(hold_s / dt), 1))
+    p_start = sim.x[:, 0].copy()
+    u1 = u0.copy()
+    u1[:, 0] = [b for _, b in PRESSURE_STEPS]
+    tr = sim.advance(np.repeat(u1[:, None], round(window_s / dt), 1))[:, :, 0]
+    return _t63(tr, p_start, u1[:, 0], dt)
+
+
+def _t63(tr: np.ndarray, p0: np.ndarray, p1: np.ndarray, dt: float) -> np.ndarray:
+    frac = (tr - p0[:, None]) / (p1 - p0)[:, None]
+    out = np.full(len(p0), np.nan)
+    for i in range(len(p0)):
+        idx = np.nonzero(frac[i] >= 1 - np.exp(-1))[0]
+        if len(idx):
+            j = idx[0]
+            f0, f1 = frac[i, j - 1], frac[i, j]
+            out[i] = dt * (j - 1 + (1 - np.exp(-1) - f0) / (f1 - f0))
+    return out
+
+
+def model_pressure_times(model: Any, hold_s: float = 3.0, window_s: float = 1.5) -> np.ndarray:
+    """t63 (s) of the PRESSURE_STEPS for a one-step model (.dt, .step) — the paper's networks or ours."""
+    n = len(PRESSURE_STEPS)
+    x = torch.tensor(_start(n), dtype=torch.float32)
+    u0 = torch.full((n, 4), 200.0)
+    u0[:, 0] = torch.tensor([a for a, _ in PRESSURE_STEPS])
+    for _ in range(round(hold_s / model.dt)):
+        x = model.step(x, u0)
+    p0 = x[:, 0].double().numpy().copy()
+    u1 = u0.clone()
+    u1[:, 0] = torch.tensor([b for _, b in PRESSURE_STEPS])
+    tr = []
+    for _ in range(round(window_s / model.dt)):
+        x = model.step(x, u1)
+        tr.append(x[:, 0].double().numpy().copy())
+    trace = np.concatenate([p0[:, None], np.stack(tr, 1)], 1)
+    return _t63(trace, p0, u1[:, 0].double().numpy(), model.dt)
+
+
+def rig_steady_angles(config: RigConfig, commands: np.ndarray, hold_s: float = 4.0) -> np.ndarray:
+    """True angles (n, 2) after holding each command for ``hold_s`` from 200 kPa at rest."""
+    rp = resolve(config)
+    sim = RigSim(rp, list(range(len(commands))))
+    sim.reset(_start(len(commands)))
+    out = sim.advance(np.repeat(np.asarray(commands, float)[:, None], round(hold_s / sim.dt), 1))
+    return out[:, -1, 6:8]
+
+
+def model_steady_angles(model: Any, commands: np.ndarray, hold_s: float = 4.0) -> np.ndarray:
+    """Angles (n, 2) of a one-step model after holding each command for ``hold_s`` from 200 kPa at rest."""
+    x = torch.tensor(_start(len(commands)), dtype=torch.float32)
+    u = torch.tensor(np.asarray(commands), dtype=torch.float32)
+    for _ in range(round(hold_s / model.dt)):
+        x = model.step(x, u)
+    return x[:, 6:8].double().numpy()
+
+
+def open_loop_gap(
+    config: RigConfig, *, duration_s: float = 40.0, horizon_s: float = 2.0, seed: int = 3, runs: int = 2
+) -> float:
+    """Mean absolute angle error (rad) of the analytical model rolled out open loop for ``horizon_s`` from the
+    rig's true state, on the rig's default random square waves (windows every horizon)."""
+    from core.data.generate import DEFAULT_SIGNALS
+
+    rp = resolve(config)
+    sim = RigSim(rp, list(range(runs)))
+    dt = sim.dt
+    n = round(duration_s / dt)
+    t = dt * np.arange(n)
+    u = np.stack([make_signal(DEFAULT_SIGNALS["rig"], duration_s, seed + i)(t) for i in range(runs)])
+    x = sim.advance(u)  # (R, n + 1, 8)
+    ker = JointKernel(rp.joint)
+    k = round(DT_MODEL / dt)
+    h = round(horizon_s / DT_MODEL)
+    starts = np.arange(round(2.0 / dt), n - h * k, h * k)  # skip the first 2 s
+    xm = x[:, starts].reshape(-1, 8)
+    errs = []
+    for j in range(h):
+        idx = starts + j * k
+        uj = clamp_pressure(u[:, idx].reshape(-1, 4))
+        for _ in range(k):  # the analytical model, RK4 at the rig's step, command held over 0.02 s
+            xm = ker.rk4_step(xm, uj, dt)
+        truth = x[:, idx + k, 6:8].reshape(-1, 2)
+        errs.append(np.abs(xm[:, 6:8] - truth).mean())
+    return float(np.mean(errs))
+
+
+def analytical_steady_angles(config: RigConfig | None, commands: np.ndarray) -> np.ndarray:
+    """The analytical model's static equilibrium (n, 2) under held commands (what a 4 s hold converges to)."""
+    joint = resolve(config).joint if config is not None else JointParams()
+    return static_equilibrium(np.asarray(commands, float), joint)
+
+
+def calibration_report(config: RigConfig | None = None, dlmpc_dir: str | None = None) -> dict[str, Any]:
+    """All checks for ``config`` (default rig), against the paper's real-robot networks when given."""
+    config = config if config is not None else RigConfig()
+    cmds = calibration_commands()
+    rig_t = rig_pressure_times(config)
+    rig_q = rig_steady_angles(config, cmds)
+    ana_q = analytical_steady_angles(config, cmds)
+    report: dict[str, Any] = {
+        "fill_t63_s": rig_t[:2].round(3).tolist(),
+        "vent_t63_s": rig_t[2:].round(3).tolist(),
+        "rest_offset_rad": float(np.linalg.norm(rig_q[3] - ana_q[3])),
+        "rest_angles_rad": rig_q[3].round(3).tolist(),
+        "steady_rms_vs_analytical_rad": float(np.sqrt(((rig_q - ana_q) ** 2).sum(-1).mean())),
+        "open_loop_2s_mae_rad": open_loop_gap(config),
+    }
+    if dlmpc_dir is not None:
+        from core.learning.dlmpc import load_dlmpc
+
+        net = load_dlmpc(dlmpc_dir, with_error=True)
+        net_q = model_steady_angles(net, cmds)
+        report.update(
+            {
+                "net_fill_t63_s": model_pressure_times(net)[:2].round(3).tolist(),
+                "net_vent_t63_s": model_pressure_times(net)[2:].round(3).tolist(),
+                "net_rest_angles_rad": net_q[3].round(3).tolist(),
+                "steady_rms_vs_real_robot_net_rad": float(np.sqrt(((rig_q - net_q) ** 2).sum(-1).mean())),
+                "analytical_rms_vs_real_robot_net_rad": float(np.sqrt(((ana_q - net_q) ** 2).sum(-1).mean())),
+                "readme_examples": {
+                    "commands": cmds[:4].tolist(),
+                    "rig": rig_q[:4].round(2).tolist(),
+                    "net": net_q[:4].round(2).tolist(),
+                    "analytical": ana_q[:4].round(2).tolist(),
+                },
+            }
+        )
+    return report

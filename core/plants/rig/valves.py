@@ -1,0 +1,59 @@
+"""L2 valves and flow: an embedded saturating P pressure loop driving a proportional valve per chamber.
+
+Flow by the ISO 6358 form ṁ ∝ a·P_up·ψ(P_down/P_up), ψ = 1 when choked (ratio ≤ b), else
+sqrt(1 − ((ratio − b)/(1 − b))²). Chambers fill from a finite supply reservoir (it sags when several fill at once
+and is refilled by a compressor) and vent to atmosphere, so filling and venting are asymmetric and
+level-dependent. Chamber volume grows with its bellows length: ṗ = (ṁ_in − ṁ_out)/V − P V̇/V (isothermal,
+normalised to the rest volume). All pressures in kPa (gauge outside, absolute inside the flow law).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from core.plants.rig.config import P_ATM, RigParams
+
+#: Bellows length change sign per chamber on its axis: p1 (+y) and p3 (−x) lengthen with +u / +v.
+SIGMA = np.array([1.0, -1.0, 1.0, -1.0])
+
+
+def psi(ratio: np.ndarray, b: float) -> np.ndarray:
+    """ISO 6358 flow function of the pressure ratio P_down/P_up (0 for ratio ≥ 1)."""
+    x = np.clip((ratio - b) / (1 - b), 0.0, 1.0)
+    return np.where(ratio <= b, 1.0, np.sqrt(1.0 - x * x))
+
+
+class ValveLayer:
+    """ṗ of the chambers and of the supply from the command, chamber pressures and joint motion."""
+
+    def __init__(self, rp: RigParams) -> None:
+        self.on = rp.config.l2_valves
+        self.ps0 = float(rp["supply_kpa"])
+        self.tau_s = float(rp["supply_tau_s"])
+        self.sag = float(rp["supply_sag"])
+        self.g_fill = float(rp["fill_conductance"])
+        self.g_vent = float(rp["vent_conductance"])
+        self.b = float(rp["critical_ratio"])
+        self.band = float(rp["valve_band_kpa"])
+        self.lam = float(rp["volume_gain"])
+        self.a_fill = float(rp["alpha_fill"])
+        self.a_vent = float(rp["alpha_vent"])
+
+    def derivative(
+        self, p: np.ndarray, ps: np.ndarray, u: np.ndarray, q: np.ndarray, qd: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(ṗ (B, 4), ṗ_supply (B,)) for pressures p (B, 4), supply ps (B,), command u (B, 4), q, q̇ (B, 2)."""
+        e = u - p
+        if not self.on:
+            return np.where(e > 0, self.a_fill, self.a_vent) * e, np.zeros_like(ps)
+        big_p = p + P_ATM
+        big_ps = ps + P_ATM
+        xv = np.clip(e / self.band, -1.0, 1.0)
+        f_in = self.g_fill * np.maximum(xv, 0.0) * big_ps[:, None] * psi(big_p / big_ps[:, None], self.b)
+        f_out = self.g_vent * np.maximum(-xv, 0.0) * big_p * psi(P_ATM / big_p, self.b)
+        ext = self.lam * SIGMA * q[:, [0, 0, 1, 1]]
+        vol = 1.0 + ext
+        vdot = self.lam * SIGMA * qd[:, [0, 0, 1, 1]]
+        dp = (f_in - f_out - big_p * vdot) / vol
+        dps = (self.ps0 - ps) / self.tau_s - self.sag * f_in.sum(-1)
+        return dp, dps

@@ -1,0 +1,91 @@
+"""The control CLI: experiment, reproduce and bench nempc — output contracts and exit code 2 on bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from app.cli.main import cli
+
+runner = CliRunner()
+
+
+@pytest.mark.parametrize(
+    ("args", "field"),
+    [
+        (["bench", "nempc", "--dtype", "float16"], "--dtype"),
+        (["bench", "nempc", "--model", "gpt"], "--model"),
+        (["bench", "nempc", "--population", "2"], "--population"),
+        (["reproduce", "--preset", "huge"], "--preset"),
+        (["reproduce", "--rig", "[1, 2]"], "--rig"),
+        (["reproduce", "--rig", "{bad"], "--rig"),
+        (["experiment", "--controller", '{"population": 1}'], "--controller: population"),
+        (["experiment", "--controller", '{"colour": 1}'], "--controller: colour"),
+        (["experiment", "--reference", '{"kind": "wiggle"}'], "--reference"),
+        (["experiment", "--mode", "fast"], "--mode"),
+    ],
+)
+def test_bad_input_exits_2_naming_the_field(args: list[str], field: str) -> None:
+    result = runner.invoke(cli, args)
+    assert result.exit_code == 2, result.output
+    assert field in result.output
+    assert len(result.output.strip().splitlines()) == 1
+
+
+def test_bench_nempc_prints_one_json_line(dlmpc_dir: Path) -> None:
+    args = [
+        "bench",
+        "nempc",
+        "--population",
+        "32",
+        "--horizon",
+        "2",
+        "--model",
+        "surrogate",
+        "--repeats",
+        "2",
+    ]
+    result = runner.invoke(cli, [*args, "--dlmpc-dir", str(dlmpc_dir), "--threads", "1", "--json"])
+    assert result.exit_code == 0, result.output
+    r = json.loads(result.stdout.strip().splitlines()[-1])
+    for key in (
+        "generation_ms",
+        "model_gflop_per_generation",
+        "gemm_gflops",
+        "roofline_ratio",
+        "rollouts_per_s",
+    ):
+        assert r[key] > 0
+    # 12→505→505→8 per state: 2·(12·505 + 505·505 + 505·8) FLOP, × 32 members × 2 steps
+    assert r["model_gflop_per_generation"] == pytest.approx(
+        2 * (12 * 505 + 505 * 505 + 505 * 8) * 32 * 2 / 1e9
+    )
+    assert r["rollouts_per_s"] == pytest.approx(32 / (r["generation_ms"] / 1e3))
+
+
+def test_experiment_runs_and_writes_its_time_series(dlmpc_dir: Path, tmp_path: Path) -> None:
+    args = [
+        "experiment",
+        "--plant",
+        '{"plant": "analytical"}',
+        "--model",
+        "dlmpc:surrogate",
+        "--dlmpc-dir",
+        str(dlmpc_dir),
+        "--reference",
+        '{"kind": "steps", "targets": [[0.3, -0.2]], "hold_s": 0.4}',
+        "--controller",
+        '{"population": 32, "control_dt": 0.02}',
+        "--out",
+        str(tmp_path),
+    ]
+    result = runner.invoke(cli, args)
+    assert result.exit_code == 0, result.output
+    metrics = json.loads(result.stdout.strip().splitlines()[-1])
+    assert metrics["n_steps"] == 20 and metrics["mean_error"] > 0
+    assert (tmp_path / "timeseries.csv").read_text().count("\n") == 21
+    saved = json.loads((tmp_path / "result.json").read_text())
+    assert saved["metrics"] == metrics and saved["meta"]["controller"]["population"] == 32

@@ -1,0 +1,103 @@
+"""`reproduce --preset smoke` end to end: every artefact and the rig overrides carried to every use of the rig."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from core.experiments.reproduce import PAPER_TABLE2, reproduce
+
+pytest.importorskip("core.data.generate")
+pytest.importorskip("core.learning.train")
+
+EXPERIMENTS = (
+    "sim_surrogate",
+    "rig_surrogate",
+    "rig_combined",
+    "rig_combined_sine",
+    "rig_combined_ramp",
+    "rig_combined_sine_preview",
+    "rig_combined_ramp_preview",
+    "rig_hybrid",
+)
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("reproduce")
+    return out, reproduce("smoke", out, seed=3, rig={"instance_seed": 5}, figures=True)
+
+
+def test_results_json_has_the_contracted_content(smoke: tuple[Path, dict]) -> None:
+    out, result = smoke
+    saved = json.loads((out / "results.json").read_text())
+    assert saved["improvement"] == result["improvement"]  # the returned dict is what was written
+    assert saved["preset"] == "smoke" and saved["seed"] == 3 and saved["meaningless"] is True
+    assert saved["rig"] == {"plant": "rig", "instance_seed": 5}
+    assert set(EXPERIMENTS) <= set(saved["experiments"])
+    for name in EXPERIMENTS:
+        m = saved["experiments"][name]
+        for key in (
+            "mean_error",
+            "median_error",
+            "std_error",
+            "itae",
+            "step_time_ms_median",
+            "step_time_ms_p99",
+        ):
+            assert m[key] >= 0, (name, key)
+    imp, ex = saved["improvement"], saved["experiments"]
+    assert imp["itae"] == pytest.approx(1 - ex["rig_combined"]["itae"] / ex["rig_surrogate"]["itae"])
+    assert imp["mean_error"] == pytest.approx(
+        1 - ex["rig_combined"]["mean_error"] / ex["rig_surrogate"]["mean_error"]
+    )
+    for key in (
+        "surrogate_vs_analytical_angle_mae_2s",
+        "surrogate_vs_rig_angle_mae_2s",
+        "combined_vs_rig_angle_mae_2s",
+    ):
+        assert saved["models"][key] > 0
+    assert saved["timing"]["total_s"] > 0 and saved["code_revision"]
+
+
+def test_rig_overrides_reach_the_data_and_every_rig_experiment(smoke: tuple[Path, dict]) -> None:
+    out, result = smoke
+    meta = json.loads((out / "datasets" / "rig" / "metadata.json").read_text())
+    assert '"instance_seed": 5' in json.dumps(meta["plant"])
+    for name in EXPERIMENTS:
+        with (out / "timeseries" / f"{name}.csv").open() as f:
+            header = next(csv.reader(f))
+            rows = sum(1 for _ in f)
+        for col in (
+            "t",
+            "ref_u",
+            "ref_v",
+            "u",
+            "v",
+            "u_meas",
+            "v_meas",
+            "p_ref1",
+            "p_ref2",
+            "p_ref3",
+            "p_ref4",
+        ):
+            assert col in header
+        assert rows == result["experiments"][name]["n_steps"]
+
+
+def test_table2_and_figures(smoke: tuple[Path, dict]) -> None:
+    out, _ = smoke
+    table = (out / "table2.md").read_text()
+    assert "meaningless" in table.lower() or "mean nothing" in table
+    assert f"{PAPER_TABLE2['rig_surrogate']['itae']:.4f}" in table
+    assert f"{PAPER_TABLE2['rig_combined']['median_error']:.4f}" in table
+    figs = {p.name for p in (out / "figures").glob("*.png")}
+    assert {
+        "figure8_sim.png",
+        "figure11_rig_steps.png",
+        "figure12_error_hist.png",
+        "figure13_sine.png",
+    } <= figs

@@ -1,0 +1,93 @@
+"""The CLI: softmpc train surrogate|error, softmpc evaluate, bad input → exit 2 naming the field."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from app.cli.main import cli
+from core.data.format import Dataset, Run, save_dataset
+from core.learning.bundle import load_bundle, read_metadata
+
+runner = CliRunner()
+SMALL = json.dumps({"stages": [{"horizon": 3, "epochs": 1}], "windows_per_epoch": 64, "val_windows": 16})
+
+
+@pytest.fixture(scope="module")
+def datasets(tmp_path_factory: pytest.TempPathFactory, sim_runs: list[Run], rig_runs: list[Run]) -> Path:
+    root = tmp_path_factory.mktemp("ds")
+    save_dataset(Dataset(sim_runs, {"plant": {"kind": "standin-sim"}}), root / "sim")
+    save_dataset(Dataset(rig_runs, {"plant": {"kind": "standin-rig"}}), root / "rig")
+    return root
+
+
+def test_train_both_networks_then_evaluate(datasets: Path, tmp_path: Path) -> None:
+    sim, comb, ev = tmp_path / "sim", tmp_path / "comb", tmp_path / "eval"
+    r = runner.invoke(
+        cli, ["train", "surrogate", "--dataset", str(datasets / "sim"), "--preset", "smoke", "--out", str(sim),
+              "--set", SMALL, "--seed", "2"],
+    )  # fmt: skip
+    assert r.exit_code == 0, r.output
+    meta = read_metadata(sim)
+    assert meta["kind"] == "surrogate" and meta["seed"] == 2
+    assert meta["dataset"]["hash"] == json.loads((datasets / "sim" / "metadata.json").read_text())["hash"]
+    assert meta["train_config"]["stages"] == [{"horizon": 3, "epochs": 1}]
+    r = runner.invoke(
+        cli, ["train", "error", "--dataset", str(datasets / "rig"), "--base", str(sim), "--preset", "smoke",
+              "--out", str(comb), "--set", SMALL],
+    )  # fmt: skip
+    assert r.exit_code == 0, r.output
+    assert load_bundle(comb).kind == "combined"  # type: ignore[union-attr]
+    assert read_metadata(comb)["base"]["id"] == meta["id"]
+    r = runner.invoke(
+        cli, ["evaluate", "--models", f"sim={sim},comb={comb}", "--dataset", str(datasets / "rig"),
+              "--out", str(ev), "--guards-ablation"],
+    )  # fmt: skip
+    assert r.exit_code == 0, r.output
+    summary = json.loads((ev / "summary.json").read_text())
+    assert set(summary["dataset"]) == {"sim", "comb", "sim (no guards)", "comb (no guards)"}
+    assert (ev / "horizon_dataset.png").is_file()
+
+
+@pytest.mark.parametrize(
+    ("args", "field"),
+    [
+        (["train", "surrogate", "--dataset", "/nonexistent", "--out", "x"], "--dataset"),
+        (["train", "surrogate", "--dataset", "{sim}", "--out", "x", "--preset", "huge"], "--preset"),
+        (["train", "surrogate", "--dataset", "{sim}", "--out", "x", "--set", "{{"], "--set"),
+        (["train", "surrogate", "--dataset", "{sim}", "--out", "x", "--set", '{"lr": -1}'], "--set: lr"),
+        (["train", "error", "--dataset", "{rig}", "--out", "x", "--base", "/nonexistent"], "--base"),
+        (["evaluate", "--models", "/nonexistent", "--out", "x"], "--models"),
+        (["evaluate", "--models", "analytical", "--out", "x", "--plant", "moon"], "--plant"),
+    ],
+)
+def test_bad_input_exits_2_naming_the_field(datasets: Path, args: list[str], field: str) -> None:
+    args = [a.replace("{sim}", str(datasets / "sim")).replace("{rig}", str(datasets / "rig")) for a in args]
+    r = runner.invoke(cli, args)
+    assert r.exit_code == 2, r.output
+    assert field in r.output
+
+
+def test_evaluate_on_fresh_analytical_runs(tmp_path: Path) -> None:
+    pytest.importorskip("core.data.generate")
+    r = runner.invoke(
+        cli, ["evaluate", "--models", "analytical", "--plant", "analytical", "--runs", "1", "--duration", "2.5",
+              "--out", str(tmp_path)],
+    )  # fmt: skip
+    assert r.exit_code == 0, r.output
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert set(summary) == {"steps", "sines", "ramps"}
+    # the analytical model against its own plant: only the RK4 segmenting of the data differs
+    assert summary["steps"]["analytical"]["angle_mae_2s"] < 1e-3
+
+
+def test_bench_learning_reports_speeds_against_the_paper_net() -> None:
+    r = runner.invoke(cli, ["bench", "learning", "--population", "16", "--steps", "2", "--repeats", "1"])
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.output)
+    paper = out["models"]["paper 256/512"]
+    assert paper["inference_speedup_vs_paper"] == 1.0
+    assert {"inference_sample_steps_per_s", "train_sample_steps_per_s"} <= set(out["models"]["quick 128/256"])

@@ -1,0 +1,111 @@
+"""The live view's GUI logic: following running experiments, switching between them, replaying a finished one."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from app.live.publisher import FramePublisher
+from app.live.replay import ArtifactCatalog, load_timeseries
+from app.live.view import LiveView
+from core.physics import kinematics as kin
+
+from .conftest import short_run
+
+H = 0.21
+
+
+def wait(cond: Callable[[], bool], timeout: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Any]:
+    """A real short closed-loop run, stored as the runner writes it."""
+    root = tmp_path_factory.mktemp("artifacts")
+    result = short_run(None, duration_s=0.2)
+    result.write_csv(root / "experiments" / "exp-a" / "timeseries.csv")
+    return root, result
+
+
+@pytest.fixture
+def view(finished: tuple[Path, Any]) -> Iterator[LiveView]:
+    v = LiveView(port=0, catalog=ArtifactCatalog(finished[0])).start()
+    yield v
+    v.stop()
+
+
+def tip_of(x: np.ndarray) -> np.ndarray:
+    return kin.tip_position(np.asarray(x[6:8], dtype=float), H)
+
+
+def frame(t: float, u: float, v: float) -> dict[str, Any]:
+    return {"t": t, "x_meas": [200, 8, 8, 100, 0, 0, u, v], "ref": [u, v], "plan": [[u, v]], "metrics": {}}
+
+
+def test_timeseries_round_trip(finished: tuple[Path, Any]) -> None:
+    root, result = finished
+    ts = load_timeseries(root / "experiments" / "exp-a" / "timeseries.csv")
+    np.testing.assert_allclose(ts.t, result.t, atol=1e-6)
+    np.testing.assert_allclose(ts.x_meas, result.x_meas, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(ts.ref, result.ref, atol=1e-6)
+    assert ts.x_true is not None and ts.plan_end is not None
+    f = ts.frame(len(ts.t) - 1)
+    assert f["plan"][1] == pytest.approx(result.plan[-1, -1].tolist(), abs=1e-5)
+    assert ts.index_at(ts.t[3] + 1e-4) == 3 and ts.index_at(-1.0) == 0 and ts.index_at(1e9) == len(ts.t) - 1
+
+
+def test_follows_the_newest_running_experiment_and_switches(view: LiveView) -> None:
+    a = FramePublisher(view.receiver_address, "a", max_rate_hz=200)
+    a(frame(0.0, 0.3, 0.0))
+    assert wait(lambda: np.allclose(view.scene.tip.position, tip_of(np.array(frame(0, 0.3, 0.0)["x_meas"]))))
+    b = FramePublisher(view.receiver_address, "b", max_rate_hz=200)
+    b(frame(0.0, -0.5, 0.2))
+    # auto: the newest running experiment (b)
+    assert wait(lambda: np.allclose(view.scene.tip.position, kin.tip_position(np.array([-0.5, 0.2]), H)))
+    assert wait(lambda: {"live: a (running)", "live: b (running)"} <= set(view.choices()))
+    view.select(("live", "a"))
+    a(frame(0.01, 0.35, 0.0))
+    b(frame(0.01, -0.6, 0.2))
+    assert wait(lambda: np.allclose(view.scene.tip.position, kin.tip_position(np.array([0.35, 0.0]), H)))
+    assert "**a**" in view.status_md.content and not view.stop_button.disabled
+    a.close()
+    assert wait(lambda: view.stop_button.disabled)  # a finished: nothing to stop
+    assert wait(lambda: "live: a (finished)" in view.choices())
+    view.select(("auto", ""))
+    b(frame(0.02, -0.7, 0.2))
+    assert wait(lambda: np.allclose(view.scene.tip.position, kin.tip_position(np.array([-0.7, 0.2]), H)))
+    b.close()
+
+
+def test_replay_with_slider_play_and_speed(view: LiveView, finished: tuple[Path, Any]) -> None:
+    _, result = finished
+    assert wait(lambda: "replay: experiments/exp-a" in view.choices())
+    view.select(("replay", "experiments/exp-a"))
+    assert not view.slider.disabled and not view.play_button.disabled
+    assert view.slider.max == pytest.approx(result.t[-1] - result.t[0], abs=1e-6)
+    assert wait(lambda: np.allclose(view.scene.tip.position, tip_of(result.x_meas[0]), atol=1e-6))
+    view.seek(float(result.t[5] - result.t[0]))
+    assert wait(lambda: np.allclose(view.scene.tip.position, tip_of(result.x_meas[5]), atol=1e-6))
+    assert "paused" in view.status_md.content
+    view.play(True, speed=4.0)
+    assert wait(lambda: "playing at 4×" in view.status_md.content)
+    # Played to the end, it stops there with the last pose shown and the slider at the end.
+    assert wait(lambda: np.allclose(view.scene.tip.position, tip_of(result.x_meas[-1]), atol=1e-6), 20)
+    assert wait(lambda: "paused" in view.status_md.content)
+    assert view.slider.value == pytest.approx(result.t[-1] - result.t[0], abs=0.011)
+    plot_t = view.plot_u.data[0]
+    assert len(plot_t) == len(result.t) and view.plot_u.data[2][-1] == pytest.approx(
+        result.ref[-1, 0], abs=1e-5
+    )
+    assert view.stop_button.disabled  # a replay has nothing to stop

@@ -1,0 +1,249 @@
+// The "new ..." forms: generated server-side from the API's request schema (defaults and bounds), checked in
+// the browser (HTML constraints + exclusive bounds), submitted as JSON; the server's problem+json field errors
+// are shown next to their fields.
+import { API, api, ApiError, items } from "./api.js";
+
+let form;
+
+export function init() {
+  form = document.getElementById("new-form");
+  if (!form) return;
+  for (const box of form.querySelectorAll("[data-enable]")) {
+    const group = document.getElementById(box.id.replace(/-on$/, ""));
+    const sync = () => {
+      group.classList.toggle("off", !box.checked);
+      for (const input of group.querySelectorAll(".group-body [data-path]")) input.disabled = !box.checked;
+    };
+    box.addEventListener("change", sync);
+    sync();
+  }
+  for (const sel of form.querySelectorAll("[data-variant]")) {
+    const sync = () => {
+      for (const body of form.querySelectorAll(`[data-variant-of="${CSS.escape(sel.dataset.variant)}"]`)) {
+        const on = body.dataset.variantValue === sel.value;
+        body.hidden = !on;
+        for (const input of body.querySelectorAll("[data-path]")) input.disabled = !on;
+      }
+    };
+    sel.addEventListener("change", sync);
+    form.addEventListener("reset", () => setTimeout(sync, 0));
+    sync();
+  }
+  recordPickers();
+  prefill();
+  for (const input of form.querySelectorAll("[data-path]")) {
+    input.addEventListener("input", () => {
+      checkBounds(input);
+      if (input.getAttribute("aria-invalid") === "true" && input.checkValidity()) setError(input.dataset.path, null);
+    });
+  }
+  form.addEventListener("reset", () => setTimeout(() => clearErrors(), 0));
+  form.addEventListener("submit", onSubmit);
+}
+
+/** Fields that name a record (dataset_id, model_id, base_model_id) suggest the succeeded records. */
+async function recordPickers() {
+  const kinds = { dataset_id: "datasets", model_id: "models", base_model_id: "models" };
+  for (const input of form.querySelectorAll("input[data-path]")) {
+    const key = input.dataset.path.split(".").at(-1);
+    const kind = kinds[key];
+    if (!kind) continue;
+    try {
+      const list = items(await api(`${API}/${kind}?status=succeeded&limit=200&sort=-created_at`));
+      const dl = document.createElement("datalist");
+      dl.id = `${input.id}-records`;
+      for (const r of list) {
+        const o = document.createElement("option");
+        o.value = String(r.id);
+        o.label = [r.name || `${kind.slice(0, -1)} ${r.id}`, r.kind, r.plant].filter(Boolean).join(" · ");
+        dl.append(o);
+      }
+      input.after(dl);
+      input.setAttribute("list", dl.id);
+      const hint = document.getElementById(`${input.id}-hint`);
+      if (hint && !list.length) hint.append(` (no succeeded ${kind} yet)`);
+    } catch {
+      /* suggestions are a convenience */
+    }
+  }
+}
+
+/** ?dataset=3 fills a field named dataset, dataset_id or *.dataset_id. */
+function prefill() {
+  const params = new URLSearchParams(location.search);
+  for (const [key, value] of params) {
+    const input =
+      form.querySelector(`[data-path="${CSS.escape(key)}"]`) ||
+      form.querySelector(`[data-path="${CSS.escape(`${key}_id`)}"]`) ||
+      form.querySelector(`[data-path$=".${CSS.escape(`${key}_id`)}"]`);
+    if (input) input.value = value;
+  }
+}
+
+function checkBounds(input) {
+  if (input.type !== "number") return;
+  const v = input.valueAsNumber;
+  let msg = "";
+  if (Number.isFinite(v)) {
+    if (input.dataset.xmin !== undefined && !(v > Number(input.dataset.xmin))) msg = `Must be greater than ${input.dataset.xmin}.`;
+    if (input.dataset.xmax !== undefined && !(v < Number(input.dataset.xmax))) msg = `Must be less than ${input.dataset.xmax}.`;
+  }
+  input.setCustomValidity(msg);
+}
+
+/** The error element of `path` (the visible one, where variants of a union repeat a name). */
+function errorNode(path) {
+  const nodes = [...form.querySelectorAll(`[data-error-for="${CSS.escape(path)}"]`)];
+  return nodes.find((n) => !n.parentElement.closest("[hidden]")) || null;
+}
+
+function inputFor(path) {
+  const nodes = [...form.querySelectorAll(`[data-path="${CSS.escape(path)}"]`)];
+  return nodes.find((n) => !n.disabled) || null;
+}
+
+/** A server location as the form names it: "body.reference.sine.amplitude" → "reference.amplitude"; a
+ *  model-level "Value error, runs: required ..." → the field "runs". */
+function formPath(f) {
+  let path = f.path;
+  let msg = f.msg;
+  const m = /^(?:Value error, )?([A-Za-z_][\w.]*): (.+)$/.exec(msg);
+  if (m && (!path || errorNode(path ? `${path}.${m[1]}` : m[1]))) {
+    path = path ? `${path}.${m[1]}` : m[1];
+    msg = m[2];
+  }
+  for (const sel of form.querySelectorAll("[data-variant]")) {
+    const pre = `${sel.dataset.variant}.${sel.value}.`;
+    if (path.startsWith(pre)) path = sel.dataset.variant + "." + path.slice(pre.length);
+  }
+  return { path, msg };
+}
+
+function setError(path, msg) {
+  const node = errorNode(path);
+  const input = inputFor(path);
+  if (node) {
+    node.textContent = msg || "";
+    node.hidden = !msg;
+  }
+  if (input) {
+    if (msg) input.setAttribute("aria-invalid", "true");
+    else input.removeAttribute("aria-invalid");
+    input.closest(".field")?.classList.toggle("invalid", Boolean(msg));
+  }
+  return Boolean(node);
+}
+
+function clearErrors() {
+  for (const node of form.querySelectorAll("[data-error-for]")) setError(node.dataset.errorFor, null);
+  const box = document.getElementById("form-error");
+  box.hidden = true;
+  box.textContent = "";
+}
+
+function formError(msg) {
+  const box = document.getElementById("form-error");
+  box.textContent = msg;
+  box.hidden = !msg;
+}
+
+/** The JSON body: dotted paths become nested objects; empty optional inputs are left out (server default). */
+function collect() {
+  const bodyObj = {};
+  const problems = [];
+  for (const input of form.querySelectorAll("[data-path]")) {
+    if (input.disabled) continue;
+    const path = input.dataset.path;
+    const type = input.dataset.type;
+    let value;
+    if (type === "checkbox") value = input.checked;
+    else if (input.value.trim() === "") continue;
+    else if (type === "list") {
+      const parts = input.value.split(",").map((x) => x.trim()).filter(Boolean);
+      value = input.dataset.item === "string" ? parts : parts.map(Number);
+      if (value.some((x) => typeof x === "number" && !Number.isFinite(x))) {
+        problems.push([path, "Must be numbers separated by commas."]);
+        continue;
+      }
+    }
+    else if (type === "integer") value = Number.parseInt(input.value, 10);
+    else if (type === "number") value = Number(input.value);
+    else if (type === "select") value = JSON.parse(input.value);
+    else if (type === "json") {
+      try {
+        value = JSON.parse(input.value);
+      } catch (err) {
+        problems.push([path, `Not valid JSON: ${err.message}`]);
+        continue;
+      }
+    } else value = input.value;
+    const parts = path.split(".");
+    let node = bodyObj;
+    for (const p of parts.slice(0, -1)) node = node[p] ||= {};
+    node[parts.at(-1)] = value;
+  }
+  for (const sel of form.querySelectorAll("[data-variant]")) {
+    let node = bodyObj;
+    const parts = sel.dataset.variant.split(".");
+    for (const p of parts) node = node[p] ||= {};
+    node[sel.dataset.discriminator] = sel.value;
+  }
+  return { body: bodyObj, problems };
+}
+
+async function onSubmit(ev) {
+  ev.preventDefault();
+  clearErrors();
+  // Browser-side checks first: nothing is sent while a field is invalid.
+  let firstBad = null;
+  for (const input of form.querySelectorAll("[data-path]")) {
+    if (input.disabled) continue;
+    checkBounds(input);
+    if (!input.checkValidity()) {
+      setError(input.dataset.path, input.validationMessage);
+      firstBad ||= input;
+    }
+  }
+  const { body, problems } = collect();
+  for (const [path, msg] of problems) {
+    setError(path, msg);
+    firstBad ||= inputFor(path);
+  }
+  if (firstBad) {
+    formError("Please correct the marked fields.");
+    firstBad.focus();
+    return;
+  }
+  const submit = document.getElementById("submit");
+  submit.disabled = true;
+  submit.textContent = "Starting…";
+  try {
+    const rec = await api(document.body.dataset.post, { method: "POST", body });
+    const id = rec?.id ?? rec?.record?.id;
+    location.assign(document.body.dataset.redirect.replace("{id}", encodeURIComponent(id)));
+  } catch (err) {
+    submit.disabled = false;
+    submit.textContent = "Start";
+    const fields = err instanceof ApiError ? err.fields : [];
+    const unplaced = [];
+    let first = null;
+    for (const raw of fields) {
+      // Show it at the field, or at the nearest enclosing group the form has.
+      const f = formPath(raw);
+      let path = f.path;
+      while (path && !errorNode(path)) path = path.includes(".") ? path.slice(0, path.lastIndexOf(".")) : "";
+      let rest = f.path.slice(path.length + 1);
+      const input = path ? inputFor(path) : null;
+      if (/^\d+$/.test(rest) && input?.dataset.type === "list") {
+        const item = input.value.split(",").map((x) => x.trim()).filter(Boolean)[Number(rest)];
+        rest = item !== undefined ? `“${item}”` : `item ${Number(rest) + 1}`;
+      }
+      if (path && setError(path, f.path === path ? f.msg : `${rest}: ${f.msg}`)) {
+        first ||= inputFor(path) || errorNode(path);
+      } else unplaced.push(`${f.path || "body"}: ${f.msg}`);
+    }
+    const summary = fields.length ? "The service refused some values; see the marked fields." : err.message;
+    formError([summary, ...unplaced].join(" "));
+    first?.focus?.();
+  }
+}

@@ -1,0 +1,151 @@
+// Small DOM helpers shared by the pages. Text goes in through textContent only (never innerHTML of API data).
+
+export function el(tag, attrs = {}, ...children) {
+  const node = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs || {})) {
+    if (v === null || v === undefined || v === false) continue;
+    if (k === "class") node.className = v;
+    else if (k === "text") node.textContent = v;
+    else if (k.startsWith("on") && typeof v === "function") node.addEventListener(k.slice(2), v);
+    else if (k === "dataset") Object.assign(node.dataset, v);
+    else node.setAttribute(k, v === true ? "" : String(v));
+  }
+  for (const c of children.flat()) {
+    if (c === null || c === undefined || c === false) continue;
+    node.append(c instanceof Node ? c : document.createTextNode(String(c)));
+  }
+  return node;
+}
+
+export function clear(node, ...children) {
+  node.replaceChildren(...children.flat().filter((c) => c !== null && c !== undefined));
+  return node;
+}
+
+export function muted(text) {
+  return el("p", { class: "muted" }, text);
+}
+
+/** A status badge; unknown statuses are shown as they are, never as a guess. */
+export function badge(status) {
+  const s = status || "unknown";
+  return el("span", { class: "badge", dataset: { status: s } }, s);
+}
+
+export function setBadge(node, status) {
+  const s = status || "unknown";
+  node.dataset.status = s;
+  node.textContent = s;
+}
+
+export function fmtNum(v, digits = 4) {
+  if (v === null || v === undefined || v === "") return "–";
+  const n = Number(v);
+  if (!Number.isFinite(n)) return String(v);
+  if (Number.isInteger(n) && Math.abs(n) < 1e9) return n.toLocaleString("en-US");
+  const a = Math.abs(n);
+  if (a !== 0 && (a < 1e-3 || a >= 1e6)) return n.toExponential(3);
+  return n.toPrecision(digits).replace(/(\.\d*?)0+$/, "$1").replace(/\.$/, "");
+}
+
+/** "2026-12-13 10:02:03" style, in the browser's local time; the API's naive times are UTC. */
+export function fmtTime(iso) {
+  if (!iso) return "–";
+  const d = parseTime(iso);
+  if (!d) return String(iso);
+  const pad = (x) => String(x).padStart(2, "0");
+  return `${d.getFullYear()}-${pad(d.getMonth() + 1)}-${pad(d.getDate())} ${pad(d.getHours())}:${pad(d.getMinutes())}:${pad(d.getSeconds())}`;
+}
+
+export function parseTime(iso) {
+  if (!iso) return null;
+  const s = /[zZ]|[+-]\d\d:?\d\d$/.test(iso) ? iso : `${iso}Z`;
+  const d = new Date(s);
+  return Number.isNaN(d.getTime()) ? null : d;
+}
+
+export function fmtDuration(seconds) {
+  if (seconds === null || seconds === undefined || !Number.isFinite(Number(seconds))) return "–";
+  let s = Math.max(0, Math.round(Number(seconds)));
+  const h = Math.floor(s / 3600);
+  s -= h * 3600;
+  const m = Math.floor(s / 60);
+  s -= m * 60;
+  if (h) return `${h} h ${m} min`;
+  if (m) return `${m} min ${s} s`;
+  return `${s} s`;
+}
+
+/** Seconds between a record's start and its end (or now while it runs). */
+export function elapsed(rec) {
+  const a = parseTime(rec?.started_at);
+  if (!a) return null;
+  const b = parseTime(rec?.finished_at) || new Date();
+  return (b - a) / 1000;
+}
+
+export function progressBar(fraction, status, label = "Progress") {
+  const pct = Math.round(Math.min(Math.max(Number(fraction) || 0, 0), 1) * 100);
+  const fill = el("div", { class: "progress-fill" });
+  fill.style.width = `${pct}%`;
+  return el(
+    "div",
+    {
+      class: "progress mini",
+      role: "progressbar",
+      "aria-label": label,
+      "aria-valuemin": 0,
+      "aria-valuemax": 100,
+      "aria-valuenow": pct,
+      dataset: { status: status || "unknown" },
+    },
+    fill,
+  );
+}
+
+export function table(headers, rows, { caption, className } = {}) {
+  const thead = el(
+    "thead",
+    {},
+    el(
+      "tr",
+      {},
+      headers.map((h) =>
+        typeof h === "string" ? el("th", { scope: "col" }, h) : el("th", { scope: "col", class: h.class }, h.label),
+      ),
+    ),
+  );
+  const tbody = el("tbody", {}, rows);
+  return el(
+    "div",
+    { class: "table-wrap" },
+    el("table", { class: className }, caption ? el("caption", {}, caption) : null, thead, tbody),
+  );
+}
+
+export function kv(dl, pairs) {
+  clear(
+    dl,
+    pairs.filter(([, v]) => v !== undefined).flatMap(([k, v]) => [el("dt", {}, k), el("dd", {}, v ?? "–")]),
+  );
+}
+
+export function recordName(rec, kindLabel = "") {
+  if (!rec) return "";
+  return rec.name || `${kindLabel}${kindLabel ? " " : ""}${rec.id}`;
+}
+
+export function tagList(tags) {
+  return (tags || []).map((t) => el("span", { class: "tag" }, t));
+}
+
+export function showError(node, err) {
+  if (!node) return;
+  node.hidden = !err;
+  node.textContent = err ? (err.message || String(err)) : "";
+}
+
+/** Query-string parameter. */
+export function qp(name) {
+  return new URLSearchParams(location.search).get(name);
+}
