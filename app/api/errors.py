@@ -150,12 +150,27 @@ def problem_openapi(app: FastAPI) -> Callable[[], dict[str, Any]]:
         if app.openapi_schema:
             return app.openapi_schema
         schema = base()
+        problem_ref = {"$ref": "#/components/schemas/Problem"}
+        schema.setdefault("components", {}).setdefault("schemas", {}).setdefault(
+            "Problem", Problem.model_json_schema(ref_template="#/components/schemas/{model}")
+        )
+        for name, sub in (
+            Problem.model_json_schema(ref_template="#/components/schemas/{model}").get("$defs", {}).items()
+        ):
+            schema["components"]["schemas"].setdefault(name, sub)
+        schema["components"]["schemas"].get("Problem", {}).pop("$defs", None)
+        # The error handlers are app-wide, so every route's errors (ours and other areas') are problems.
         for path in schema.get("paths", {}).values():
             for op in path.values():
+                if not isinstance(op, dict):
+                    continue
                 for code, resp in op.get("responses", {}).items():
                     content = resp.get("content") or {}
                     if code.isdigit() and int(code) >= 400 and "application/json" in content:
-                        content[PROBLEM] = content.pop("application/json")
+                        body = content.pop("application/json")
+                        if body.get("schema", {}).get("$ref", "").endswith("/HTTPValidationError"):
+                            body = {"schema": problem_ref}
+                        content[PROBLEM] = body
         app.openapi_schema = schema
         return schema
 

@@ -155,6 +155,8 @@ def register(cli: typer.Typer) -> None:
             "--hybrid/--no-hybrid",
             help="Train and run analytical + N_err (default: the preset's choice).",
         ),
+        surrogate: Path | None = typer.Option(None, help="Reuse this N_sim bundle instead of training one."),
+        only: str | None = typer.Option(None, help="Comma-separated experiment names to run (default: all)."),
     ) -> None:
         """Data → N_sim → N_err → closed-loop experiments → results.json, table2.md, figures (Table 2)."""
         from core.experiments.reproduce import EXPERIMENT_PRESETS, reproduce
@@ -178,22 +180,21 @@ def register(cli: typer.Typer) -> None:
                     threads=threads,
                     figures=figures,
                     hybrid=hybrid,
+                    surrogate_bundle=surrogate,
+                    experiments=tuple(only.split(",")) if only else None,
                 )
             except ValidationError as exc:
                 fail(f"--rig: {_first_error(exc)}")
-        imp = result["improvement"]
+        ex = result["experiments"]
         typer.echo(
             json.dumps(
                 {
                     "out": str(out),
-                    "improvement": imp,
-                    "rig_surrogate": {
-                        k: result["experiments"]["rig_surrogate"][k]
-                        for k in ("mean_error", "median_error", "itae")
-                    },
-                    "rig_combined": {
-                        k: result["experiments"]["rig_combined"][k]
-                        for k in ("mean_error", "median_error", "itae")
+                    "improvement": result["improvement"],
+                    **{
+                        name: {k: ex[name][k] for k in ("mean_error", "median_error", "itae")}
+                        for name in ("sim_surrogate", "rig_surrogate", "rig_combined")
+                        if name in ex
                     },
                     "meaningless": result["meaningless"],
                 }

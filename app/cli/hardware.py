@@ -191,6 +191,62 @@ def register(cli: typer.Typer) -> None:
         typer.echo(json.dumps(report, indent=2, default=str))
         raise typer.Exit(code=0 if ok else 1)
 
+    @cli.command("robot-collect")
+    def robot_collect(
+        out: Path = typer.Option(..., "--out", help="Dataset directory to write"),
+        transport: str = typer.Option("udp", "--transport", help="udp or ros2"),
+        host: str = typer.Option("127.0.0.1", "--host", help="UDP: the robot's address"),
+        port: int = typer.Option(47800, "--port", help="UDP: the robot's port"),
+        domain_id: int = typer.Option(0, "--domain-id", help="ROS 2: ROS_DOMAIN_ID"),
+        namespace: str = typer.Option("softmpc", "--namespace", help="ROS 2: topic namespace"),
+        interface: str = typer.Option("", "--interface", help="ROS 2: network interface"),
+        runs: int = typer.Option(2, "--runs", help="Number of runs"),
+        duration: float = typer.Option(10.0, "--duration", help="Seconds per run"),
+        seed: int = typer.Option(0, "--seed", help="Seed of the command signals"),
+        signal_spec: str | None = typer.Option(
+            None, "--signal", help="JSON signal spec (default: the rig's bounded random square waves)"
+        ),
+        safety: str | None = typer.Option(None, "--safety", help="JSON SafetyConfig overrides"),
+    ) -> None:
+        """Hardware data collection: square-wave commands to the robot, states resampled to 1 ms, saved as a
+        dataset (usable for error-model training like rig data). Exit 1 if the safety layer stopped it."""
+        from core.data.format import save_dataset
+        from core.hardware.collect import collect_dataset
+        from core.hardware.plant import HardwareConfig, HardwareError, HardwarePlant
+        from core.hardware.safety import SafetyConfig
+        from core.progress import ProgressEvent
+
+        if runs < 1:
+            fail("--runs: must be >= 1")
+        if not duration > 0:
+            fail("--duration: must be > 0")
+        sig = parse_json("--signal", signal_spec)
+        if sig is not None and not isinstance(sig, dict):
+            fail("--signal: expected a JSON object")
+        overrides = parse_json("--safety", safety, {})
+        try:
+            safety_cfg = SafetyConfig(**overrides)
+        except (ValidationError, TypeError) as exc:
+            fail(f"--safety: {exc}".splitlines()[0])
+        tcfg = _transport(transport, host, port, domain_id, namespace, interface)
+        plant = HardwarePlant(HardwareConfig(transport=tcfg, safety=safety_cfg))
+
+        def progress(ev: ProgressEvent) -> None:
+            typer.echo(f"{ev.fraction * 100:5.1f} %  {ev.message}", err=True)
+
+        try:
+            ds = collect_dataset(plant, runs, duration, seed, signal=sig, progress=progress)
+        except HardwareError as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(code=1) from None
+        finally:
+            plant.close()
+        path = save_dataset(ds, out)
+        stop = ds.metadata.get("safety_stop")
+        typer.echo(json.dumps({"dataset": str(path), "runs": len(ds.runs), "safety_stop": stop}, default=str))
+        if stop is not None:
+            raise typer.Exit(code=1)
+
     @cli.command("robot-estop")
     def robot_estop(
         reason: str = typer.Option("e-stop from the command line", "--reason"),

@@ -293,14 +293,21 @@ def bench_learning(
     population: int = typer.Option(1500, "--population"),
     steps: int = typer.Option(5, "--steps", help="Model steps per rollout (NEMPC horizon)."),
     repeats: int = typer.Option(20, "--repeats"),
+    train_batch: int = typer.Option(128, "--train-batch", help="Windows per timed training step."),
+    train_horizon: int = typer.Option(20, "--train-horizon", help="Rollout steps per timed training step."),
     threads: int | None = typer.Option(None, "--threads"),
 ) -> None:
     """Inference (rollouts of a population) and training (rollout forward + backward) speed in samples·steps/s,
     with the paper-size net as the baseline in the same run."""
     from core.learning.bench import bench_models
 
+    if min(population, steps, repeats, train_batch, train_horizon) < 1:
+        fail("--population/--steps/--repeats/--train-batch/--train-horizon: must be >= 1")
     _threads(threads)
-    typer.echo(json.dumps(bench_models(bundle, population, steps, repeats), indent=2))
+    res = bench_models(
+        bundle, population, steps, repeats, train_batch=train_batch, train_horizon=train_horizon
+    )
+    typer.echo(json.dumps(res, indent=2))
 
 
 def register(cli: typer.Typer) -> None:

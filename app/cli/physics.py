@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -80,6 +81,9 @@ def _make(plant: str, params: dict[str, Any], dt: float, seed: int) -> Any:
 
         try:
             cfg = RigConfig(**params)
+            ratio = dt / cfg.dt_sim
+            if abs(ratio - round(ratio)) > 1e-6:
+                fail(f"--dt: must be a multiple of the rig's simulation step ({cfg.dt_sim:g} s)")
             return RigPlant(cfg, seed=seed)
         except ValidationError as exc:
             fail(_validation_message("--params", exc))
@@ -216,6 +220,7 @@ def dataset_generate(
         fail(str(exc))
     bar.close()
     gen_s = time.perf_counter() - t0
+    ds.metadata["preset"] = preset
     path = save_dataset(ds, out)
     summary = {
         "out": str(path),
@@ -236,7 +241,8 @@ def bench_sim(
         2.0, "--baseline-seconds", help="simulated seconds of the per-step loop"
     ),
 ) -> None:
-    """Time the paper's analytical dataset (segmented batched RK4) against a plain per-step loop, same run."""
+    """Time the paper's analytical dataset (segmented batched RK4) against a plain per-step loop over the same
+    numpy kernel (batched over the runs), measured in the same run; wall and CPU seconds."""
     import torch
 
     from core.data.generate import generate_dataset
@@ -247,17 +253,17 @@ def bench_sim(
     if runs < 1 or not duration > 0 or not baseline_s > 0:
         fail("--runs/--duration/--baseline-seconds: must be positive")
     steps = runs * round(duration / 1e-3)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     generate_dataset("analytical", runs, duration, 0)
-    fast_s = time.perf_counter() - t0
+    fast_s, fast_cpu = time.perf_counter() - t0, time.process_time() - c0
     # baseline: the same model stepped once per 1 ms in a plain Python loop (batched over the runs)
     n_base = round(baseline_s / 1e-3)
     t = 1e-3 * np.arange(n_base)
     u = np.stack([make_signal(None, baseline_s, s)(t) for s in range(runs)])
     x0 = np.tile(default_x0(), (runs, 1))
-    t1 = time.perf_counter()
-    cont = simulate_continuous(JointParams(), x0, u, backend="torch")
-    base_s = time.perf_counter() - t1
+    t1, c1 = time.perf_counter(), time.process_time()
+    cont = simulate_continuous(JointParams(), x0, u, backend="numpy")  # the same kernel, one step at a time
+    base_s, base_cpu = time.perf_counter() - t1, time.process_time() - c1
     base_rate = runs * n_base / base_s
     seg = simulate_segmented(JointParams(), x0, u, segment_s=0.5)  # default warm-up
     agree = np.abs(seg - cont).max(axis=(0, 1))
@@ -269,6 +275,10 @@ def bench_sim(
         "baseline_per_step_loop_steps_per_s": round(base_rate),
         "baseline_extrapolated_s": round(steps / base_rate, 1),
         "speedup": round(steps / fast_s / base_rate, 1),
+        "cpu_seconds": round(fast_cpu, 2),
+        "baseline_extrapolated_cpu_s": round(base_cpu * steps / (runs * n_base), 1),
+        "speedup_cpu": round(base_cpu * steps / (runs * n_base) / max(fast_cpu, 1e-9), 1),
+        "load_average_1min": round(os.getloadavg()[0], 1),
         "segmented_vs_continuous_max_abs": {
             "pressure_kpa": float(agree[:4].max()),
             "velocity_rad_s": float(agree[4:6].max()),

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import math
 from datetime import UTC, datetime
+from typing import Any
 
 from sqlalchemy import MetaData
 from sqlalchemy.orm import DeclarativeBase
@@ -23,3 +25,22 @@ class Base(DeclarativeBase):
 def utcnow() -> datetime:
     """Timezone-naive UTC now (SQLite stores no zone; every time in the database is UTC)."""
     return datetime.now(UTC).replace(tzinfo=None)
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` with non-finite floats replaced by None, numpy scalars by Python numbers, tuples by lists
+    (what a JSON column and a strict JSON response accept)."""
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return value
+    if isinstance(value, int):
+        return value
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    item = getattr(value, "item", None)  # numpy scalars
+    if callable(item):
+        return json_safe(item())
+    return str(value)

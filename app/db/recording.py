@@ -29,9 +29,9 @@ from typing import Any
 
 from sqlalchemy import insert
 
-from app.db.base import utcnow
+from app.db.base import json_safe, utcnow
 from app.db.engine import Database
-from app.db.migrate import ensure_schema
+from app.db.migrate import ensure_schema, schema_status
 from app.db.models import RECORD_CLASSES, RECORD_TYPES, MetricPoint
 from core.version import __version__, code_revision
 
@@ -53,9 +53,7 @@ class Recording:
 
     def set_metrics(self, metrics: dict[str, Any]) -> None:
         """Summary metrics (merged; non-finite floats become null)."""
-        self._metrics.update(
-            {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in metrics.items()}
-        )
+        self._metrics.update(json_safe(metrics))
 
     def add_series(self, name: str, points: Iterable[tuple[float, float]]) -> None:
         """Points ``(step, value)`` of metric series ``name`` (written in one batch, now)."""
@@ -76,7 +74,7 @@ class Recording:
 
     def set(self, **fields: Any) -> None:
         """Record columns to set at the end (e.g. ``plant``, ``runs``, ``kind``, ``dataset_id``)."""
-        self._fields.update(fields)
+        self._fields.update(json_safe(fields))
 
     def _finish(self, status: str, error: str | None) -> None:
         cls = RECORD_CLASSES[self.record_type]
@@ -126,7 +124,8 @@ def record(
     data.mkdir(parents=True, exist_ok=True)
     db = Database(settings.db_url)
     try:
-        ensure_schema(db.engine, migrate=True)
+        if schema_status(db.engine) != "ok":
+            ensure_schema(db.engine, migrate=True)
         cls = RECORD_CLASSES[record_type]
         now = utcnow()
         with db.write() as s:

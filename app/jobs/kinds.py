@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from app.db.base import json_safe
 from app.jobs.worker import JobCancelled, JobContext
 from core.progress import ProgressEvent, sub_callback
 
@@ -110,18 +111,7 @@ def _history_to_metrics(ctx: JobContext, history: list[dict[str, Any]]) -> None:
 
 
 def _json_safe(d: dict[str, Any]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        if isinstance(v, float) and not math.isfinite(v):
-            out[k] = None
-        elif isinstance(v, str | int | float | bool) or v is None:
-            out[k] = v
-        elif isinstance(v, dict):
-            out[k] = _json_safe(v)
-        elif isinstance(v, list | tuple):
-            out[k] = [x if isinstance(x, str | int | float | bool) else str(x) for x in v]
-        else:
-            out[k] = str(v)
+    out: dict[str, Any] = json_safe(d)
     return out
 
 
@@ -145,7 +135,12 @@ def run_model(ctx: JobContext) -> KindResult:
             overrides=overrides,
         )
     else:
-        base = load_bundle(_record_dir(ctx, "model", int(p["base_model_id"])), device=ctx.device)
+        if p["kind"] == "hybrid":
+            from core.physics.model import AnalyticalStepModel
+
+            base: Any = AnalyticalStepModel()
+        else:
+            base = load_bundle(_record_dir(ctx, "model", int(p["base_model_id"])), device=ctx.device)
         result = train_error(
             dataset,
             base,

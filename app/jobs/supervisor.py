@@ -249,6 +249,12 @@ class Supervisor:
 
     def _sweep(self) -> None:
         cutoff = utcnow() - timedelta(seconds=self.settings.lease_s)
+        with self.db.read() as s:  # the common case, nothing stale, takes no write lock
+            if (
+                s.scalar(select(Job.id).where(Job.status == "running", Job.heartbeat_at < cutoff).limit(1))
+                is None
+            ):
+                return
         with self.db.write() as s:
             stale = s.scalars(select(Job).where(Job.status == "running", Job.heartbeat_at < cutoff)).all()
             for job in stale:
@@ -272,7 +278,12 @@ class Supervisor:
                     r.process.kill()
 
     def _launch(self) -> None:
+        if self.settings.jobs_paused:
+            return  # maintenance: jobs are accepted and wait in the queue
         while len(self.running) < self.settings.workers and not self._stop.is_set():
+            with self.db.read() as s:
+                if s.scalar(select(Job.id).where(Job.status == "queued").limit(1)) is None:
+                    return
             with self.db.write() as s:
                 job = store.claim_next(s)
                 if job is None:

@@ -11,6 +11,7 @@ Exit codes: 0 the job reached a terminal state it recorded; 70 the parent (the s
 from __future__ import annotations
 
 import logging
+import math
 import os
 import signal
 import sys
@@ -24,7 +25,7 @@ from typing import Any
 
 from sqlalchemy import insert
 
-from app.db.base import utcnow
+from app.db.base import json_safe, utcnow
 from app.db.engine import Database
 from app.db.models import RECORD_CLASSES, Job, JobEvent, MetricPoint
 from app.jobs import store
@@ -124,12 +125,9 @@ class _Reporter:
 
     def progress(self, ev: ProgressEvent) -> None:
         now = time.monotonic()
-        data = {
-            "fraction": ev.fraction,
-            "message": ev.message,
-            "eta_s": ev.eta_s,
-            "metrics": dict(ev.metrics),
-        }
+        data = json_safe(
+            {"fraction": ev.fraction, "message": ev.message, "eta_s": ev.eta_s, "metrics": dict(ev.metrics)}
+        )
         with self.lock:
             self.latest = ev
             if now - self.last_progress_sent >= PROGRESS_MIN_INTERVAL_S or ev.fraction >= 1.0:
@@ -163,7 +161,9 @@ class _Reporter:
     ) -> bool:
         values: dict[str, Any] = {"heartbeat_at": utcnow()}
         if latest is not None:
-            values.update(progress=latest.fraction, message=latest.message[:500], eta_s=latest.eta_s)
+            eta = latest.eta_s if latest.eta_s is None or math.isfinite(latest.eta_s) else None
+            frac = float(latest.fraction) if math.isfinite(latest.fraction) else 0.0
+            values.update(progress=frac, message=str(latest.message)[:500], eta_s=eta)
         if not store.fenced(session, self.job_id, self.attempt, **values):
             return False
         now = utcnow()
@@ -304,7 +304,13 @@ def run_worker(spec: WorkerSpec) -> None:
     signal.signal(signal.SIGTERM, signal.SIG_IGN)  # nothing interrupts the final transaction
     reporter.stop.set()
     reporter.thread.join(timeout=5)
-    _finish(ctx, reporter, status, error, result or {})
+    try:
+        _finish(ctx, reporter, status, error, result or {})
+    except Exception as exc:  # the results could not be stored: say so rather than die silently
+        log.error("recording the results failed:\n%s", traceback.format_exc())
+        _finish(
+            ctx, reporter, "failed", f"could not record the results: {type(exc).__name__}: {exc}"[:2000], {}
+        )
     logging.shutdown()
     sys.stdout.flush()
     os._exit(0)
@@ -328,9 +334,9 @@ def _finish(
                 rec.code_revision = code_revision()
                 metrics = result.get("metrics")
                 if metrics:
-                    rec.metrics = {**(rec.metrics or {}), **metrics}
+                    rec.metrics = json_safe({**(rec.metrics or {}), **metrics})
                 for key, value in (result.get("fields") or {}).items():
-                    setattr(rec, key, value)
+                    setattr(rec, key, json_safe(value))
         job.exit_code = 0
         store.finish(session, job, status, error=error, exit_code=0)
     ctx.log.info("job %d attempt %d: %s", ctx.job_id, ctx.attempt, status)

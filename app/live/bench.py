@@ -46,7 +46,7 @@ def _one_run(population: int, horizon: int, duration_s: float, on_frame: Any) ->
         AnalyticalStepModel(params), NEMPCConfig(population=population, horizon=horizon, seed=0)
     )
     reference = StepReference([[0.5, -0.3], [-0.4, 0.4]], hold_s=duration_s / 2)
-    t0 = time.perf_counter()
+    t0, c0, p0 = time.perf_counter(), time.thread_time(), time.process_time()
     result = run_closed_loop(
         AnalyticalPlant(params),
         controller,
@@ -56,12 +56,16 @@ def _one_run(population: int, horizon: int, duration_s: float, on_frame: Any) ->
         on_frame=on_frame,
     )
     wall = time.perf_counter() - t0
+    loop_cpu, proc_cpu = time.thread_time() - c0, time.process_time() - p0
     n = len(result.t)
     return {
         "steps": float(n),
         "step_ms_median": float(np.median(result.step_time_s) * 1e3),
         "step_ms_mean": float(np.mean(result.step_time_s) * 1e3),
         "wall_ms_per_step": wall / n * 1e3,
+        # CPU time is what streaming actually costs; unlike wall time it hardly moves with other processes' load.
+        "loop_cpu_ms_per_step": loop_cpu / n * 1e3,
+        "process_cpu_ms_per_step": proc_cpu / n * 1e3,
     }
 
 
@@ -94,10 +98,16 @@ def micro(address: str, n: int = 20000) -> dict[str, float]:
 
 
 def measure(
-    population: int = 256, horizon: int = 5, duration_s: float = 1.0, repeats: int = 3
+    population: int = 256, horizon: int = 5, duration_s: float = 1.0, repeats: int = 3, threads: int = 1
 ) -> dict[str, Any]:
-    """Alternate ``repeats`` pairs of runs (off/on, then on/off, ...) and summarise them (ratios on / off)."""
+    """Alternate ``repeats`` pairs of runs (off/on, then on/off, ...) and summarise them (ratios on / off).
+
+    torch runs single-threaded here (``threads``) so the figures vary less on a shared machine."""
+    import torch
+
     from app.live.publisher import FramePublisher
+
+    torch.set_num_threads(threads)
 
     ctx = mp.get_context("spawn")
     parent, child = ctx.Pipe()
@@ -135,7 +145,13 @@ def measure(
 
     summary = {
         key: {"off": med("off", key), "on": med("on", key), "ratio": med("on", key) / med("off", key)}
-        for key in ("step_ms_median", "step_ms_mean", "wall_ms_per_step")
+        for key in (
+            "step_ms_median",
+            "step_ms_mean",
+            "wall_ms_per_step",
+            "loop_cpu_ms_per_step",
+            "process_cpu_ms_per_step",
+        )
     }
     return {
         "config": {
@@ -147,6 +163,11 @@ def measure(
         "summary": summary,
         "runs": runs,
         "sender_cpu_fraction": statistics.median(r["sender_cpu_fraction"] for r in runs["on"]),
+        # CPU of the streaming threads (runner mailbox + publisher sender) relative to the loop thread's own.
+        "streaming_threads_cpu_share": statistics.median(
+            (r["process_cpu_ms_per_step"] - r["loop_cpu_ms_per_step"]) / r["loop_cpu_ms_per_step"]
+            for r in runs["on"]
+        ),
         "datagrams_sent": sent,
         "per_frame": costs,
         "frames_drawn_by_view": drawn,
@@ -159,6 +180,7 @@ def bench_live(
     horizon: int = typer.Option(5, help="NEMPC horizon (model steps)"),
     duration: float = typer.Option(1.0, help="Simulated seconds per run"),
     repeats: int = typer.Option(3, help="Pairs of runs (off, on)"),
+    threads: int = typer.Option(1, help="torch threads in the control loop"),
     json_out: Path | None = typer.Option(None, "--json", help="Also write the figures to this JSON file"),
 ) -> None:
     """Control-loop step time with live streaming on vs off (ratio of medians; target ≤ 1.05)."""
@@ -170,12 +192,17 @@ def bench_live(
         fail("--duration: must be in (0, 600] s")
     if repeats < 1:
         fail("--repeats: must be at least 1")
-    out = measure(population, horizon, duration, repeats)
-    typer.echo(f"{'metric':<20} {'off':>10} {'on':>10} {'on/off':>8}")
+    if threads < 1:
+        fail("--threads: must be at least 1")
+    out = measure(population, horizon, duration, repeats, threads)
+    typer.echo(f"{'metric':<24} {'off':>10} {'on':>10} {'on/off':>8}")
     for key, row in out["summary"].items():
-        typer.echo(f"{key:<20} {row['off']:>10.2f} {row['on']:>10.2f} {row['ratio']:>8.3f}")
+        typer.echo(f"{key:<24} {row['off']:>10.2f} {row['on']:>10.2f} {row['ratio']:>8.3f}")
     c = out["per_frame"]
-    typer.echo(f"sender thread CPU: {out['sender_cpu_fraction'] * 100:.2f} % of one core while streaming")
+    typer.echo(
+        f"sender thread CPU: {out['sender_cpu_fraction'] * 100:.2f} % of one core while streaming; "
+        f"streaming threads' CPU = {out['streaming_threads_cpu_share'] * 100:.2f} % of the loop thread's"
+    )
     typer.echo(
         f"per frame: loop-side call {c['call_us']:.2f} µs, encode {c['encode_us']:.1f} µs "
         f"({c['datagram_bytes']:.0f} B, sent ≤ 60 Hz from the sender thread)"

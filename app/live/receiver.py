@@ -101,6 +101,9 @@ class FrameReceiver:
         """``host:port`` for ``SOFTMPC_LIVE_ADDRESS``."""
         return f"{self.host}:{self.port}"
 
+    def alive(self) -> bool:
+        return self._thread.is_alive()
+
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2.0)

@@ -26,6 +26,15 @@ def register(app: FastAPI) -> None:
     """Add the relay routes and the live view's start-up / shutdown hooks to ``app``."""
     app.include_router(router)
     app.state.live = None
+    if app.state.settings.live:
+        if not hasattr(app.state, "readiness_checks"):
+            app.state.readiness_checks = {}
+
+        def live_ready() -> str:
+            view: LiveView | None = app.state.live
+            return "ok" if view is not None and view.healthy() else "not running"
+
+        app.state.readiness_checks["live"] = live_ready
 
     async def start_live(app: FastAPI) -> None:
         settings = app.state.settings
@@ -42,11 +51,6 @@ def register(app: FastAPI) -> None:
         app.state.live = view
         os.environ[ENV_ADDRESS] = view.receiver_address
         log.info("live view: viser on 127.0.0.1:%d, frames on udp %s", view.port, view.receiver_address)
-        checks = getattr(app.state, "readiness_checks", None)
-        if isinstance(checks, dict):
-            checks["live"] = lambda: (
-                "ok" if view.server is not None and view.receiver is not None else "stopped"
-            )
 
     async def stop_live(app: FastAPI) -> None:
         view: LiveView | None = app.state.live

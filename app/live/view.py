@@ -32,6 +32,9 @@ AUTO = "auto: newest running"
 NONE = "(no experiment)"
 SPEEDS = ("0.25×", "0.5×", "1×", "2×", "4×", "10×")
 PLOT_WINDOW_S = 10.0
+#: The plots are redrawn at most this often (s), with at most PLOT_POINTS points each: ≈50 KB/s per client.
+PLOT_PERIOD_S = 0.25
+PLOT_POINTS = 250
 
 
 @dataclass
@@ -41,6 +44,12 @@ class _Replay:
     cursor: float
     playing: bool = False
     speed: float = 1.0
+
+
+def _set_text(handle: Any, text: str) -> None:
+    """Assign a markdown handle's content only when it changed (each assignment is a message to every client)."""
+    if handle.content != text:
+        handle.content = text
 
 
 def _tracking_error(frame: dict[str, Any]) -> float:
@@ -98,6 +107,7 @@ class LiveView:
         self._last_catalog = -1e9
         self._catalog_busy = threading.Event()
         self._last_plot = 0.0
+        self._plotted: tuple[str, int] = ("", -1)
         self._rate_t: list[float] = []
         self.frames_drawn = 0
 
@@ -127,6 +137,16 @@ class LiveView:
         self._thread.start()
         return self
 
+    def healthy(self) -> bool:
+        """Started, and the render and receiver threads alive."""
+        return (
+            self.server is not None
+            and self._thread is not None
+            and self._thread.is_alive()
+            and self.receiver is not None
+            and self.receiver.alive()
+        )
+
     def stop(self) -> None:
         self._stop.set()
         if self._thread is not None:
@@ -147,6 +167,7 @@ class LiveView:
         self.stop_button = gui.add_button(
             "Stop experiment", color="red", icon=viser.Icon.PLAYER_STOP, disabled=True
         )
+        self.stop_md = gui.add_markdown("")
         with gui.add_folder("Pressures (kPa)"):
             self.pressure_bars = [
                 gui.add_progress_bar(0.0, color=c) for c in ("red", "orange", "blue", "cyan")
@@ -222,8 +243,7 @@ class LiveView:
             stream = self._current_stream()
         if stream is None or stream.ended:
             return
-        message = self.cancel_job(stream.job_id)
-        self.status_md.content = message
+        self.stop_md.content = self.cancel_job(stream.job_id)
 
     def cancel_job(self, job_id: str) -> str:
         """Ask the service to cancel ``job_id`` (through the REST API unless ``cancel`` was given)."""
@@ -317,9 +337,9 @@ class LiveView:
         if stream is None:
             self.stop_button.disabled = True
             if self._selected[0] == "auto":
-                self.status_md.content = "**No experiment running.** The view follows the newest one."
+                _set_text(self.status_md, "**No experiment running.** The view follows the newest one.")
             elif self._selected[0] == "none":
-                self.status_md.content = "No experiment selected."
+                _set_text(self.status_md, "No experiment selected.")
             return
         state = stream.state()
         self.stop_button.disabled = state != "running"
@@ -329,14 +349,17 @@ class LiveView:
                 self.scene.reset_trail()
             self._shown = key
             self._draw(stream.frame)
+        if stream.frame is not None:
             t = float(stream.frame.get("t", math.nan))
-            rate = self._rate()
-            self.status_md.content = (
+            _set_text(
+                self.status_md,
                 f"**{stream.experiment_id}** {stream.label} · {state} · t = {t:.2f} s · "
-                f"{rate:.0f} Hz drawn · {stream.received} frames, {stream.dropped_by_sender} coalesced"
+                f"{self._rate():.0f} Hz drawn · {stream.received} frames, {stream.dropped_by_sender} coalesced",
             )
-        if now - self._last_plot > 0.1:
+        plot_key = (stream.experiment_id, stream.version)
+        if now - self._last_plot > PLOT_PERIOD_S and plot_key != self._plotted:
             self._last_plot = now
+            self._plotted = plot_key
             h = stream.history_arrays(PLOT_WINDOW_S)
             self._plot(h[:, 0], h[:, 1], h[:, 2], h[:, 3], h[:, 4])
 
@@ -350,17 +373,21 @@ class LiveView:
                 r.playing = False
             self.slider.value = round(r.cursor - t0, 2)  # type: ignore[misc]
         i = r.ts.index_at(r.cursor)
+        self.stop_button.disabled = True
+        _set_text(
+            self.status_md,
+            f"**Replay {r.entry.label}** · t = {r.cursor - t0:.2f} / {t_end - t0:.2f} s · "
+            f"{'playing' if r.playing else 'paused'} at {r.speed:g}×",
+        )
         key = (f"replay:{r.entry.experiment_id}", i)
         if key == self._shown:
             return
         self._shown = key
-        frame = r.ts.frame(i)
-        self._draw(frame)
-        self.stop_button.disabled = True
-        self.status_md.content = (
-            f"**Replay {r.entry.label}** · t = {r.cursor - t0:.2f} / {t_end - t0:.2f} s · "
-            f"{'playing' if r.playing else 'paused'} at {r.speed:g}×"
-        )
+        self._draw(r.ts.frame(i))
+        now = time.monotonic()
+        if r.playing and now - self._last_plot < PLOT_PERIOD_S:
+            return
+        self._last_plot = now
         lo = r.ts.index_at(r.cursor - PLOT_WINDOW_S)
         q = r.ts.x_meas[lo : i + 1, 6:8]
         ref = r.ts.ref[lo : i + 1]
@@ -376,7 +403,7 @@ class LiveView:
         x = np.asarray(frame["x_meas"], dtype=float)
         for bar, p in zip(self.pressure_bars, x[:4], strict=True):
             bar.value = float(np.clip(p / P_MAX * 100.0, 0.0, 100.0))  # type: ignore[misc]
-        self.pressure_md.content = " · ".join(f"p{i + 1} {p:.0f}" for i, p in enumerate(x[:4]))
+        _set_text(self.pressure_md, " · ".join(f"p{i + 1} {p:.0f}" for i, p in enumerate(x[:4])))
         metrics = dict(frame.get("metrics") or {})
         err = _tracking_error(frame)
         parts = [f"tracking error **{err:.3f} rad**"]
@@ -385,11 +412,14 @@ class LiveView:
         for k, v in metrics.items():
             if k not in ("step_time_ms", "tracking_error", "step") and isinstance(v, int | float):
                 parts.append(f"{k} {float(v):.3g}")
-        self.metrics_md.content = " · ".join(parts)
+        _set_text(self.metrics_md, " · ".join(parts))
 
     def _plot(
         self, t: np.ndarray, u: np.ndarray, v: np.ndarray, u_ref: np.ndarray, v_ref: np.ndarray
     ) -> None:
+        if len(t) > PLOT_POINTS:  # decimate, keeping the newest sample
+            idx = np.linspace(0, len(t) - 1, PLOT_POINTS).round().astype(int)
+            t, u, v, u_ref, v_ref = t[idx], u[idx], v[idx], u_ref[idx], v_ref[idx]
         c = np.ascontiguousarray
         self.plot_u.data = (c(t, dtype=np.float64), c(u, dtype=np.float64), c(u_ref, dtype=np.float64))
         self.plot_v.data = (c(t, dtype=np.float64), c(v, dtype=np.float64), c(v_ref, dtype=np.float64))

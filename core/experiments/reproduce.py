@@ -77,12 +77,13 @@ EXPERIMENT_PRESETS: dict[str, ExperimentPreset] = {
         n_steps=2,
         hold_s=1.0,
         wave_s=2.0,
-        eval_runs=1,
+        eval_runs=0,
         eval_s=3.0,
+        hybrid=False,
         meaningless=True,
     ),
     "quick": ExperimentPreset(
-        population=400, control_dt=0.02, n_steps=8, hold_s=4.0, wave_s=20.0, eval_s=30.0
+        population=400, control_dt=0.02, n_steps=8, hold_s=4.0, wave_s=20.0, eval_s=30.0, hybrid=False
     ),
     "paper": ExperimentPreset(
         population=1500, control_dt=0.01, n_steps=12, hold_s=4.0, wave_s=40.0, eval_s=60.0
@@ -314,16 +315,20 @@ def reproduce(
     threads: int | None = 1,
     figures: bool = True,
     hybrid: bool | None = None,
+    surrogate_bundle: str | Path | None = None,
+    experiments: tuple[str, ...] | None = None,
 ) -> dict[str, Any]:
     """Run the pipeline (module docstring) and return the content of ``out/results.json``.
 
     threads: torch CPU threads (1 by default: on a shared 2-core machine one thread avoids OpenMP spin
     contention and was 5–15× faster per generation here; None keeps torch's setting). hybrid: train and run
     the analytical + N_err model (None: the preset's choice; its training is the slowest stage on a CPU).
+    surrogate_bundle: reuse this N_sim bundle (skips the analytical training data and N_sim's training);
+    experiments: run only these closed-loop experiments (names as in the module docstring).
     """
     from core.data.format import save_dataset
     from core.data.presets import DATASET_PRESETS
-    from core.learning.bundle import save_bundle
+    from core.learning.bundle import load_bundle, save_bundle
     from core.learning.evaluate import rollout_angle_mae
     from core.learning.train import train_error, train_surrogate
     from core.physics.model import AnalyticalStepModel
@@ -348,35 +353,47 @@ def reproduce(
         n_a, d_a = DATASET_PRESETS[preset]["analytical"]
         n_r, d_r = DATASET_PRESETS[preset]["rig"]
         _stage(progress, 0.0, "datasets: analytical")
-        ds_a = make_dataset(spec_analytical, n_a, d_a, seed, sub_callback(progress, 0.0, 0.06))
+        ds_a = (
+            make_dataset(spec_analytical, n_a, d_a, seed, sub_callback(progress, 0.0, 0.06))
+            if surrogate_bundle is None
+            else None
+        )
         _stage(progress, 0.06, "datasets: rig")
         ds_r = make_dataset(spec_rig, n_r, d_r, seed + 1, sub_callback(progress, 0.06, 0.12))
         if p.eval_runs > 0:
             ev_a = make_dataset(spec_analytical, p.eval_runs, p.eval_s, seed + 1000)
             ev_r = make_dataset(spec_rig, p.eval_runs, p.eval_s, seed + 1001)
         else:  # smoke: the open-loop checks score the training runs
-            ev_a, ev_r = ds_a, ds_r
+            ev_a = ds_a if ds_a is not None else make_dataset(spec_analytical, 1, p.eval_s, seed + 1000)
+            ev_r = ds_r
         for name, ds in (("analytical", ds_a), ("rig", ds_r), ("eval_analytical", ev_a), ("eval_rig", ev_r)):
-            if p.eval_runs > 0 or not name.startswith("eval"):
+            if ds is not None and (p.eval_runs > 0 or not name.startswith("eval")):
                 save_dataset(ds, out / "datasets" / name)
         wall["datasets_s"] = time.perf_counter() - t0
 
         # 2. models -----------------------------------------------------------------------------------
         t0 = time.perf_counter()
-        _stage(progress, 0.15, "training N_sim")
-        tr_sim = train_surrogate(
-            ds_a, preset=preset, seed=seed, device=device, progress=sub_callback(progress, 0.15, 0.4)
-        )
-        surrogate = tr_sim.model.to(device).eval()
-        save_bundle(
-            tr_sim.model, out / "models" / "surrogate", {**tr_sim.metadata, "metrics": tr_sim.metrics}
-        )
+        sim_model: Any
+        if ds_a is not None:
+            _stage(progress, 0.15, "training N_sim")
+            tr_sim = train_surrogate(
+                ds_a, preset=preset, seed=seed, device=device, progress=sub_callback(progress, 0.15, 0.4)
+            )
+            sim_model, sim_metrics = tr_sim.model, tr_sim.metrics
+            save_bundle(sim_model, out / "models" / "surrogate", {**tr_sim.metadata, "metrics": sim_metrics})
+        else:
+            sim_model = load_bundle(Path(str(surrogate_bundle)))
+            sim_metrics = {
+                "reused_bundle": str(surrogate_bundle),
+                **getattr(sim_model, "metadata", {}).get("metrics", {}),
+            }
+        surrogate = sim_model.to(device).eval()
         wall["train_surrogate_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         _stage(progress, 0.4, "training N_err (combined)")
         tr_err = train_error(
             ds_r,
-            tr_sim.model,
+            sim_model,
             preset=preset,
             seed=seed,
             device=device,
@@ -417,7 +434,7 @@ def reproduce(
             "horizon_s": horizon_s,
             "surrogate_params": _model_size(surrogate),
             "combined_params": _model_size(combined),
-            "surrogate_train": tr_sim.metrics,
+            "surrogate_train": sim_metrics,
             "error_train": tr_err.metrics,
         }
         if hybrid_model is not None:
@@ -428,14 +445,16 @@ def reproduce(
 
         # 4. closed loop ------------------------------------------------------------------------------
         models = {"surrogate": surrogate, "combined": combined, "hybrid": hybrid_model}
-        experiments, results, refs = run_experiments(
-            models, spec_rig, p, seed, device, out, progress, span=(0.62, 0.99)
+        ran, results, refs = run_experiments(
+            models, spec_rig, p, seed, device, out, progress, span=(0.62, 0.99), only=experiments
         )
-        for name, m in experiments.items():
+        for name, m in ran.items():
             wall[f"{name}_s"] = m["wall_s"]
 
         def improvement(a: str, b: str) -> dict[str, float]:
-            ma, mb = experiments[a], experiments[b]
+            if a not in ran or b not in ran:
+                return {}
+            ma, mb = ran[a], ran[b]
             keys = ("mean_error", "median_error", "std_error", "itae")
             return {k: 1.0 - mb[k] / ma[k] if ma[k] > 0 else float("nan") for k in keys}
 
@@ -459,7 +478,7 @@ def reproduce(
             "controller": _controller_config(p, seed).model_dump(mode="json"),
             "experiment_preset": p.model_dump(mode="json"),
             "references": {k: r.describe() for k, r in refs.items()},
-            "experiments": experiments,
+            "experiments": ran,
             "improvement": improvement("rig_surrogate", "rig_combined"),
             "improvement_preview": {
                 "sine": improvement("rig_combined_sine", "rig_combined_sine_preview"),
@@ -529,10 +548,13 @@ def table2_markdown(result: dict[str, Any]) -> str:
             f"{fmt(m['std_error'])} | {fmt(m.get('step_time_ms_median'), 2)} | {fmt(pp.get('step_time_ms'), 1)} |"
         )
     imp = result["improvement"]
+    if imp:
+        lines += [
+            "",
+            f"Combined vs surrogate: ITAE {-100 * imp['itae']:+.0f} %, mean {-100 * imp['mean_error']:+.0f} %, "
+            f"median {-100 * imp['median_error']:+.0f} % (paper: −83 %, −52 %, −88 %).",
+        ]
     lines += [
-        "",
-        f"Combined vs surrogate: ITAE {-100 * imp['itae']:+.0f} %, mean {-100 * imp['mean_error']:+.0f} %, "
-        f"median {-100 * imp['median_error']:+.0f} % (paper: −83 %, −52 %, −88 %).",
         "",
         "Units: errors in rad (‖(Δu, Δv)‖ per control step); ITAE Σ_steps ∫(t − t_step)·|e| dt in rad·s² "
         "(the paper writes rad²s); our step time is the median wall time of one NEMPC step.",

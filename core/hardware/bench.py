@@ -150,22 +150,34 @@ def bench_transport(
             transport=em.lab, registry_dir=str(registry), safety=SafetyConfig(watchdog_s=0.5, hold_limit_s=5)
         )
     )
-    box: list[float] = []
+    busy_from: list[float] = []
+    t_trigger = 0.0
     try:
         plant.reset()
 
         def worker() -> None:
+            # a plain loop for `seconds` (the latency figures), then a controller that computes in pure Python
+            # for 80 % of each period, holding the GIL as a slow controller would, when the e-stop comes
             try:
-                for k in range(100_000):
+                k = 0
+                t_end = time.monotonic() + seconds
+                while True:
                     plant.measure()
+                    if time.monotonic() > t_end:
+                        if not busy_from:
+                            busy_from.append(time.monotonic())
+                        spin = time.monotonic() + 0.8 * control_dt
+                        while time.monotonic() < spin:
+                            pass
                     plant.step(np.array([150.0 + 50 * np.sin(0.01 * k), 60.0, 8.0, 100.0]), control_dt)
+                    k += 1
             except SafetyStop:
                 pass
 
         th = threading.Thread(target=worker, daemon=True)
         th.start()
-        time.sleep(seconds)
-        box.append(time.monotonic())
+        time.sleep(seconds + 1.0)
+        t_trigger = time.monotonic()
         reports = trigger_estop(registry, "bench")
         th.join(5)
         time.sleep(0.1)
@@ -173,13 +185,22 @@ def bench_transport(
         plant.close()
     res = em.finish()
     rec = res.get("received", [])
-    lat = np.asarray([r["latency_s"] for r in rec if r["latency_s"] is not None and not r["estop"]])
+    t0 = res.get("t0", 0.0)
+    cut = busy_from[0] if busy_from else t_trigger
+    lat = np.asarray(
+        [
+            r["latency_s"]
+            for r in rec
+            if r["latency_s"] is not None and not r["estop"] and r["t_recv"] + t0 < cut
+        ]
+    )
     out["robot_latency"] = _summary_ms(lat)
-    after = [r for r in rec if r["t_recv"] + res.get("t0", 0.0) >= box[0]]
+    after = [r for r in rec if r["t_recv"] + t0 >= t_trigger]
     first_safe = next((r for r in after if max(r["p_ref"]) <= 8.0 + 1e-9), None)
     out["estop"] = {
+        "worker": "busy: pure-Python compute for 80 % of every control period",
         "acknowledged": bool(reports and reports[0].get("acknowledged")),
-        "delivery_ms": None if first_safe is None else (first_safe["t_recv"] + res["t0"] - box[0]) * 1e3,
+        "delivery_ms": None if first_safe is None else (first_safe["t_recv"] + t0 - t_trigger) * 1e3,
         "ack_ms": reports[0].get("ack_s", float("nan")) * 1e3 if reports else None,
         # commands sent before the e-stop may still arrive after it was triggered; none may follow the safe one
         "non_safe_after_safe": 0

@@ -105,7 +105,8 @@ def collect_dataset(
                 plant.step(u, t_next - ts)
                 samples += [Sample(s.t - t_run0, s.x, s.u) for s in plant.drain_samples()]
                 tracker.update(i * duration_s + t_next, f"{name}: {t_next:.1f} / {duration_s:g} s")
-            plant.wait_for_time(t_run0 + duration_s)  # the states up to the end of the last hold
+            # the states up to the end of the last hold (the robot's clock may lag the wall clock a little)
+            plant.wait_for_time(t_run0 + duration_s, timeout=max(2.0, 5 * plant.config.safety.watchdog_s))
             samples += [Sample(s.t - t_run0, s.x, s.u) for s in plant.drain_samples()]
         except SafetyStop as exc:
             samples += [Sample(s.t - t_run0, s.x, s.u) for s in plant.drain_samples()] if samples else []

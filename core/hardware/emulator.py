@@ -247,7 +247,7 @@ class RobotEmulator:
         target = now - self.t0 - self.slip_s
         period = 1.0 / self.config.rate_hz
         behind = target - plant.t
-        if behind > 4 * period:  # the plant is slower than real time: the robot's clock slips, no backlog
+        if behind > max(4 * period, 2 * plant.dt):  # the plant is slower than real time: the clock slips
             self.slip_s += behind - period
             target = now - self.t0 - self.slip_s
         n = int(np.floor((target - plant.t) / plant.dt + 1e-9))

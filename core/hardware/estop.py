@@ -12,7 +12,8 @@ port, a random token and how to reach the robot directly. :func:`trigger_estop` 
    latches; ROS 2: the safe pressures on the command topic), so the robot vents even if the worker is hung.
    It goes second so that it is the last command the robot sees even if the worker had one in flight.
 
-Both legs take well under a millisecond on one host; the control period is 10–20 ms.
+Measured (``softmpc bench hardware``): about 1 ms from the call to the robot receiving the safe command, at
+most 8.5 ms on a machine loaded 8× with a worker holding the GIL; the control period is 10–20 ms.
 """
 
 from __future__ import annotations

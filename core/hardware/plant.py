@@ -38,6 +38,9 @@ from core.hardware.transport import (
 from core.plants.base import Plant, Sample
 from core.state import clamp_pressure
 
+#: Most samples kept for drain_samples() / statistics (1.44 M = an hour at 400 Hz); older ones are dropped.
+MAX_BUFFERED = 1_440_000
+
 
 class HardwareError(RuntimeError):
     """The robot could not be reached (no state within ``connect_timeout_s``)."""
@@ -94,7 +97,9 @@ class HardwarePlant(Plant):
         self._last_sample: Sample | None = None
         self._t_origin: float | None = None
         self._samples: list[Sample] = []
-        self._raw: list[tuple[int, float, float]] = []  # (seq, robot t, t_recv monotonic)
+        self._samples_dropped = 0
+        # (seq, robot t, t_recv monotonic) for statistics; bounded (an hour at 400 Hz)
+        self._raw: deque[tuple[int, float, float]] = deque(maxlen=MAX_BUFFERED)
         self._recv_times: dict[int, float] = {}
         self._n_states = 0
         self._dq_est = np.zeros(2)
@@ -224,6 +229,9 @@ class HardwarePlant(Plant):
             sample = Sample(t=t, x=x, u=u)
             self._latest, self._latest_x, self._latest_recv = msg, x, t_recv
             self._last_sample = sample
+            if len(self._samples) >= MAX_BUFFERED:  # nobody drains (an experiment): keep the newest hour
+                del self._samples[: MAX_BUFFERED // 10]
+                self._samples_dropped += MAX_BUFFERED // 10
             self._samples.append(sample)
             self._raw.append((msg.seq, msg.t, t_recv))
             self._recv_times[msg.seq] = t_recv
@@ -317,10 +325,13 @@ class HardwarePlant(Plant):
                     self._miss_flagged = True
                     with self._lock:
                         self._deadline_misses += 1
-                if now - self._last_cmd > cfg.hold_limit_s:
+                if (
+                    overrun > cfg.hold_limit_s
+                ):  # the hold it asked for ended this long ago: the controller is gone
                     self._stop(
                         "controller_stalled",
-                        f"no command for {(now - self._last_cmd) * 1e3:.0f} ms; vented",
+                        f"no command for {overrun * 1e3:.0f} ms after the hold ended; vented",
+                        overrun_s=overrun,
                         held_s=now - self._last_cmd,
                     )
                     continue
@@ -493,6 +504,7 @@ class HardwarePlant(Plant):
         missing = int(np.sum(np.maximum(np.round(gaps / nominal) - 1, 0))) if len(gaps) else 0
         out: dict[str, Any] = {
             "states": self._n_states,
+            "samples_dropped_undrained": self._samples_dropped,
             "commands": self._cmd_seq,
             "link": self.link.stats() if self.link is not None else {},
             "deadline_misses": self._deadline_misses,

@@ -7,7 +7,7 @@ What it does (configured by :class:`SafetyConfig`):
   that way is lowered to its antagonist's pressure (τ_u = c (p1 − p2), τ_v = c (p3 − p4)), so the joint can only
   be driven back; pressures are only ever lowered by this rule (venting is the safe direction);
 * a state that is NaN/Inf, implausible or past the hard joint limit stops the run;
-* the watchdog (no state for ``watchdog_s``), a controller that stops commanding for ``hold_limit_s`` and the
+* the watchdog (no state for ``watchdog_s``), a controller silent ``hold_limit_s`` past the hold it asked for and the
   e-stop vent to ``safe_pressure_kpa`` and stop the run; a late command (deadline miss) holds the last safe one.
 
 Each of these is a :class:`SafetyEvent` record. The timing parts live in :class:`core.hardware.plant.HardwarePlant`;
@@ -63,7 +63,9 @@ class SafetyConfig(BaseModel):
         description="Per axis (u, v): (chamber bending it positive, chamber bending negative)",
     )
     deadline_slack_s: float = Field(0.01, ge=0, description="A command this late past its hold is a miss")
-    hold_limit_s: float = Field(0.5, gt=0, description="No command for this long while running → vent, stop")
+    hold_limit_s: float = Field(
+        0.5, gt=0, description="No new command this long after the requested hold ended → vent, stop"
+    )
 
     @field_validator("safe_pressure_kpa")
     @classmethod

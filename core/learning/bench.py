@@ -65,7 +65,13 @@ def bench_model(
 
 
 def bench_models(
-    bundle: str | Path | None = None, population: int = 1500, steps: int = 5, repeats: int = 20
+    bundle: str | Path | None = None,
+    population: int = 1500,
+    steps: int = 5,
+    repeats: int = 20,
+    *,
+    train_batch: int = 128,
+    train_horizon: int = 20,
 ) -> dict[str, Any]:
     """Quick-size, paper-size and public nets (random weights, same cost as trained ones), plus ``bundle``."""
     from core.learning.bundle import load_bundle
@@ -82,7 +88,14 @@ def bench_models(
         "population": population,
         "steps": steps,
         "threads": torch.get_num_threads(),
-        "models": {k: bench_model(m, population, steps, repeats) for k, m in models.items()},
+        "train_batch": train_batch,
+        "train_horizon": train_horizon,
+        "models": {
+            k: bench_model(
+                m, population, steps, repeats, train_batch=train_batch, train_horizon=train_horizon
+            )
+            for k, m in models.items()
+        },
     }
     base = res["models"]["paper 256/512"]
     for r in res["models"].values():

@@ -102,6 +102,11 @@ def save_bundle(model: StepModel, out: str | Path, metadata: dict[str, Any] | No
     if model.kind == "hybrid":
         base = dict(meta.get("base") or {})
         base.setdefault("kind", "analytical")
+        if not isinstance(base.get("params"), dict):
+            params = getattr(model.analytical, "params", None)
+            if not hasattr(params, "model_dump"):
+                raise ValueError("save_bundle: a hybrid's base has no JointParams (`.params`) to record")
+            base["params"] = params.model_dump(mode="json")  # type: ignore[union-attr]
         meta["base"] = base
     (out / META_FILE).write_text(json.dumps(meta, indent=2))
     return out
@@ -121,7 +126,9 @@ def _analytical_from(base: dict[str, Any]) -> Any:
     from core.physics.model import AnalyticalStepModel
     from core.physics.params import JointParams
 
-    params = JointParams(**(base.get("params") or {}))
+    if not isinstance(base.get("params"), dict):
+        raise ValueError("bundle: a hybrid bundle needs base.params (the analytical model's JointParams)")
+    params = JointParams(**base["params"])
     return AnalyticalStepModel(params, dt=DT_MODEL)
 
 

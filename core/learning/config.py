@@ -66,6 +66,23 @@ class Stage(_Strict):
     epochs: int = Field(ge=1)
 
 
+class AugmentConfig(_Strict):
+    """Synthetic windows for N_sim (beyond the paper): rollouts of the analytical model from states off its own
+    trajectories, so that the surrogate also matches the physics where the rig goes (offsets, lagging pressures).
+
+    A pool of ``pool`` windows of the longest stage's horizon is simulated once; ``fraction`` of every training
+    batch is drawn from it. Start states: pressures uniform in [8, 400] kPa, velocities normal with std
+    ``velocity_std`` rad/s, angles uniform in ±``angle_max`` rad; commands uniform in [8, 400] kPa, each chamber
+    switching with probability ``switch_prob`` per 0.02 s step.
+    """
+
+    fraction: float = Field(0.3, gt=0.0, lt=1.0)
+    pool: int = Field(16384, ge=1)
+    velocity_std: float = Field(2.0, ge=0.0)
+    angle_max: float = Field(1.5, gt=0.0)
+    switch_prob: float = Field(0.04, ge=0.0, le=1.0)
+
+
 class TrainConfig(_Strict):
     """Hyper-parameters of one training (Algorithm 1 for N_sim, Algorithm 2 for N_err).
 
@@ -96,6 +113,7 @@ class TrainConfig(_Strict):
     max_seconds_per_run: float | None = Field(None, gt=0.0)
     zero_init_output: bool = False
     final_eval: bool = True
+    augment: AugmentConfig | None = None
 
     @model_validator(mode="after")
     def _check(self) -> TrainConfig:
@@ -118,7 +136,7 @@ CURRICULUM_QUICK = (
 
 #: Presets for the surrogate N_sim. ``paper``: Table 1 (256/512, dropout 0.396, lr 1.89e-4), n = 100, all data,
 #: 70/30 split by runs. ``quick``: scaled down for 2 CPU cores (128/256 nets, no dropout, a curriculum
-#: 5 → 10 → 20 → 30, sub-sampled epochs). ``smoke``: seconds, for tests.
+#: 5 → 10 → 20 → 30, sub-sampled epochs, 30 % synthetic off-trajectory windows). ``smoke``: seconds, for tests.
 SURROGATE_PRESETS: dict[str, TrainConfig] = {
     "paper": TrainConfig(
         name="paper",
@@ -144,6 +162,7 @@ SURROGATE_PRESETS: dict[str, TrainConfig] = {
         val_fraction=0.25,
         val_windows=512,
         patience=3,
+        augment=AugmentConfig(fraction=0.3, pool=16384),
     ),
     "smoke": TrainConfig(
         name="smoke",
@@ -170,6 +189,7 @@ ERROR_PRESETS: dict[str, TrainConfig] = {
             "lr_decay": 0.93,
             "val_fraction": 0.2,
             "zero_init_output": True,
+            "augment": None,
             "phases": 8,
             "stages": (
                 Stage(horizon=5, epochs=5),

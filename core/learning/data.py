@@ -195,3 +195,32 @@ def plant_runs(
     from core.data.generate import generate_dataset
 
     return list(generate_dataset(plant, runs, duration_s, seed, signal=signal, rig=rig).runs)
+
+
+@torch.no_grad()
+def synthetic_windows(
+    model: Any, cfg: Any, n: int, seed: int, *, batch: int = 8192
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Windows of a batched one-step ``model`` from off-trajectory start states (see
+    :class:`core.learning.config.AugmentConfig` ``cfg``): x (P, n+1, 8), u (P, n, 4), float32."""
+    gen = torch.Generator().manual_seed(int(seed))
+    xs, us = [], []
+    for lo in range(0, cfg.pool, batch):
+        b = min(batch, cfg.pool - lo)
+        p = P_MIN + (P_MAX - P_MIN) * torch.rand(b, 4, generator=gen)
+        dq = cfg.velocity_std * torch.randn(b, 2, generator=gen)
+        q = cfg.angle_max * (2 * torch.rand(b, 2, generator=gen) - 1)
+        x = torch.cat([p, dq, q], -1)
+        u = torch.empty(b, n, 4)
+        cur = P_MIN + (P_MAX - P_MIN) * torch.rand(b, 4, generator=gen)
+        for i in range(n):
+            switch = torch.rand(b, 4, generator=gen) < cfg.switch_prob
+            cur = torch.where(switch, P_MIN + (P_MAX - P_MIN) * torch.rand(b, 4, generator=gen), cur)
+            u[:, i] = cur
+        traj = [x]
+        for i in range(n):
+            x = model.step(x, u[:, i])
+            traj.append(x)
+        xs.append(torch.stack(traj, 1).float())
+        us.append(u)
+    return torch.cat(xs), torch.cat(us)

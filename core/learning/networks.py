@@ -195,9 +195,12 @@ class StepModel(nn.Module):
     @torch.no_grad()
     def step(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """Next state (B, 8) after dt from x: (B, 8) and command u: (B, 4) kPa."""
-        dx = self.raw_delta(x, u)
-        nxt = x + dx
-        return guard_state(nxt, self.guards) if self.guards.enabled else nxt
+        nxt = x + self.raw_delta(x, u)
+        if self.guards.enabled:  # in place on the fresh tensor: no extra allocation in the controller's loop
+            g = self.guards
+            nxt[..., PRESSURES].clamp_(g.pressure_min, g.pressure_max)
+            nxt[..., ANGLES].clamp_(-g.angle_limit, g.angle_limit)
+        return nxt
 
     def with_guards(self, enabled: bool) -> StepModel:
         """The same networks (shared, not copied) with the guards switched on or off."""

@@ -26,7 +26,8 @@ from torch import nn
 
 from core.data.format import Dataset, Run
 from core.learning.config import ERROR_PRESETS, SURROGATE_PRESETS, TrainConfig, resolve_config
-from core.learning.data import WindowSet, model_rate_views, split_runs
+from core.learning.data import WindowSet, model_rate_views, split_runs, synthetic_windows
+from core.learning.dlmpc import DlmpcModel
 from core.learning.evaluate import summary
 from core.learning.networks import (
     StepModel,
@@ -121,8 +122,13 @@ def fit(
     rng: np.random.Generator,
     device: torch.device,
     progress: ProgressCallback | None,
+    synthetic: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> tuple[list[dict[str, Any]], dict[str, float]]:
+    """The training loop (see the module docstring); trains ``params`` of ``model`` in place and leaves the best
+    checkpoint of the last stage in it. ``synthetic``: (x (P, n+1, 8), u (P, n, 4)) windows mixed into every
+    batch at ``cfg.augment.fraction``. Returns the per-epoch history and the training speed."""
     opt = torch.optim.Adam(params, lr=cfg.lr)
+    frac = cfg.augment.fraction if (synthetic is not None and cfg.augment is not None) else 0.0
     scale = model.loss_scale.detach()
     plan = []
     for st in cfg.stages:
@@ -157,6 +163,11 @@ def fit(
             losses = []
             for b in range(0, len(perm), cfg.batch_size):
                 x, u = train_ws.batch(perm[b : b + cfg.batch_size], n)
+                if synthetic is not None and frac > 0:
+                    k = max(1, round(x.shape[0] * frac / (1 - frac)))
+                    j = torch.as_tensor(rng.integers(0, synthetic[0].shape[0], k))
+                    x = torch.cat([x, synthetic[0][j, : n + 1]])
+                    u = torch.cat([u, synthetic[1][j, :n]])
                 x, u = x.to(device), u.to(device)
                 loss = rollout_loss(rollout(model, x[:, 0], u), x, scale, cfg.cosine_weight)
                 opt.zero_grad(set_to_none=True)
@@ -259,8 +270,12 @@ def train_surrogate(
     device: str | torch.device = "cpu",
     progress: ProgressCallback | None = None,
     overrides: dict[str, Any] | None = None,
+    analytical: Any | None = None,
 ) -> TrainResult:
     """Train N_sim on simulated runs (any grid; taken at 50 Hz) — Algorithm 1.
+
+    With ``augment`` in the config, ``analytical`` (a batched ``.step`` model; default: the
+    ``AnalyticalStepModel`` of the dataset's recorded plant parameters) simulates the synthetic windows.
 
     Returns a surrogate :class:`StepModel` (CPU or ``device``), its metrics (validation angle MAE over 0.5 / 2 s
     against the validation runs' true states, training speed) and the per-epoch history.
@@ -277,7 +292,13 @@ def train_surrogate(
     set_normalisation(net, normalisation_stats(train_ws))
     model = StepModel(sim=net, guards=cfg.guards).to(dev)
     t0 = time.perf_counter()
-    history, speed = fit(model, list(net.parameters()), train_ws, val_ws, cfg, rng, dev, progress)
+    synthetic = None
+    aug_meta: dict[str, Any] | None = None
+    if cfg.augment is not None:
+        physics = analytical if analytical is not None else _analytical_for(dataset)
+        synthetic = synthetic_windows(physics, cfg.augment, cfg.max_horizon, seed + 1)
+        aug_meta = {"model_params": _analytical_params(physics), "seconds": time.perf_counter() - t0}
+    history, speed = fit(model, list(net.parameters()), train_ws, val_ws, cfg, rng, dev, progress, synthetic)
     wall = time.perf_counter() - t0
     model = model.cpu().eval() if dev.type != "cpu" else model.eval()
     metrics = {**speed, "wall_seconds": wall, **_finish(model, None, sp.val, cfg)}
@@ -294,6 +315,7 @@ def train_surrogate(
             "val_spans": sp.val_spans,
         },
         "normalisation": {"sim": normalisation_of(net)},
+        "augment": aug_meta,
         "versions": _versions(),
         "device": str(dev),
     }
@@ -317,6 +339,8 @@ def train_error(
     with ``.step(x, u)`` (→ the hybrid analytical + N_err, beyond the paper). Returns the combined model.
     """
     cfg = resolve_config(preset, ERROR_PRESETS, overrides)
+    if cfg.augment is not None:
+        raise ValueError("augment: synthetic windows are for the surrogate only (the rig has no simulator)")
     dev = torch.device(device)
     runs, ds_info = _runs_of(dataset, cfg)
     torch.manual_seed(seed)
@@ -331,6 +355,11 @@ def train_error(
             last_layer(err).weight.zero_()
             last_layer(err).bias.zero_()
     base_meta: dict[str, Any]
+    if isinstance(base_model, DlmpcModel) and base_model.err is None:
+        base_model = StepModel(sim=base_model.sim, guards=cfg.guards).eval()  # the paper's published N_sim
+        base_model.bundle_info = {"kind": "surrogate", "source": "dlmpc"}
+    if isinstance(base_model, StepModel | DlmpcModel) and base_model.err is not None:
+        raise ValueError("base_model: already has an error network; give the surrogate alone")
     if isinstance(base_model, StepModel) and base_model.sim is not None:
         sim = copy.deepcopy(base_model.sim)
         model = StepModel(sim=sim, err=err, guards=cfg.guards, freeze_base=True)
@@ -384,3 +413,16 @@ def _analytical_params(analytical: Any) -> dict[str, Any] | None:
         return None
     dump = getattr(params, "model_dump", None)
     return dump(mode="json") if callable(dump) else None
+
+
+def _analytical_for(dataset: Dataset | list[Run]) -> Any:
+    """The analytical model of a dataset's recorded plant parameters (defaults where none are recorded)."""
+    from core.physics.model import AnalyticalStepModel
+    from core.physics.params import JointParams
+
+    meta = dataset.metadata if isinstance(dataset, Dataset) else {}
+    plant = meta.get("plant")
+    if not isinstance(plant, dict):
+        plant = {}
+    params = plant.get("params") if plant.get("kind") == "analytical" else None
+    return AnalyticalStepModel(JointParams(**(params or {})))

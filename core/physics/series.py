@@ -25,8 +25,11 @@ import torch
 
 #: Number of series terms in s (through s^(N_TERMS-1), i.e. φ^(2·N_TERMS−2)).
 N_TERMS = 14
-#: Switch angles (rad): the series below, the closed form above. float32 cancels far more in the closed form.
-PHI_SWITCH = {torch.float64: 1.0, torch.float32: 2.0}
+#: Switch angles (rad): the series below, the closed form above. With 14 terms the series is exact to ≈1e-15
+#: (float64) up to φ = 2, where the closed form still loses up to ≈1e-12 near 1 rad (its derivatives cancel as
+#: 1/φ⁸…1/φ¹⁰); so the series serves the whole workspace and the closed form takes over past 2 rad.
+#: Tests check both branches against the quadrature (the closed form with a forced low switch).
+PHI_SWITCH = {torch.float64: 2.0, torch.float32: 2.0}
 FUNCS = ("S", "E", "F", "Es", "Fs", "Bm", "Bs", "Gm", "Gs")
 #: Functions of the geometry alone (their series is stored in the first slot and not scaled by h²).
 GEOMETRIC = frozenset({"S", "E", "F", "Es", "Fs"})

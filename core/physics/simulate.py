@@ -21,8 +21,9 @@ from core.progress import ProgressCallback, ProgressTracker
 from core.state import DT_SIM, clamp_pressure
 
 SEGMENT_S = 2.0
-#: Up to this many simulated rows the numpy kernel is used (lower per-operation overhead than torch).
-NUMPY_MAX_ROWS = 64
+#: Measured here (tests/physics, /tmp bench): one RK4 step over 1500 rows costs ≈1.7 ms CPU with the numpy
+#: kernel, ≈3.2 ms with torch on one thread and ≈19 ms with torch on two (its threads spin on small ops under
+#: load); so the default backend is numpy. ``backend="torch"`` keeps the torch path (other dtypes).
 WARMUP_S = 1.0
 
 
@@ -67,6 +68,7 @@ def simulate_segmented(
     *,
     segment_s: float = SEGMENT_S,
     warmup_s: float = WARMUP_S,
+    backend: str = "numpy",
     dtype: torch.dtype = torch.float64,
     progress: ProgressCallback | None = None,
 ) -> np.ndarray:
@@ -90,7 +92,9 @@ def simulate_segmented(
     guess[early] = x0[run_idx[early]]
     total = warm + seg
     tracker = ProgressTracker(total, progress)
-    xp: Any = np if len(run_idx) <= NUMPY_MAX_ROWS else torch  # numpy's per-op overhead is lower for few rows
+    if backend not in ("numpy", "torch"):
+        raise ValueError(f"backend: {backend!r} is not 'numpy' or 'torch'")
+    xp: Any = np if backend == "numpy" else torch
     ua: Any
     x: Any
     x_start: Any

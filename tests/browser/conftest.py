@@ -34,6 +34,9 @@ FLAGS = [
 ]
 #: A laptop screen.
 VIEWPORT = {"width": 1366, "height": 768}
+#: Every test service runs with a token, as a deployment beyond loopback must: the pages and their API calls
+#: are exercised through the login cookie.
+TOKEN = "browser-test-token"
 
 
 def _free_port() -> int:
@@ -48,9 +51,11 @@ class Service:
     data_dir: Path
     process: subprocess.Popen[bytes]
     log: Path
+    token: str = TOKEN
 
     def api(self, method: str, path: str, **kw: Any) -> httpx.Response:
-        return httpx.request(method, f"{self.url}{path}", timeout=30, **kw)
+        headers = {"Authorization": f"Bearer {self.token}", **kw.pop("headers", {})}
+        return httpx.request(method, f"{self.url}{path}", timeout=30, headers=headers, **kw)
 
 
 def _start(tmp: Path, env_extra: dict[str, str]) -> Service:
@@ -66,6 +71,7 @@ def _start(tmp: Path, env_extra: dict[str, str]) -> Service:
         "SOFTMPC_VISER_PORT": "0",
         "SOFTMPC_WORKERS": "2",
         "SOFTMPC_DEVICE": "cpu",
+        "SOFTMPC_API_TOKEN": TOKEN,
         **env_extra,
     }
     softmpc = Path(sys.executable).with_name("softmpc")
@@ -99,20 +105,30 @@ def _stop(proc: subprocess.Popen[bytes]) -> None:
 
 @pytest.fixture(scope="session")
 def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
-    """The lab on a free port with an empty data directory and no token (loopback)."""
+    """The lab on a free port with an empty data directory, the token ``TOKEN`` and the live view."""
     svc = _start(tmp_path_factory.mktemp("svc"), {})
     yield svc
     _stop(svc.process)
 
 
-@pytest.fixture(scope="session")
-def token_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
-    """A second service started with SOFTMPC_API_TOKEN, for the login flow."""
-    svc = _start(
-        tmp_path_factory.mktemp("tok"), {"SOFTMPC_API_TOKEN": "s3cret-token", "SOFTMPC_LIVE": "false"}
-    )
-    yield svc
-    _stop(svc.process)
+def new_context(browser: Any, svc: Service, *, logged_in: bool = True) -> Any:
+    """A browser context on ``svc``; ``logged_in``: with the session cookie that /login sets."""
+    from app.web.auth import SESSION_COOKIE
+
+    context = browser.new_context(viewport=VIEWPORT, base_url=svc.url)
+    if logged_in:
+        context.add_cookies(
+            [
+                {
+                    "name": SESSION_COOKIE,
+                    "value": svc.token,
+                    "url": svc.url,
+                    "httpOnly": True,
+                    "sameSite": "Strict",
+                }
+            ]
+        )
+    return context
 
 
 @pytest.fixture(scope="session")
@@ -151,7 +167,7 @@ class Watched:
 
 @pytest.fixture
 def page(browser: Any, service: Service) -> Iterator[Watched]:
-    context = browser.new_context(viewport=VIEWPORT, base_url=service.url)
+    context = new_context(browser, service)
     pg = context.new_page()
     pg.set_default_timeout(20_000)
     w = Watched(pg, service.url)

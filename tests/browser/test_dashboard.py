@@ -9,9 +9,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+import httpx
 import pytest
 
-from tests.browser.conftest import Service, Watched, _start, _stop
+from tests.browser.conftest import Service, Watched, _start, _stop, new_context
 
 pytestmark = pytest.mark.browser
 
@@ -27,8 +28,9 @@ def _wait_record(svc: Service, path: str, timeout_s: float = 120) -> dict[str, A
         time.sleep(0.5)
 
 
-def _shot(w: Watched, shots: Path, name: str) -> None:
-    w.page.screenshot(path=str(shots / f"{name}.png"), full_page=True)
+def _shot(w: Watched, shots: Path, name: str, *, full_page: bool = True) -> None:
+    # Generous: a page with the WebGL live view renders in software (swiftshader) on a busy CPU.
+    w.page.screenshot(path=str(shots / f"{name}.png"), full_page=full_page, timeout=90_000)
 
 
 # ---------------------------------------------------------------------------------------------- pages
@@ -59,7 +61,11 @@ def test_every_page_renders_without_errors_and_is_screenshotted(
         pg.goto("/")
         running = pg.locator("#running li", has_text="sleep")
         running.first.wait_for()
+        pg.wait_for_function(
+            "[...document.querySelectorAll('[data-count]')].every(n => n.textContent !== '–')"
+        )
         assert pg.locator('[data-count="datasets"]').inner_text() == "1"
+        assert pg.locator('[data-count="pipelines"]').inner_text() == "0"
         _shot(page, shots, "overview")
 
         pg.goto("/datasets")
@@ -97,6 +103,30 @@ def test_every_page_renders_without_errors_and_is_screenshotted(
             assert pg.locator("h1").inner_text().strip(), path
             _shot(page, shots, name)
 
+        # A running experiment shows the live 3D view (the /viser/ relay) in an iframe.
+        exp = service.api(
+            "POST",
+            "/api/v1/experiments",
+            json={
+                "plant": "analytical",
+                "name": "live view",
+                "nempc": {"population": 16, "control_dt": 0.02},
+                "reference": {"kind": "random_steps", "n": 2, "hold_s": 10.0},
+            },
+        )
+        assert exp.status_code == 202, exp.text
+        eid = exp.json()["id"]
+        try:
+            pg.goto(f"/experiments/{eid}")
+            pg.locator('#rec-status[data-status="running"]').wait_for(timeout=60_000)
+            frame = pg.locator("#live-frame")
+            frame.wait_for()
+            assert frame.get_attribute("src") == "/viser/"
+            pg.frame_locator("#live-frame").locator("body").wait_for()
+            _shot(page, shots, "experiment-running", full_page=False)
+        finally:
+            service.api("POST", f"/api/v1/jobs/{exp.json()['job_id']}/cancel")
+
         # Cancel from the browser: the badge follows the job to "cancelled" without a reload.
         pg.goto(f"/jobs/{sleeper['id']}")
         pg.locator("#cancel").click()
@@ -105,6 +135,22 @@ def test_every_page_renders_without_errors_and_is_screenshotted(
         _shot(page, shots, "job-cancelled")
     finally:
         service.api("POST", f"/api/v1/jobs/{sleeper['id']}/cancel")
+    assert page.problems() == []
+
+
+def test_a_crashed_job_shows_as_failed_with_its_error_and_log(service: Service, page: Watched) -> None:
+    job = service.api(
+        "POST", "/api/v1/jobs", json={"kind": "sleep", "seconds": 2, "steps": 4, "fail_at_step": 1}
+    )
+    assert job.status_code == 202, job.text
+    pg = page.page
+    pg.goto(f"/jobs/{job.json()['id']}")
+    pg.locator('#rec-status[data-status="failed"]').wait_for(timeout=60_000)
+    assert "diagnostic failure at step 1" in pg.locator("#rec-error").inner_text()
+    assert pg.locator("#cancel").is_hidden()
+    assert pg.locator("#log-box").evaluate("d => d.open") is True
+    pg.locator("#log", has_text="sleep step 1/4").wait_for()
+    assert service.api("GET", f"/api/v1/jobs/{job.json()['id']}").json()["status"] == "failed"
     assert page.problems() == []
 
 
@@ -135,6 +181,9 @@ def test_an_invalid_value_shows_that_fields_error_and_creates_nothing(
     posts: list[str] = []
     pg.on("request", lambda r: posts.append(r.url) if r.method == "POST" else None)
     pg.goto("/new/dataset")
+    # Keyboard: the first Tab reaches the skip link.
+    pg.keyboard.press("Tab")
+    assert pg.evaluate("document.activeElement.textContent.trim()") == "Skip to content"
     pg.select_option('[data-path="plant"]', label="analytical")
     pg.fill('[data-path="duration_s"]', "2")
 
@@ -145,6 +194,7 @@ def test_an_invalid_value_shows_that_fields_error_and_creates_nothing(
     err.wait_for()
     assert err.inner_text().strip()
     assert pg.locator('[data-path="runs"]').get_attribute("aria-invalid") == "true"
+    assert pg.evaluate("document.activeElement.dataset.path") == "runs"  # focus moves to the bad field
     assert posts == []
 
     # 2. On the server: a tag the schema's pattern refuses (the browser does not check list items).
@@ -176,26 +226,32 @@ def test_an_invalid_value_shows_that_fields_error_and_creates_nothing(
     assert page.problems(allow=frozenset({422})) == []
 
 
-def test_login_once_when_a_token_is_configured(browser: Any, token_service: Service, shots: Path) -> None:
-    ctx = browser.new_context(base_url=token_service.url, viewport={"width": 1366, "height": 768})
+def test_login_once_when_a_token_is_configured(browser: Any, service: Service, shots: Path) -> None:
+    ctx = new_context(browser, service, logged_in=False)
     pg = ctx.new_page()
     try:
-        assert token_service.api("GET", "/api/v1/datasets").status_code == 401
-        pg.goto("/datasets")
+        assert httpx.get(f"{service.url}/api/v1/datasets").status_code == 401
+        pg.goto("/datasets?status=succeeded")
         assert "/login" in pg.url
         pg.fill("#token", "wrong")
         pg.click("#login-submit")
         pg.locator("#token-error").wait_for()
-        _shot(Watched(pg, token_service.url), shots, "login-refused")
-        pg.fill("#token", "s3cret-token")
+        _shot(Watched(pg, service.url), shots, "login-refused")
+        pg.fill("#token", service.token)
         pg.click("#login-submit")
-        pg.wait_for_url(re.compile(r"/datasets$"))
+        pg.wait_for_url(re.compile(r"/datasets\?status=succeeded$"))
         # The page's API calls carry the session cookie: the list loads instead of a 401.
-        pg.locator("#list p", has_text="None yet").wait_for()
+        pg.locator("#list table, #list p").first.wait_for()
+        assert "Cannot list" not in pg.locator("#list").inner_text()
         cookie = next(c for c in ctx.cookies() if c["name"] == "softmpc_token")
         assert cookie["httpOnly"] and cookie["sameSite"] == "Strict"
         pg.goto("/")
         assert "/login" not in pg.url
+        # Logging out ends the session: the next page asks again.
+        pg.click("text=Log out")
+        pg.wait_for_url(re.compile(r"/login"))
+        pg.goto("/experiments")
+        assert "/login" in pg.url
     finally:
         ctx.close()
 
@@ -220,7 +276,7 @@ def test_reproduce_the_paper_from_an_empty_database(
 ) -> None:
     svc = empty_service
     assert svc.api("GET", "/api/v1/pipelines").json()["total"] == 0
-    ctx = browser.new_context(base_url=svc.url, viewport={"width": 1366, "height": 768})
+    ctx = new_context(browser, svc)
     pg = ctx.new_page()
     pg.set_default_timeout(20_000)
     w = Watched(pg, svc.url)
@@ -234,14 +290,16 @@ def test_reproduce_the_paper_from_an_empty_database(
         pid = int(pg.url.rsplit("/", 1)[1])
         # The progress bar advances while the pipeline runs (streamed, no reload).
         seen: list[int] = []
+        shot_running = False
         deadline = time.monotonic() + 420
         while time.monotonic() < deadline:
             seen.append(int(pg.locator("#progress").get_attribute("aria-valuenow") or 0))
             status = pg.locator("#rec-status").get_attribute("data-status")
             if status in TERMINAL:
                 break
-            if len(seen) == 6:
+            if 10 <= seen[-1] < 100 and not shot_running:
                 _shot(w, shots, "pipeline-running")
+                shot_running = True
             pg.wait_for_timeout(1000)
         assert status == "succeeded", svc.api("GET", f"/api/v1/pipelines/{pid}").text
         assert len(set(seen)) >= 3 and seen == sorted(seen), seen

@@ -43,14 +43,20 @@ def lab_transport(robot: UdpConfig | Ros2Config, address: dict[str, Any]) -> Udp
 
 
 def hardware(
-    transport: UdpConfig | Ros2Config, registry: Path, *, watchdog_s: float = 0.3, **kw: Any
+    transport: UdpConfig | Ros2Config,
+    registry: Path,
+    *,
+    watchdog_s: float = 0.3,
+    hold_limit_s: float = 2.0,
+    **kw: Any,
 ) -> HardwarePlant:
-    """A hardware plant for tests. The watchdog is looser than the 0.1 s default: the test machine is shared."""
+    """A hardware plant for tests. Watchdog and stall limit are looser than the defaults (0.1 s, 0.5 s): the test
+    machine is shared and a controller step can take hundreds of ms on it."""
     return HardwarePlant(
         HardwareConfig(
             transport=transport,
             registry_dir=str(registry),
-            safety=SafetyConfig(watchdog_s=watchdog_s, hold_limit_s=2.0),
+            safety=SafetyConfig(watchdog_s=watchdog_s, hold_limit_s=hold_limit_s),
             **kw,
         )
     )

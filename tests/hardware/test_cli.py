@@ -28,6 +28,9 @@ runner = CliRunner()
         (["robot-check", "--seconds", "0"], "--seconds"),
         (["robot-check", "--watchdog-ms", "-1"], "--watchdog-ms"),
         (["bench", "hardware", "--transport", "serial"], "--transport"),
+        (["robot-collect", "--out", "x", "--runs", "0"], "--runs"),
+        (["robot-collect", "--out", "x", "--signal", "[1]"], "--signal"),
+        (["robot-collect", "--out", "x", "--safety", '{"p_max": 900}'], "--safety"),
     ],
 )
 def test_bad_options_exit_2_naming_the_option(args: list[str], option: str) -> None:
@@ -36,25 +39,45 @@ def test_bad_options_exit_2_naming_the_option(args: list[str], option: str) -> N
     assert option in res.output
 
 
-def test_robot_check_passes_against_the_emulator_and_the_emulator_reports_on_sigterm(tmp_path: Path) -> None:
+def test_robot_check_then_robot_collect_against_the_emulator_which_reports_on_sigterm(tmp_path: Path) -> None:
+    from core.data.format import load_dataset
+
     log = tmp_path / "em.jsonl"
     proc, transport, _ = spawn_emulator("udp", "cli", log)
     try:
-        res = runner.invoke(
-            cli,
-            ["robot-check", "--port", str(transport.port), "--seconds", "0.5", "--watchdog-ms", "1000"],  # type: ignore[union-attr]
-        )
+        port = str(transport.port)  # type: ignore[union-attr]
+        # the emulator sends 400 Hz; --rate 100 asks for 80 Hz at least, which a machine this busy still delivers
+        args = ["robot-check", "--port", port, "--seconds", "0.5", "--watchdog-ms", "2000", "--rate", "100"]
+        res = runner.invoke(cli, args)
         report = json.loads(res.output)
         assert res.exit_code == 0, res.output
         assert report["ok"] and report["link"]["rejected_total"] == 0
         assert report["first_state"][:4] == [8.0, 8.0, 8.0, 8.0]
+        n_check = len([r for r in read_log(log) if r["kind"] == "command"])
+        args = [
+            "robot-collect",
+            "--out",
+            str(tmp_path / "ds"),
+            "--port",
+            port,
+            "--runs",
+            "1",
+            "--duration",
+            "0.5",
+        ]
+        res = runner.invoke(cli, [*args, "--safety", '{"watchdog_s": 2.0, "hold_limit_s": 5.0}'])
+        assert res.exit_code == 0, res.output
     finally:
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=10)
     stats = json.loads(out.strip().splitlines()[-1])["stats"]
     assert stats["commands"] > 0 and stats["estopped_at"] is None
     cmds = [r for r in read_log(log) if r["kind"] == "command"]
-    assert cmds and all(r["p_ref"] == [8.0] * 4 for r in cmds)  # the check only ever held the safe pressure
+    assert n_check > 0 and all(r["p_ref"] == [8.0] * 4 for r in cmds[:n_check])  # the check held 8 kPa only
+    assert any(max(r["p_ref"]) > 8.0 for r in cmds[n_check:])  # the collection's square waves reached it
+    ds = load_dataset(tmp_path / "ds")
+    assert len(ds.runs) == 1 and len(ds.runs[0].t) == 501
+    assert ds.metadata["plant"]["kind"] == "hardware"
 
 
 def test_robot_check_fails_when_nothing_answers() -> None:

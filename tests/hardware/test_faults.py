@@ -243,3 +243,22 @@ def test_ros2_malformed_messages_are_counted_and_the_run_continues(emulator, reg
         assert plant.stopped is None
     finally:
         plant.close()
+
+
+def test_a_long_hold_is_not_a_stall_but_a_silent_controller_is(emulator, registry: Path) -> None:
+    _em, transport = emulator("udp", "stall")
+    plant = hardware(transport, registry, watchdog_s=1.0, hold_limit_s=0.3)
+    try:
+        plant.reset()
+        plant.step(PUSH, 0.6)  # a hold longer than the stall limit is what the controller asked for
+        assert plant.stopped is None
+        plant.step(PUSH, 0.02)
+        assert wait_for(lambda: plant.stopped is not None, timeout=3.0)  # then the controller goes quiet
+        ev = plant.stopped
+        assert ev is not None and ev.kind == "controller_stalled" and ev.detail["overrun_s"] > 0.3
+        assert plant.stats()["deadline_misses"] >= 1  # the late command was counted before the stop
+        assert plant.last_sent is not None and plant.last_sent.p_ref == SAFE
+        with pytest.raises(SafetyStop):
+            plant.step(PUSH, 0.02)
+    finally:
+        plant.close()

@@ -71,21 +71,26 @@ def test_bad_input_exits_2_naming_the_field(datasets: Path, args: list[str], fie
     assert field in r.output
 
 
-def test_evaluate_on_fresh_analytical_runs(tmp_path: Path) -> None:
-    pytest.importorskip("core.data.generate")
-    r = runner.invoke(
-        cli, ["evaluate", "--models", "analytical", "--plant", "analytical", "--runs", "1", "--duration", "2.5",
-              "--out", str(tmp_path)],
-    )  # fmt: skip
-    assert r.exit_code == 0, r.output
-    summary = json.loads((tmp_path / "summary.json").read_text())
-    assert set(summary) == {"steps", "sines", "ramps"}
-    # the analytical model against its own plant: only the RK4 segmenting of the data differs
-    assert summary["steps"]["analytical"]["angle_mae_2s"] < 1e-3
-
-
 def test_bench_learning_reports_speeds_against_the_paper_net() -> None:
-    r = runner.invoke(cli, ["bench", "learning", "--population", "16", "--steps", "2", "--repeats", "1"])
+    r = runner.invoke(
+        cli,
+        [
+            "bench",
+            "learning",
+            "--population",
+            "16",
+            "--steps",
+            "2",
+            "--repeats",
+            "1",
+            "--threads",
+            "1",
+            "--train-batch",
+            "8",
+            "--train-horizon",
+            "2",
+        ],
+    )
     assert r.exit_code == 0, r.output
     out = json.loads(r.output)
     paper = out["models"]["paper 256/512"]

@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import numpy as np
+import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from core.data.format import Run
-from core.learning.data import WindowSet, model_rate_views, split_runs
+from core.learning.config import AugmentConfig
+from core.learning.data import WindowSet, model_rate_views, split_runs, synthetic_windows
+from core.learning.dlmpc import DlmpcModel
+from core.state import P_MAX, P_MIN
 
 
 def _runs(lengths: list[int], dt: float = 0.02) -> list[Run]:
@@ -80,3 +84,31 @@ def test_fine_grid_runs_give_distinct_phase_views() -> None:
     assert [float(v.t[0]) for v in views] == [0.0, 0.005, 0.01, 0.015]
     assert all(abs(v.dt - 0.02) < 1e-12 for v in views)
     assert len(model_rate_views(_runs([100])[0], 4)) == 1
+
+
+def test_synthetic_windows_are_rollouts_from_off_trajectory_states(paper_sim: DlmpcModel) -> None:
+    cfg = AugmentConfig(pool=300, angle_max=1.2, switch_prob=0.5)
+    x, u = synthetic_windows(paper_sim, cfg, 6, seed=4)
+    assert x.shape == (300, 7, 8) and u.shape == (300, 6, 4)
+    assert (x[:, 0, :4] >= P_MIN).all() and (x[:, 0, :4] <= P_MAX).all()
+    assert (x[:, 0, 6:].abs() <= 1.2).all() and x[:, 0, 6:].abs().max() > 1.0  # spread over the box
+    torch.testing.assert_close(x[:, 3], paper_sim.step(x[:, 2], u[:, 2]))
+    assert (u >= P_MIN).all() and (u <= P_MAX).all()
+    assert (u[:, 1:] != u[:, :-1]).any()  # commands switch within a window
+    x2, _ = synthetic_windows(paper_sim, cfg, 6, seed=4)
+    assert torch.equal(x, x2)
+
+
+def test_augmented_surrogate_training_records_its_synthetic_source(
+    sim_runs: list[Run], paper_sim: DlmpcModel
+) -> None:
+    from core.learning.train import train_surrogate
+    from tests.learning.test_training import TINY
+
+    cfg = TINY.model_copy(update={"augment": AugmentConfig(pool=128, fraction=0.5)})
+    res = train_surrogate(sim_runs, preset=cfg, seed=0, analytical=paper_sim)
+    assert res.metadata["augment"] is not None
+    assert res.metadata["train_config"]["augment"]["fraction"] == 0.5
+    # half of every batch was synthetic: twice the sample·steps of the same run without augmentation
+    plain = train_surrogate(sim_runs, preset=TINY, seed=0)
+    assert res.metrics["train_sample_steps"] == 2 * plain.metrics["train_sample_steps"]

@@ -157,13 +157,17 @@ def test_public_architecture_trains_too(sim_runs: list[Run]) -> None:
     assert np.isfinite(res.metrics["val_angle_mae_2s"])
 
 
-def test_hybrid_adds_the_error_net_to_an_analytical_base(sim_runs: list[Run], paper_rig: DlmpcModel) -> None:
-    """Any batched ``.step(x, u)`` model can be the base (here the published surrogate stands in for physics)."""
-    from core.learning.dlmpc import DlmpcModel as Dm
+def test_error_net_on_the_papers_published_surrogate(sim_runs: list[Run], paper_sim: DlmpcModel) -> None:
+    res = train_error(sim_runs, paper_sim, preset=TINY, seed=0)
+    assert res.model.kind == "combined"
+    assert res.model.sim is not paper_sim.sim  # a frozen copy
+    assert all(
+        torch.equal(a, b) for a, b in zip(res.model.sim.parameters(), paper_sim.sim.parameters(), strict=True)
+    )  # type: ignore[union-attr]
 
-    analytical = Dm(copy.deepcopy(paper_rig.sim)).eval()
-    res = train_error(sim_runs, analytical, preset=TINY, seed=0)
-    assert res.model.kind == "hybrid"
-    x = torch.as_tensor(sim_runs[0].x[:4], dtype=torch.float32)
-    u = torch.as_tensor(sim_runs[0].u[:4], dtype=torch.float32)
-    assert res.model.step(x, u).shape == (4, 8)
+
+def test_error_training_refuses_a_base_that_has_an_error_net(
+    sim_runs: list[Run], paper_rig: DlmpcModel
+) -> None:
+    with pytest.raises(ValueError, match="already has an error network"):
+        train_error(sim_runs, paper_rig, preset=TINY, seed=0)

@@ -71,7 +71,9 @@ def tip_positions(messages: list[dict[str, Any]], name: str = "/joint/tip") -> l
     ]
 
 
-def short_run(on_frame: Any, duration_s: float = 0.3, population: int = 32) -> Any:
+def short_run(
+    on_frame: Any, duration_s: float = 0.3, population: int = 32, stop: threading.Event | None = None
+) -> Any:
     """A real closed-loop run: NEMPC on the analytical model against the analytical plant, a step reference."""
     from core.control.config import NEMPCConfig
     from core.control.nempc import NEMPC
@@ -91,4 +93,5 @@ def short_run(on_frame: Any, duration_s: float = 0.3, population: int = 32) -> A
         duration_s=duration_s,
         control_dt=0.01,
         on_frame=on_frame,
+        stop=stop,
     )

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -50,13 +51,13 @@ def test_live_view_in_the_dashboard_iframe(chromium: Path, tmp_path: Path, artif
     with running_service(tmp_path) as (app, base), sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=str(chromium), args=FLAGS, headless=True)
         try:
-            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            page = browser.new_page(viewport={"width": 1100, "height": 700})
             page.goto(f"{base}/", wait_until="domcontentloaded")
             # The dashboard embeds the view as a same-origin iframe at /viser/ (its experiment page does so for a
             # running experiment); put one on the dashboard page the same way.
             page.evaluate(
                 """() => { const f = document.createElement('iframe'); f.id = 'live-frame';
-                f.src = '/viser/'; f.style = 'width:1300px;height:760px;border:1px solid #999';
+                f.src = '/viser/'; f.style = 'width:1060px;height:600px;border:1px solid #999';
                 document.body.prepend(f); }"""
             )
             handle = page.wait_for_selector("#live-frame")
@@ -68,27 +69,30 @@ def test_live_view_in_the_dashboard_iframe(chromium: Path, tmp_path: Path, artif
             page.screenshot(path=str(artifacts_dir / "live-view-connected.png"))
 
             seen: list[Any] = [start]
-            done = threading.Event()
+            done, stop = threading.Event(), threading.Event()
 
             def experiment() -> None:
                 pub = FramePublisher(app.state.live.receiver_address, "browser-run", label="browser test")
                 try:
-                    short_run(pub, duration_s=0.5)
+                    short_run(pub, duration_s=10.0, stop=stop)  # stopped early once the browser saw it move
                 finally:
                     pub.close()
                     done.set()
 
             worker = threading.Thread(target=experiment)
             worker.start()
-            shot_during = False
-            while not done.is_set():
+            deadline = (
+                time.monotonic() + 40
+            )  # SwiftShader redraws slowly: the client applies updates per frame
+            while not done.is_set() and time.monotonic() < deadline:
                 pos = viewer.evaluate(TIP_JS)
                 if pos != seen[-1]:
                     seen.append(pos)
-                    if len(seen) == 4 and not shot_during:
+                    if len(seen) == 3:  # the start and two changes: it moves
                         page.screenshot(path=str(artifacts_dir / "live-view-running.png"))
-                        shot_during = True
+                        stop.set()
                 page.wait_for_timeout(50)
+            stop.set()
             worker.join()
             page.wait_for_timeout(1000)
             seen.append(viewer.evaluate(TIP_JS))

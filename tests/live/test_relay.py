@@ -42,12 +42,13 @@ def test_http_relay_serves_the_client_without_gzip(service: tuple[FastAPI, str])
 
 
 def test_viser_port_read_back_and_receiver_address_published(service: tuple[FastAPI, str]) -> None:
-    app, _ = service
+    app, base = service
     view = app.state.live
     assert view is not None and view.port > 0  # asked for port 0: the bound port is read back from viser
     assert os.environ[ENV_ADDRESS] == view.receiver_address
     with socket.create_connection(("127.0.0.1", view.port), timeout=2):
         pass
+    assert httpx.get(f"{base}/readyz").json()["checks"]["live"] == "ok"
 
 
 async def _collect_tips(base: str, until: threading.Event, timeout_s: float) -> list[tuple[float, ...]]:

@@ -171,6 +171,7 @@ BAD = [
         ],
         "sample_hz",
     ),
+    (["--plant", "rig", "--u", "[8,8,8,8]", "--dt", "0.0025", "--steps", "1"], "multiple"),
     (
         [
             "--plant",

@@ -37,7 +37,7 @@ tiny = st.tuples(st.floats(-1e-4, 1e-4), st.floats(-1e-4, 1e-4)).filter(lambda t
 polar = st.tuples(st.floats(0.0, 1.75), st.floats(0.0, 2 * math.pi)).map(
     lambda t: (t[0] * math.cos(t[1]), t[0] * math.sin(t[1]))
 )
-near_half_pi = st.tuples(st.floats(math.pi / 2 - 0.05, math.pi / 2 + 0.05), st.floats(0.0, 2 * math.pi)).map(
+near_half_pi = st.tuples(st.floats(math.pi / 2 - 0.05, 2.3), st.floats(0.0, 2 * math.pi)).map(
     lambda t: (t[0] * math.cos(t[1]), t[0] * math.sin(t[1]))
 )
 angles = st.one_of(tiny, polar, near_half_pi)
@@ -53,6 +53,23 @@ def test_mass_matrix_equals_quadrature_and_is_spd(uv: tuple[float, float]) -> No
     assert bool((torch.linalg.eigvalsh(m) > 0).all())
     rel = (m - ref).abs().max() / ref.abs().max()
     assert rel <= 1e-10, f"q={uv}: rel {rel:.2e}"
+
+
+@pytest.mark.parametrize("uv", [(0.35, 0.1), (0.9, -0.6), (1.1, 1.05), (-1.6, 0.3), (2.2, -0.4)])
+def test_closed_form_branch_equals_quadrature(uv: tuple[float, float]) -> None:
+    ker = JointKernel(JointParams(), phi_switch=0.3)  # force the closed form down to 0.3 rad
+    q = _q(*uv)
+    ref = oracle.mass_matrix(q)
+    assert float((ker.mass_matrix(q) - ref).abs().max() / ref.abs().max()) <= 1e-10
+    qd = _q(3.0, -5.0)
+    dm = jacfwd(oracle.mass_matrix)(q)
+    c_ref = 0.5 * (
+        torch.einsum("ijk,k->ij", dm, qd)
+        + torch.einsum("ikj,k->ij", dm, qd)
+        - torch.einsum("jki,k->ij", dm, qd)
+    )
+    scale = float(ref.abs().max() * (qd * qd).sum())
+    assert float((ker.coriolis_matrix(q, qd) @ qd - c_ref @ qd).abs().max()) <= 1e-9 * scale
 
 
 def test_mass_matrix_at_zero_is_the_documented_value() -> None:

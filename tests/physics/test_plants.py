@@ -70,5 +70,10 @@ def test_learned_plant_from_the_paper_networks(dlmpc_dir) -> None:
     assert np.allclose(sim.ground_truth()[6:], [0.78, 0.46], atol=0.05)
     assert np.allclose(real.ground_truth()[6:], [1.30, 0.83], atol=0.05)
     assert real.describe()["with_error"] is True
+    # the bundle path goes through core.learning.bundle.load_bundle (which also reads the paper's format)
+    via_bundle = LearnedPlant.from_spec({"bundle": str(dlmpc_dir)})
+    via_bundle.reset(np.array([200.0, 200, 200, 200, 0, 0, 0, 0]))
+    via_bundle.step(np.array([300.0, 100.0, 250.0, 150.0]), 4.0)
+    assert np.allclose(via_bundle.ground_truth(), real.ground_truth(), atol=1e-4)
     with pytest.raises(ValueError, match="dlmpc_dir"):
         LearnedPlant.from_spec({"sensing": True})

@@ -19,6 +19,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 TERMINAL = {"succeeded", "failed", "cancelled", "lost"}
+#: The shared server's API token.
+TOKEN = "test-token-1f3a"
 
 
 def free_port() -> int:
@@ -87,8 +89,14 @@ class Server:
         self.proc.wait()
         self.proc = None
 
+    @property
+    def headers(self) -> dict[str, str]:
+        """The Authorization header when the server has a token."""
+        token = self.env.get("SOFTMPC_API_TOKEN")
+        return {"Authorization": f"Bearer {token}"} if token else {}
+
     def client(self, **kw: Any) -> httpx.Client:
-        return httpx.Client(base_url=f"{self.url}/api/v1", timeout=30, **kw)
+        return httpx.Client(base_url=f"{self.url}/api/v1", timeout=30, headers=self.headers, **kw)
 
     def db(self) -> sqlite3.Connection:
         return sqlite3.connect(self.data_dir / "softmpc.db", timeout=15)
@@ -120,8 +128,8 @@ def wait_for(predicate: Any, timeout: float = 30.0, what: str = "condition") -> 
 
 @pytest.fixture(scope="session")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    """One shared service (2 workers) for the tests that do not restart or kill it."""
-    srv = Server(tmp_path_factory.mktemp("service-data")).start()
+    """One shared service (2 workers, a token) for the tests that do not restart or kill it."""
+    srv = Server(tmp_path_factory.mktemp("service-data"), api_token=TOKEN).start()
     yield srv
     srv.stop()
 

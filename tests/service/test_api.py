@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import tarfile
 from pathlib import Path
 
 import httpx
@@ -12,7 +13,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from tests.service.conftest import Server, wait_job
+from app.db.recording import record
+from tests.service.conftest import TOKEN, Server, wait_job
 
 
 def _problem(r: httpx.Response, status: int | tuple[int, ...], field: str | None = None) -> dict:
@@ -52,6 +54,7 @@ def test_dataset_job_records_metrics_and_artifacts(server: Server, api: httpx.Cl
     assert dataset["status"] == "succeeded" and dataset["runs"] == 2 and dataset["plant"] == "analytical"
     assert dataset["metrics"]["runs"] == 2 and dataset["metrics"]["samples"] == 2 * 1001
     assert dataset["content_hash"] and dataset["software_version"] and dataset["code_revision"]
+    assert dataset["artifact_dir"] == f"artifacts/datasets/{dataset['id']}"
     assert dataset["params"] == {
         "plant": "analytical", "runs": 2, "duration_s": 1.0, "seed": 7, "preset": None, "signal": None, "rig": None,
     }  # fmt: skip
@@ -62,36 +65,51 @@ def test_dataset_job_records_metrics_and_artifacts(server: Server, api: httpx.Cl
     raw = api.get(f"/datasets/{dataset['id']}/artifacts/runs/run_001.parquet").content
     table = pq.read_table(io.BytesIO(raw))
     assert table.num_rows == 1001 and "p1" in table.column_names
+    tgz = api.get(f"/datasets/{dataset['id']}/archive")
+    assert tgz.headers["content-type"] == "application/gzip"
+    with tarfile.open(fileobj=io.BytesIO(tgz.content), mode="r:gz") as tar:
+        names = tar.getnames()
+        assert f"dataset-{dataset['id']}/metadata.json" in names
+        member = tar.extractfile(f"dataset-{dataset['id']}/runs/run_001.parquet")
+        assert member is not None and member.read() == raw
     series = api.get(f"/datasets/{dataset['id']}/metrics").json()["series"]
     assert series[0]["name"] == "run_duration_s" and series[0]["value"] == pytest.approx([1.0, 1.0])
 
 
-def test_list_filter_sort_paginate_patch_delete(api: httpx.Client, dataset: dict) -> None:
+def test_cli_records_listed_filtered_sorted_paginated_patched_deleted(server: Server, api: httpx.Client,
+                                                                      dataset: dict) -> None:  # fmt: skip
+    """Records the CLI makes (app.db.recording, into the running service's database) are API records."""
     ids = []
     for i in range(3):
-        r = api.post("/datasets", json={"plant": "analytical", "runs": 1, "duration_s": 0.2, "seed": i,
-                                        "tags": ["batch", f"n{i}"]})  # fmt: skip
-        ids.append(r.json()["id"])
-    for i in ids:
-        wait_job(api, api.get(f"/datasets/{i}").json()["job_id"], timeout=120)
+        with record("dataset", params={"plant": "rig", "i": i}, seed=i, data_dir=server.data_dir,
+                    tags=["batch", f"n{i}"]) as rec:  # fmt: skip
+            (rec.artifact_dir / "metadata.json").write_text(json.dumps({"i": i}))
+            rec.set(plant="rig", runs=1, duration_s=0.5)
+            rec.set_metrics({"score": float("nan"), "nested": {"inf": float("inf"), "ok": 1.5}})
+        ids.append(rec.id)
+    one = api.get(f"/datasets/{ids[0]}").json()
+    assert (one["origin"], one["status"], one["plant"], one["job_id"]) == ("cli", "succeeded", "rig", None)
+    assert one["metrics"] == {"score": None, "nested": {"inf": None, "ok": 1.5}}
     page = api.get("/datasets", params={"tag": "batch", "sort": "id", "limit": 2}).json()
     assert page["total"] == 3 and [d["id"] for d in page["items"]] == ids[:2]
     page2 = api.get("/datasets", params={"tag": "batch", "sort": "id", "limit": 2, "offset": 2}).json()
     assert [d["id"] for d in page2["items"]] == ids[2:]
     desc = api.get("/datasets", params={"tag": "batch", "sort": "-id"}).json()
     assert [d["id"] for d in desc["items"]] == ids[::-1]
+    assert api.get("/datasets", params={"tag": "n1"}).json()["total"] == 1
     assert api.get("/datasets", params={"status": "failed", "tag": "batch"}).json()["total"] == 0
     assert dataset["id"] in [d["id"] for d in api.get("/datasets", params={"tag": "smoke"}).json()["items"]]
 
     r = api.patch(f"/datasets/{ids[0]}", json={"tags": ["kept", "kept"], "notes": "looked fine"})
     assert r.status_code == 200 and r.json()["tags"] == ["kept"] and r.json()["notes"] == "looked fine"
     _problem(api.patch(f"/datasets/{ids[0]}", json={"params": {"runs": 5}}), 422, "params")
+    assert api.get(f"/datasets/{ids[0]}").json()["params"] == {"plant": "rig", "i": 0}
 
-    art = api.get(f"/datasets/{ids[1]}/artifacts").json()
-    assert art
+    assert api.get(f"/datasets/{ids[1]}/artifacts").json()[0]["name"] == "metadata.json"
     assert api.delete(f"/datasets/{ids[1]}").status_code == 204
     _problem(api.get(f"/datasets/{ids[1]}"), 404)
     _problem(api.get(f"/datasets/{ids[1]}/artifacts/metadata.json"), 404)
+    assert not (server.data_dir / "artifacts" / "datasets" / str(ids[1])).exists()
 
 
 def test_delete_refused_while_running(api: httpx.Client) -> None:
@@ -128,6 +146,9 @@ HUGE = list(range(50_000))  # ≈ 340 kB: under the body limit, over every list 
         ("/datasets", {"plant": "analytical", "runs": 2, "duration_s": 1, "tags": HUGE}, "tags"),
         ("/datasets", [1, 2, 3], "body"),
         ("/models", {"kind": "error", "dataset_id": 1}, "base_model_id"),
+        ("/models", {"kind": "hybrid", "dataset_id": 1, "base_model_id": 1}, "base_model_id"),
+        ("/datasets", {"plant": "rig", "runs": 1, "duration_s": 1, "rig": {"bogus": 1}}, "rig.bogus"),
+        ("/datasets", {"plant": "analytical", "runs": 1, "duration_s": 1, "rig": {}}, "rig"),
         ("/models", {"kind": "surrogate", "dataset_id": 10**6}, "dataset_id"),
         ("/models", {"kind": "surrogate", "dataset_id": 1, "overrides": {"lr": -1}}, "overrides.lr"),
         ("/experiments", {"nempc": {"population": 10**9}}, "population"),
@@ -184,7 +205,7 @@ def test_unknown_ids_are_404_problem(api: httpx.Client) -> None:
 def test_path_traversal_refused(server: Server, dataset: dict, name: str) -> None:
     # Raw URL (httpx would normalise dot segments): the server must refuse whatever reaches it.
     url = f"{server.url}/api/v1/datasets/{dataset['id']}/artifacts/{name}"
-    r = httpx.get(httpx.URL(url), timeout=10)
+    r = httpx.get(httpx.URL(url), timeout=10, headers=server.headers)
     assert r.status_code in (400, 404, 422), (name, r.status_code)
     assert b"SQLite format" not in r.content and b"root:" not in r.content
 
@@ -202,20 +223,28 @@ def test_artifact_symlink_out_of_data_dir_is_not_served(
         link.unlink()
 
 
-def test_token_enforced_when_configured(tmp_path: Path) -> None:
-    srv = Server(tmp_path / "data", api_token="s3cret-token", workers=1).start()
-    try:
-        with httpx.Client(base_url=f"{srv.url}/api/v1", timeout=10) as c:
-            _problem(c.get("/datasets"), 401)
-            _problem(c.get("/datasets", headers={"Authorization": "Bearer wrong"}), 401)
-            _problem(c.get("/datasets", headers={"Authorization": "Basic s3cret-token"}), 401)
-            _problem(c.post("/jobs", json={"kind": "sleep"}), 401)
-            assert c.get("/datasets", headers={"Authorization": "Bearer s3cret-token"}).status_code == 200
-            assert c.get("/datasets", cookies={"softmpc_token": "s3cret-token"}).status_code == 200
-            _problem(c.get("/datasets", cookies={"softmpc_token": "s3cret-tokeN"}), 401)
-        assert httpx.get(f"{srv.url}/healthz").status_code == 200  # probes stay open
-    finally:
-        srv.stop()
+def test_token_enforced_when_configured(server: Server) -> None:
+    with httpx.Client(base_url=f"{server.url}/api/v1", timeout=10) as c:
+        _problem(c.get("/datasets"), 401)
+        _problem(c.get("/datasets", headers={"Authorization": "Bearer wrong"}), 401)
+        _problem(c.get("/datasets", headers={"Authorization": f"Basic {TOKEN}"}), 401)
+        _problem(c.post("/jobs", json={"kind": "sleep"}), 401)
+        _problem(c.get("/jobs/1/events"), 401)
+        assert c.get("/datasets", headers={"Authorization": f"Bearer {TOKEN}"}).status_code == 200
+        assert c.get("/datasets", cookies={"softmpc_token": TOKEN}).status_code == 200
+        _problem(c.get("/datasets", cookies={"softmpc_token": TOKEN[:-1] + "X"}), 401)
+    assert httpx.get(f"{server.url}/healthz").status_code == 200  # probes stay open
+    assert httpx.get(f"{server.url}/readyz").status_code == 200
+
+
+def test_token_required_beyond_loopback(tmp_path: Path) -> None:
+    from pydantic import ValidationError
+
+    from app.settings import Settings
+
+    with pytest.raises(ValidationError, match="SOFTMPC_API_TOKEN is required"):
+        Settings(host="0.0.0.0", data_dir=tmp_path)
+    assert Settings(host="0.0.0.0", api_token="x", data_dir=tmp_path).api_token == "x"
 
 
 def test_readyz_reports_each_check(server: Server) -> None:
@@ -237,8 +266,9 @@ def test_openapi_and_docs(server: Server) -> None:
 
 
 def test_simulate_matches_the_cli(api: httpx.Client) -> None:
-    import subprocess
-    import sys
+    from typer.testing import CliRunner
+
+    from app.cli.main import cli
 
     args = {
         "plant": "analytical",
@@ -249,12 +279,12 @@ def test_simulate_matches_the_cli(api: httpx.Client) -> None:
     }
     r = api.post("/simulate", json=args)
     assert r.status_code == 200, r.text
-    cli = subprocess.run(
-        [sys.executable, "-m", "app.cli.main", "simulate", "--plant", "analytical", "--u", "[200, 8, 8, 120]",
-         "--dt", "0.02", "--steps", "15", "--x0", json.dumps(args["x0"])],
-        capture_output=True, text=True, check=True,
+    result = CliRunner().invoke(
+        cli, ["simulate", "--plant", "analytical", "--u", "[200, 8, 8, 120]", "--dt", "0.02", "--steps", "15",
+              "--x0", json.dumps(args["x0"])],
     )  # fmt: skip
-    expected = json.loads(cli.stdout)
+    assert result.exit_code == 0, result.output
+    expected = json.loads(result.stdout)
     got = r.json()
     assert got["t"] == expected["t"] and got["state_names"] == expected["state_names"]
     np.testing.assert_allclose(got["x"], expected["x"], rtol=1e-12, atol=1e-12)
@@ -317,3 +347,11 @@ def test_model_then_experiment_then_compare(api: httpx.Client, dataset: dict) ->
     )
     assert row["execution_time_s"] == pytest.approx(exp["metrics"]["step_time_ms_median"] / 1e3)
     _problem(api.get("/compare", params={"experiments": "999999"}), 404)
+    # N_err needs a surrogate underneath, and only succeeded records can be used.
+    r = api.post("/models", json={"kind": "error", "dataset_id": dataset["id"], "base_model_id": model["id"]})
+    assert r.status_code == 202
+    err_model = r.json()
+    bad = {"kind": "error", "dataset_id": dataset["id"], "base_model_id": err_model["id"]}
+    _problem(api.post("/models", json=bad), 422, "base_model_id")
+    api.post(f"/jobs/{err_model['job_id']}/cancel")
+    assert wait_job(api, err_model["job_id"], timeout=60)["status"] == "cancelled"

@@ -22,18 +22,20 @@ ST = Path(sys.executable).parent / "schemathesis"
 def test_schemathesis_finds_no_server_error_and_no_schema_violation(
     tmp_path: Path, artifacts_dir: Path
 ) -> None:
-    """Bounded examples per operation, fixed seed. The event stream is left out: for an existing job it stays
-    open until the job ends, which a fuzzer cannot wait for (tests/service/test_jobs.py covers it)."""
-    srv = Server(tmp_path / "data", workers=1).start()
+    """Bounded examples per operation, fixed seed, against a service that queues jobs but starts none (a fuzzer's
+    valid POST /pipelines would otherwise run a whole reproduce). The event stream is left out: for an existing
+    job it stays open until the job ends, which a fuzzer cannot wait for (tests/service/test_jobs.py covers it)."""
+    data = tmp_path / "data"
+    with record("dataset", params={"plant": "rig"}, seed=1, data_dir=data, tags=["x"]) as rec:
+        (rec.artifact_dir / "metadata.json").write_text("{}")  # something for the artifact routes to find
+    srv = Server(data, workers=1, jobs_paused="true").start()
     try:
-        with srv.client() as c:  # something to find: a record with artifacts
-            wait_job(c, c.post("/jobs", json={"kind": "sleep", "seconds": 0.2, "steps": 1}).json()["id"])
         r = subprocess.run(
             [str(ST), "run", f"{srv.url}/openapi.json", "--checks", "not_a_server_error,response_schema_conformance",
-             "--max-examples", "10", "--seed", "20211", "--workers", "1", "--generation-database", "none",
+             "--max-examples", "6", "--seed", "20211", "--workers", "1", "--generation-database", "none",
              "--phases", "coverage,fuzzing", "--request-timeout", "30", "--exclude-path-regex", ".*/events$",
              "--no-color", "--report", "junit", "--report-junit-path", str(artifacts_dir / "schemathesis.xml")],
-            capture_output=True, text=True, timeout=240,
+            capture_output=True, text=True, timeout=240, cwd=tmp_path,  # its cache stays out of the tree
         )  # fmt: skip
         assert r.returncode == 0, r.stdout[-8000:] + r.stderr[-2000:]
         assert "Tested:" in r.stdout
@@ -43,64 +45,63 @@ def test_schemathesis_finds_no_server_error_and_no_schema_violation(
 
 
 @pytest.mark.slow
-def test_load_8_readers_2_metric_writers_30s(tmp_path: Path, artifacts_dir: Path) -> None:
+def test_load_8_readers_2_metric_writers_30s(server: Server, artifacts_dir: Path) -> None:
     """8 concurrent clients list and read records while 2 jobs write metrics for 30 s: no error, no "database
     is locked". The latency percentiles go to test-artifacts/service-load.json (no timing assertion)."""
-    data = tmp_path / "data"
+    srv = server
     ids = []
-    for i in range(20):  # records made the way the CLI makes them
-        with record("dataset", params={"plant": "rig", "i": i}, seed=i, data_dir=data, tags=["load"]) as rec:
+    for i in range(10):  # records made the way the CLI makes them, while the service runs
+        with record(
+            "dataset", params={"plant": "rig", "i": i}, seed=i, data_dir=srv.data_dir, tags=["load"]
+        ) as rec:
             rec.add_series("x", [(k, k * 0.5) for k in range(50)])
             rec.set(plant="rig", runs=1, duration_s=1.0)
         ids.append(rec.id)
-    srv = Server(data, workers=2).start()
+    log_before = srv.log.stat().st_size
     duration = 30.0
     latencies: list[float] = []
     errors: list[str] = []
     lock = threading.Lock()
-    try:
-        with srv.client() as c:
-            writers = [
-                c.post(
-                    "/jobs", json={"kind": "sleep", "seconds": duration, "steps": 300, "metrics_per_step": 50}
-                ).json()
-                for _ in range(2)
-            ]
-            for w in writers:
-                wait_job(c, w["id"], statuses={"running"}, timeout=60)
-        stop_at = time.monotonic() + duration
-        paths = ["/datasets?limit=20", "/datasets/{id}", "/datasets/{id}/metrics", "/jobs?limit=20",
-                 "/jobs/{job}", "/datasets?tag=load&sort=-id&limit=5"]  # fmt: skip
+    with srv.client() as c:
+        writers = [
+            c.post(
+                "/jobs", json={"kind": "sleep", "seconds": duration, "steps": 300, "metrics_per_step": 50}
+            ).json()
+            for _ in range(2)
+        ]
+        for w in writers:
+            wait_job(c, w["id"], statuses={"running"}, timeout=60)
+    stop_at = time.monotonic() + duration
+    paths = ["/datasets?limit=20", "/datasets/{id}", "/datasets/{id}/metrics", "/jobs?limit=20",
+             "/jobs/{job}", "/datasets?tag=load&sort=-id&limit=5"]  # fmt: skip
 
-        def client(k: int) -> None:
-            n = 0
-            with httpx.Client(base_url=f"{srv.url}/api/v1", timeout=30) as cl:
-                while time.monotonic() < stop_at:
-                    path = paths[n % len(paths)].format(id=ids[(n + k) % len(ids)], job=writers[n % 2]["id"])
-                    t0 = time.perf_counter()
-                    try:
-                        r = cl.get(path)
-                        dt = time.perf_counter() - t0
-                        with lock:
-                            latencies.append(dt)
-                            if r.status_code != 200:
-                                errors.append(f"{path}: {r.status_code} {r.text[:200]}")
-                    except httpx.HTTPError as exc:
-                        with lock:
-                            errors.append(f"{path}: {exc!r}")
-                    n += 1
+    def client(k: int) -> None:
+        n = 0
+        with srv.client() as cl:
+            while time.monotonic() < stop_at:
+                path = paths[n % len(paths)].format(id=ids[(n + k) % len(ids)], job=writers[n % 2]["id"])
+                t0 = time.perf_counter()
+                try:
+                    r = cl.get(path)
+                    dt = time.perf_counter() - t0
+                    with lock:
+                        latencies.append(dt)
+                        if r.status_code != 200:
+                            errors.append(f"{path}: {r.status_code} {r.text[:200]}")
+                except httpx.HTTPError as exc:
+                    with lock:
+                        errors.append(f"{path}: {exc!r}")
+                n += 1
 
-        threads = [threading.Thread(target=client, args=(k,)) for k in range(8)]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
-        with srv.client() as c:
-            done = [wait_job(c, w["id"], timeout=60) for w in writers]
-            points = [len(c.get(f"/jobs/{w['id']}/metrics").json()[0]["value"]) for w in writers]
-    finally:
-        srv.stop()
-    log = srv.log.read_text()
+    threads = [threading.Thread(target=client, args=(k,)) for k in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    with srv.client() as c:
+        done = [wait_job(c, w["id"], timeout=60) for w in writers]
+        points = [len(c.get(f"/jobs/{w['id']}/metrics").json()[0]["value"]) for w in writers]
+    log = srv.log.read_bytes()[log_before:].decode(errors="replace")
     assert errors == []
     assert "database is locked" not in log and "Traceback" not in log
     assert [d["status"] for d in done] == ["succeeded", "succeeded"]

@@ -195,3 +195,39 @@ def test_recording_helper_records_success_and_failure(tmp_path: Path) -> None:
             assert m.status == "failed" and "boom" in m.error
     finally:
         d.dispose()
+
+
+def test_rows_survive_every_migration_from_the_first_revision(tmp_path: Path) -> None:
+    """Rows written at the first revision are intact at head (meaningful as soon as a second revision lands:
+    every data-changing migration must carry the data through)."""
+    from alembic.script import ScriptDirectory
+
+    from app.db.migrate import alembic_config
+
+    url = f"sqlite:///{tmp_path / 'm.db'}"
+    script = ScriptDirectory.from_config(alembic_config(url))
+    first = list(script.walk_revisions())[-1].revision
+    upgrade(url, first)
+    con = sqlite3.connect(tmp_path / "m.db")
+    con.execute(
+        "INSERT INTO jobs (id, kind, status, params, attempt, progress, message, cancel_requested, created_at) "
+        "VALUES (1, 'dataset', 'succeeded', '{\"runs\": 2}', 1, 1.0, '', 0, '2026-01-01 00:00:00')"
+    )
+    con.execute(
+        "INSERT INTO datasets (id, name, status, params, metrics, tags, notes, created_at, software_version, "
+        "code_revision, origin, plant, job_id) VALUES (1, 'kept', 'succeeded', '{\"runs\": 2}', '{\"samples\": 7}', "
+        "'[\"a\"]', 'n', '2026-01-01 00:00:00', '0.1.0', 'x', 'cli', 'rig', 1)"
+    )
+    con.commit()
+    con.close()
+    upgrade(url)
+    d = Database(url)
+    try:
+        with d.read() as s:
+            ds = s.get(Dataset, 1)
+            assert (ds.name, ds.params, ds.metrics, ds.tags, ds.plant, ds.job_id) == (
+                "kept", {"runs": 2}, {"samples": 7}, ["a"], "rig", 1,
+            )  # fmt: skip
+            assert s.get(Job, 1).params == {"runs": 2}
+    finally:
+        d.dispose()

@@ -6,9 +6,10 @@ import contextlib
 import json
 import os
 import signal
-import time
+from collections.abc import Iterator
 
 import httpx
+import pytest
 
 from tests.service.conftest import Server, wait_for, wait_job
 
@@ -23,6 +24,7 @@ def sleep_job(c: httpx.Client, **params: object) -> dict:
 def sse_events(server: Server, job_id: int, headers: dict[str, str] | None = None) -> list[dict]:
     """Read the whole event stream of a job (it ends after the terminal status)."""
     events, cur = [], {}
+    headers = {**server.headers, **(headers or {})}
     with httpx.stream("GET", f"{server.url}/api/v1/jobs/{job_id}/events", headers=headers, timeout=60) as r:
         assert r.status_code == 200
         assert r.headers["content-type"].startswith("text/event-stream")
@@ -130,33 +132,36 @@ def test_sigkill_worker_fails_job_keeps_partial_data_and_next_job_runs(
     assert wait_job(api, nxt["id"])["status"] == "succeeded"
 
 
-def test_silent_worker_is_lost_and_fenced_out(tmp_path) -> None:  # type: ignore[no-untyped-def]
+@pytest.fixture(scope="module")
+def short_lease(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    """A service of its own (1 worker, 3 s lease) for the tests that stop workers or kill the service."""
+    srv = Server(tmp_path_factory.mktemp("short-lease"), lease_s=3, heartbeat_s=0.3, workers=1).start()
+    yield srv
+    srv.stop()
+
+
+def test_silent_worker_is_lost_and_fenced_out(short_lease: Server) -> None:
     """A worker whose heartbeat stops (SIGSTOP) is declared lost from its last heartbeat; resumed, it cannot
     write any more (the attempt fence) and exits."""
-    srv = Server(tmp_path / "data", lease_s=2, heartbeat_s=0.3, workers=1).start()
-    try:
-        with srv.client() as c:
-            job = sleep_job(c, seconds=60.0, steps=600)
-            pid = wait_for(lambda: c.get(f"/jobs/{job['id']}").json()["pid"], what="pid")
-            wait_for(lambda: c.get(f"/jobs/{job['id']}").json()["progress"] > 0, what="progress")
-            os.kill(pid, signal.SIGSTOP)
-            done = wait_job(c, job["id"], timeout=30)
-            assert done["status"] == "lost"
-            assert "no heartbeat" in done["error"] and "lease 2 s" in done["error"]
-            with contextlib.suppress(ProcessLookupError):  # the supervisor may have killed it: fine too
-                os.kill(pid, signal.SIGCONT)
-            time.sleep(1.5)
-            after = c.get(f"/jobs/{job['id']}").json()
-            assert after["status"] == "lost" and after["progress"] == done["progress"]
-            nxt = sleep_job(c, seconds=0.3, steps=1)
-            assert wait_job(c, nxt["id"])["status"] == "succeeded"
-    finally:
-        srv.stop()
+    with short_lease.client() as c:
+        job = sleep_job(c, seconds=60.0, steps=600)
+        pid = wait_for(lambda: c.get(f"/jobs/{job['id']}").json()["pid"], what="pid")
+        wait_for(lambda: c.get(f"/jobs/{job['id']}").json()["progress"] > 0, what="progress")
+        os.kill(pid, signal.SIGSTOP)
+        done = wait_job(c, job["id"], timeout=30)
+        assert done["status"] == "lost"
+        assert "no heartbeat" in done["error"] and "lease 3 s" in done["error"]
+        with contextlib.suppress(ProcessLookupError):  # the supervisor may have killed it: fine too
+            os.kill(pid, signal.SIGCONT)
+        wait_for(lambda: not _alive(pid), timeout=15, what="the fenced-out worker to exit")
+        after = c.get(f"/jobs/{job['id']}").json()
+        assert after["status"] == "lost" and after["progress"] == done["progress"]
+        nxt = sleep_job(c, seconds=0.3, steps=1)
+        assert wait_job(c, nxt["id"])["status"] == "succeeded"
 
 
-def test_sigkill_service_then_restart_resolves_running_and_resumes_queue(tmp_path) -> None:  # type: ignore[no-untyped-def]
-    data = tmp_path / "data"
-    srv = Server(data, workers=1).start()
+def test_sigkill_service_then_restart_resolves_running_and_resumes_queue(short_lease: Server) -> None:
+    srv = short_lease
     with srv.client() as c:
         running = sleep_job(c, seconds=60.0, steps=600)
         queued = sleep_job(c, seconds=0.5, steps=2)
@@ -170,17 +175,31 @@ def test_sigkill_service_then_restart_resolves_running_and_resumes_queue(tmp_pat
         assert (
             con.execute("SELECT status FROM jobs WHERE id = ?", (running["id"],)).fetchone()[0] == "running"
         )
-    srv2 = Server(data, workers=1).start()
-    try:
-        with srv2.client() as c:
-            lost = c.get(f"/jobs/{running['id']}").json()
-            assert lost["status"] == "lost" and "service restarted" in lost["error"]
-            assert wait_job(c, queued["id"])["status"] == "succeeded"
-            assert c.get("/jobs", params={"status": "running"}).json()["total"] == 0
-        with srv2.db() as con:
-            assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
-    finally:
-        srv2.stop()
+    srv.start()  # the same data directory, a new service
+    with srv.client() as c:
+        lost = c.get(f"/jobs/{running['id']}").json()
+        assert lost["status"] == "lost" and "service restarted" in lost["error"]
+        assert wait_job(c, queued["id"])["status"] == "succeeded"
+        assert c.get("/jobs", params={"status": "running"}).json()["total"] == 0
+    with srv.db() as con:
+        assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+
+
+def test_clean_shutdown_requeues_running_jobs(short_lease: Server) -> None:
+    """Ctrl-C (SIGINT) puts running jobs back in the queue (their workers fenced out and stopped)."""
+    srv = short_lease
+    with srv.client() as c:
+        job = sleep_job(c, seconds=60.0, steps=600)
+        wait_for(lambda: c.get(f"/jobs/{job['id']}").json()["progress"] > 0, what="progress")
+        pid = c.get(f"/jobs/{job['id']}").json()["pid"]
+    srv.stop()
+    assert not _alive(pid)
+    with srv.db() as con:
+        status, attempt, message = con.execute(
+            "SELECT status, attempt, message FROM jobs WHERE id = ?", (job["id"],)
+        ).fetchone()
+        assert (status, attempt) == ("queued", 1) and "requeued" in message
+        assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
 
 
 def _alive(pid: int) -> bool:

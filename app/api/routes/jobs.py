@@ -16,6 +16,7 @@ from app.api.deps import DbDep, ReadSessionDep, SettingsDep, SupervisorDep
 from app.api.errors import ApiError, api_router
 from app.api.routes.records import API, metric_series
 from app.api.schemas import IdPath, JobPublic, MetricSeries, Page, SleepJobCreate, Status
+from app.db.base import json_safe
 from app.db.engine import Database
 from app.db.models import TERMINAL, Job, JobEvent
 from app.jobs import store
@@ -31,7 +32,9 @@ def job_public(job: Job) -> dict[str, Any]:
     links = {"self": base, "events": f"{base}/events", "log": f"{base}/log", "cancel": f"{base}/cancel"}
     if job.record_type and job.record_id:
         links["record"] = f"{API}/{job.record_type}s/{job.record_id}"
-    return {c: getattr(job, c) for c in JobPublic.model_fields if c != "links"} | {"links": links}
+    out = {c: getattr(job, c) for c in JobPublic.model_fields if c != "links"} | {"links": links}
+    out["params"] = json_safe(out["params"] or {})
+    return out
 
 
 def _get(session: Any, job_id: int) -> Job:
@@ -176,7 +179,9 @@ async def job_events(
         rows, status = await run_in_threadpool(_events_after, db, job_id, cursor)
         for ev in rows:
             cursor = ev.id
-            yield ServerSentEvent(id=str(ev.id), event=ev.type, data={**ev.data, "attempt": ev.attempt})
+            yield ServerSentEvent(
+                id=str(ev.id), event=ev.type, data=json_safe({**ev.data, "attempt": ev.attempt})
+            )
         if not rows and status in TERMINAL:
             return
         if await request.is_disconnected():

@@ -7,13 +7,16 @@ resolved and must lie inside the data directory, and a requested name must be on
 
 from __future__ import annotations
 
+import io
 import os
 import shutil
+import tarfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query, Response
-from fastapi.responses import FileResponse
+from fastapi.responses import FileResponse, StreamingResponse
 from sqlalchemy import delete, func, select, text
 from sqlalchemy.orm import Session
 
@@ -34,6 +37,7 @@ from app.api.schemas import (
     Status,
     Tag,
 )
+from app.db.base import json_safe
 from app.db.models import ACTIVE, RECORD_CLASSES, Dataset, Experiment, MetricPoint, Model, Pipeline
 from app.settings import Settings
 
@@ -62,8 +66,8 @@ def to_public(rec: Any, session: Session | None = None) -> dict[str, Any]:
         "type": rt,
         "name": rec.name,
         "status": rec.status,
-        "params": rec.params or {},
-        "metrics": rec.metrics or {},
+        "params": json_safe(rec.params or {}),
+        "metrics": json_safe(rec.metrics or {}),
         "tags": rec.tags or [],
         "notes": rec.notes or "",
         "created_at": rec.created_at,
@@ -76,6 +80,7 @@ def to_public(rec: Any, session: Session | None = None) -> dict[str, Any]:
         "error": rec.error,
         "job_id": rec.job_id,
         "pipeline_id": getattr(rec, "pipeline_id", None),
+        "artifact_dir": rec.artifact_dir,
         "links": {"self": base, "artifacts": f"{base}/artifacts", "metrics": f"{base}/metrics"},
     }
     if rec.job_id is not None:
@@ -139,6 +144,25 @@ def metric_series(session: Session, record_type: str, record_id: int) -> list[di
         s["step"].append(step)
         s["value"].append(value)
     return list(series.values())
+
+
+class _Chunks(io.RawIOBase):
+    """A write-only file that hands out what was written so far (to stream a tar.gz as it is made)."""
+
+    def __init__(self) -> None:
+        self.parts: list[bytes] = []
+
+    def writable(self) -> bool:
+        return True
+
+    def write(self, b: Any) -> int:
+        self.parts.append(bytes(b))
+        return len(b)
+
+    def take(self) -> Iterator[bytes]:
+        parts, self.parts = self.parts, []
+        if parts:
+            yield b"".join(parts)
 
 
 def make_record_router(record_type: str) -> APIRouter:
@@ -243,6 +267,31 @@ def make_record_router(record_type: str) -> APIRouter:
         return FileResponse(path, filename=Path(name).name, media_type="application/octet-stream")
 
     @router.get(
+        "/{record_id}/archive",
+        summary="All artifact files as one .tar.gz (e.g. a model bundle)",
+        response_class=StreamingResponse,
+        responses={200: {"content": {"application/gzip": {}}}},
+    )
+    def archive(record_id: IdPath, session: ReadSessionDep, settings: SettingsDep) -> StreamingResponse:
+        rec = get_record(session, record_type, record_id)
+        root = artifact_root(settings, rec)
+        if root is None:
+            raise ApiError(404, f"{record_type} {record_id} has no artifacts in the data directory")
+        files = list_artifacts(root)
+        name = f"{record_type}-{record_id}"
+
+        def stream() -> Iterator[bytes]:
+            buf = _Chunks()
+            with tarfile.open(fileobj=buf, mode="w:gz") as tar:
+                for rel, path, _size in files:
+                    tar.add(path, arcname=f"{name}/{rel}", recursive=False)
+                    yield from buf.take()
+            yield from buf.take()
+
+        return StreamingResponse(stream(), media_type="application/gzip",
+                                 headers={"Content-Disposition": f'attachment; filename="{name}.tar.gz"'})  # fmt: skip
+
+    @router.get(
         "/{record_id}/metrics", response_model=RecordMetrics, summary="Summary metrics and metric series"
     )
     def metrics(record_id: IdPath, session: ReadSessionDep) -> dict[str, Any]:
@@ -250,7 +299,7 @@ def make_record_router(record_type: str) -> APIRouter:
         return {
             "id": rec.id,
             "type": record_type,
-            "metrics": rec.metrics or {},
+            "metrics": json_safe(rec.metrics or {}),
             "series": [MetricSeries(**s) for s in metric_series(session, record_type, record_id)],
         }
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib
 from typing import Any
 
 from fastapi import APIRouter, Response
@@ -24,20 +23,9 @@ from app.jobs import store
 from core.version import __version__, code_revision
 
 
-def _validate_with(module: str, attr: str, data: dict[str, Any] | None, field: str) -> dict[str, Any] | None:
-    """Validate ``data`` with core's pydantic model ``module.attr`` where that exists; errors name ``field``."""
-    if data is None:
-        return None
-    try:
-        model: type[BaseModel] = getattr(importlib.import_module(module), attr)
-    except (ImportError, AttributeError):
-        return data  # that area's config has not landed: the worker reports what core says
-    try:
-        return model.model_validate(data).model_dump(mode="json", exclude_unset=True)
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        loc = ".".join(str(p) for p in err.get("loc", ()))
-        raise ApiError(422, str(err.get("msg")), field=f"body.{field}" + (f".{loc}" if loc else "")) from None
+def _overrides(cfg: BaseModel | None) -> dict[str, Any] | None:
+    """The fields a client set on a core config (what the job applies as overrides)."""
+    return None if cfg is None else cfg.model_dump(mode="json", exclude_unset=True)
 
 
 def _validate_signal(spec: dict[str, Any] | None, duration_s: float) -> dict[str, Any] | None:
@@ -73,11 +61,17 @@ def _create(
             ref = fields.get(ref_field)
             if ref is not None:
                 try:
-                    get_record(session, ref_type, ref)
+                    referenced = get_record(session, ref_type, ref)
                 except ApiError:
                     raise ApiError(
                         422, f"{ref_type} {ref} does not exist", field=f"body.{ref_field}"
                     ) from None
+                if referenced.status != "succeeded":
+                    raise ApiError(422, f"{ref_type} {ref} is {referenced.status}, not succeeded",
+                                   field=f"body.{ref_field}")  # fmt: skip
+                if ref_field == "base_model_id" and referenced.kind != "surrogate":
+                    raise ApiError(422, f"model {ref} is a {referenced.kind} model, not a surrogate",
+                                   field="body.base_model_id")  # fmt: skip
         rec = cls(
             name=meta.name,
             status="queued",
@@ -139,7 +133,7 @@ def build_routers() -> list[APIRouter]:
             "seed": body.seed,
             "preset": body.preset,
             "signal": _validate_signal(body.signal, duration),
-            "rig": _validate_with("core.plants.rig", "RigConfig", body.rig, "rig"),
+            "rig": _overrides(body.rig),
         }
         return _create(db, sup, response, "dataset", body, params, body.seed, plant=body.plant, runs=runs,
                        duration_s=duration)  # fmt: skip
@@ -171,7 +165,7 @@ def build_routers() -> list[APIRouter]:
         body: ExperimentCreate, db: DbDep, sup: SupervisorDep, response: Response
     ) -> dict[str, Any]:
         params = body.model_dump(mode="json", exclude={"name", "tags", "notes"})
-        params["rig"] = _validate_with("core.plants.rig", "RigConfig", body.rig, "rig")
+        params["rig"] = _overrides(body.rig)
         return _create(db, sup, response, "experiment", body, params, body.seed, plant=body.plant,
                        model_id=body.model_id)  # fmt: skip
 
@@ -180,7 +174,7 @@ def build_routers() -> list[APIRouter]:
         body: PipelineCreate, db: DbDep, sup: SupervisorDep, response: Response
     ) -> dict[str, Any]:
         params = body.model_dump(mode="json", exclude={"name", "tags", "notes"})
-        params["rig"] = _validate_with("core.plants.rig", "RigConfig", body.rig, "rig")
+        params["rig"] = _overrides(body.rig)
         return _create(db, sup, response, "pipeline", body, params, body.seed, preset=body.preset)
 
     return [datasets, models, experiments, pipelines]

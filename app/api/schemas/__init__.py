@@ -14,6 +14,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstra
 
 from core.control.config import NEMPCConfig
 from core.experiments.references import RandomStepsSpec, ReferenceSpec
+from core.plants.rig import RigConfig
 
 
 def _as_utc(d: datetime) -> datetime:
@@ -64,7 +65,7 @@ class DatasetCreate(RecordMeta):
     seed: Seed = 0
     preset: Preset | None = None
     signal: Overrides | None = Field(None, description="Excitation signal spec (core.signals)")
-    rig: Overrides | None = Field(None, description="RigConfig overrides (plant = rig)")
+    rig: RigConfig | None = Field(None, description="RigConfig overrides (plant = rig)")
 
     @model_validator(mode="after")
     def _sizes(self) -> DatasetCreate:
@@ -81,9 +82,11 @@ class DatasetCreate(RecordMeta):
 
 
 class ModelCreate(RecordMeta):
-    """Train a surrogate N_sim (``kind = surrogate``) or an error model N_err on top of a base model."""
+    """Train a surrogate N_sim (``kind = surrogate``, Algorithm 1), an error model N_err on top of a recorded
+    surrogate (``kind = error``: the combined N_sim + N_err, Algorithm 2) or on top of the analytical model
+    (``kind = hybrid``, beyond the paper)."""
 
-    kind: Literal["surrogate", "error"]
+    kind: Literal["surrogate", "error", "hybrid"]
     dataset_id: RecordId
     base_model_id: RecordId | None = Field(None, description="The surrogate under N_err (kind = error)")
     preset: Preset = "smoke"
@@ -94,7 +97,7 @@ class ModelCreate(RecordMeta):
     def _base(self) -> ModelCreate:
         if self.kind == "error" and self.base_model_id is None:
             raise ValueError("base_model_id: required for kind = error")
-        if self.kind == "surrogate" and self.base_model_id is not None:
+        if self.kind != "error" and self.base_model_id is not None:
             raise ValueError("base_model_id: only for kind = error")
         return self
 
@@ -103,7 +106,7 @@ class ExperimentCreate(RecordMeta):
     """A closed-loop run: NEMPC with a model (a recorded bundle, or the analytical model) on a plant."""
 
     plant: Literal["analytical", "rig"] = "rig"
-    rig: Overrides | None = Field(None, description="RigConfig overrides (plant = rig)")
+    rig: RigConfig | None = Field(None, description="RigConfig overrides (plant = rig)")
     model_id: RecordId | None = Field(None, description="Model record for the controller; None: analytical")
     nempc: NEMPCConfig = Field(default_factory=NEMPCConfig)
     reference: ReferenceSpec = Field(default_factory=RandomStepsSpec)
@@ -122,7 +125,7 @@ class PipelineCreate(RecordMeta):
 
     preset: Preset = "smoke"
     seed: Seed = 0
-    rig: Overrides | None = Field(None, description="RigConfig overrides")
+    rig: RigConfig | None = Field(None, description="RigConfig overrides (a rig, never a server path)")
 
 
 class SleepJobCreate(Strict):
@@ -155,6 +158,10 @@ class RecordPublic(BaseModel):
     error: str | None
     job_id: int | None
     pipeline_id: int | None = None
+    artifact_dir: str | None = Field(
+        None,
+        description="Where the files are: relative to the data directory (absolute for a CLI run elsewhere)",
+    )
     links: dict[str, str] = Field(default_factory=dict)
 
 

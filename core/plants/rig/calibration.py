@@ -172,3 +172,80 @@ def calibration_report(config: RigConfig | None = None, dlmpc_dir: str | None = 
             }
         )
     return report
+
+
+def main() -> None:
+    """``python -m core.plants.rig.calibration [DLMPC_DIR] [RIG_JSON]``: print the calibration report as JSON."""
+    import json
+    import sys
+
+    dlmpc = sys.argv[1] if len(sys.argv) > 1 else None
+    cfg = RigConfig(**json.loads(sys.argv[2])) if len(sys.argv) > 2 else None
+    print(json.dumps(calibration_report(cfg, dlmpc), indent=1))
+
+
+if __name__ == "__main__":
+    main()
+
+
+def calibration_figure(path: str, dlmpc_dir: str, config: RigConfig | None = None) -> str:
+    """Write a PNG: pressure steps (rig, real-robot net, analytical) and steady angles (rig and analytical vs net)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from core.learning.dlmpc import load_dlmpc
+    from core.physics.model import AnalyticalStepModel
+
+    config = config if config is not None else RigConfig(l5_sensing=False)
+    net = load_dlmpc(dlmpc_dir, with_error=True)
+    rp = resolve(config)
+    n = len(PRESSURE_STEPS)
+    sim = RigSim(rp, list(range(n)))
+    sim.reset(_start(n))
+    u0 = np.full((n, 4), 200.0)
+    u0[:, 0] = [a for a, _ in PRESSURE_STEPS]
+    sim.advance(np.repeat(u0[:, None], 3000, 1))
+    u1 = u0.copy()
+    u1[:, 0] = [b for _, b in PRESSURE_STEPS]
+    rig_tr = sim.advance(np.repeat(u1[:, None], 1500, 1))[:, :, 0]
+    traces = {}
+    for name, model in (("real-robot net", net), ("analytical", AnalyticalStepModel())):
+        x = torch.tensor(_start(n), dtype=torch.float32)
+        for _ in range(150):
+            x = model.step(x, torch.tensor(u0, dtype=torch.float32))
+        tr = [x[:, 0].double().numpy().copy()]
+        for _ in range(75):
+            x = model.step(x, torch.tensor(u1, dtype=torch.float32))
+            tr.append(x[:, 0].double().numpy().copy())
+        traces[name] = np.stack(tr, 1)
+    cmds = calibration_commands()
+    rig_q = rig_steady_angles(config, cmds)
+    net_q = model_steady_angles(net, cmds)
+    ana_q = analytical_steady_angles(config, cmds)
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.5))
+    t_rig = 1e-3 * np.arange(rig_tr.shape[1])
+    t_net = 0.02 * np.arange(76)
+    for i, (a, b) in enumerate(PRESSURE_STEPS):
+        col = f"C{i}"
+        axes[0].plot(t_rig, rig_tr[i], col, label=f"{a:g}→{b:g} rig")
+        axes[0].plot(t_net, traces["real-robot net"][i], col, ls="--")
+        axes[0].plot(t_net, traces["analytical"][i], col, ls=":")
+    axes[0].set(xlabel="t after the step (s)", ylabel="p1 (kPa)", title="pressure steps: rig —, net --, analytical ··")
+    axes[0].legend(fontsize=7)
+    for j, axis in enumerate(("u", "v")):
+        ax = axes[1 + j]
+        ax.scatter(net_q[:, j], rig_q[:, j], s=14, label="rig")
+        ax.scatter(net_q[:, j], ana_q[:, j], s=14, marker="x", label="analytical")
+        ax.plot([-1.7, 1.7], [-1.7, 1.7], "k:", lw=0.8)
+        ax.set(
+            xlabel=f"{axis} of the real-robot net (rad)",
+            ylabel=f"{axis} (rad)",
+            title=f"steady {axis} under 40 held commands",
+        )
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -36,6 +36,7 @@ class ValveLayer:
         self.b = float(rp["critical_ratio"])
         self.band = float(rp["valve_band_kpa"])
         self.lam = float(rp["volume_gain"])
+        self.lam_sigma = self.lam * SIGMA
         self.a_fill = float(rp["alpha_fill"])
         self.a_vent = float(rp["alpha_vent"])
 
@@ -47,13 +48,14 @@ class ValveLayer:
         if not self.on:
             return np.where(e > 0, self.a_fill, self.a_vent) * e, np.zeros_like(ps)
         big_p = p + P_ATM
-        big_ps = ps + P_ATM
+        big_ps = ps[:, None] + P_ATM
         xv = np.clip(e / self.band, -1.0, 1.0)
-        f_in = self.g_fill * np.maximum(xv, 0.0) * big_ps[:, None] * psi(big_p / big_ps[:, None], self.b)
-        f_out = self.g_vent * np.maximum(-xv, 0.0) * big_p * psi(P_ATM / big_p, self.b)
-        ext = self.lam * SIGMA * q[:, [0, 0, 1, 1]]
-        vol = 1.0 + ext
-        vdot = self.lam * SIGMA * qd[:, [0, 0, 1, 1]]
-        dp = (f_in - f_out - big_p * vdot) / vol
+        # one ψ evaluation for both directions: fill (chamber/supply) and vent (atmosphere/chamber)
+        flow = psi(np.concatenate([big_p / big_ps, P_ATM / big_p], -1), self.b)
+        f_in = self.g_fill * np.maximum(xv, 0.0) * big_ps * flow[:, :4]
+        f_out = self.g_vent * np.maximum(-xv, 0.0) * big_p * flow[:, 4:]
+        qq = np.repeat(q, 2, axis=1)  # [u, u, v, v]
+        vdot = np.repeat(qd, 2, axis=1) * self.lam_sigma
+        dp = (f_in - f_out - big_p * vdot) / (1.0 + self.lam_sigma * qq)
         dps = (self.ps0 - ps) / self.tau_s - self.sag * f_in.sum(-1)
         return dp, dps

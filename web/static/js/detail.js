@@ -3,7 +3,7 @@
 import { API, api, ApiError, items, jobIdOf, TERMINAL } from "./api.js";
 import { cancelJob, watchJob } from "./job.js";
 import { columns, histChart, lineChart } from "./plots.js";
-import { badge, clear, el, elapsed, fmtDuration, fmtNum, fmtTime, kv, muted, recordName, setBadge, showError } from "./ui.js";
+import { badge, clear, el, elapsed, etaOf, fmtDuration, fmtNum, fmtTime, kv, muted, recordName, setBadge, showError } from "./ui.js";
 
 const body = document.body;
 const kind = body.dataset.kind;
@@ -15,6 +15,8 @@ let record = null;
 let job = null;
 let watcher = null;
 let liveCurves = null;
+/** Every progress event's metrics so far (the stream replays them from the job's start). */
+const metricsLog = [];
 
 export async function init() {
   setupNotes();
@@ -101,6 +103,8 @@ function startWatching(jid) {
         logLoaded = true;
         loadLog(jid, logEl);
       }
+      // A failed or lost job: its log is what a person wants to read next.
+      if (j.status === "failed" || j.status === "lost") document.getElementById("log-box").open = true;
     },
     onProgress(p) {
       const pct = Math.round(Math.min(Math.max(p.fraction, 0), 1) * 100);
@@ -109,9 +113,14 @@ function startWatching(jid) {
       document.getElementById("progress-fill").style.width = `${pct}%`;
       document.getElementById("progress-text").textContent = `${pct} %`;
       const status = currentStatus();
-      const eta = p.eta_s != null && !TERMINAL.has(status) ? ` · about ${fmtDuration(p.eta_s)} left` : "";
-      document.getElementById("progress-msg").textContent = TERMINAL.has(status) ? finishedText(status) : (p.message || "") + eta;
-      if (p.metrics && liveCurves) liveCurves(p.metrics);
+      const left = etaOf(job, p.fraction);
+      const eta = left != null && status === "running" ? ` · about ${fmtDuration(left)} left` : "";
+      const waiting = status === "queued" ? "Queued: waiting for a free worker…" : "Started: waiting for the first progress report…";
+      document.getElementById("progress-msg").textContent = TERMINAL.has(status) ? finishedText(status) : (p.message || waiting) + eta;
+      if (p.metrics && Object.keys(p.metrics).length) {
+        metricsLog.push(p.metrics);
+        if (liveCurves) liveCurves(p.metrics);
+      }
     },
     onLog(line, level) {
       if (level && level !== "info" && level !== "INFO") line = `${level.toUpperCase()} ${line}`;
@@ -214,13 +223,20 @@ function renderMetrics() {
   }
   entries.sort(([a], [b]) => rank(a) - rank(b) || a.localeCompare(b));
   const dl = el("dl", { class: "kv" });
-  kv(dl, entries.map(([k, v]) => [k, typeof v === "boolean" || typeof v === "string" ? String(v) : `${fmtNum(v)}${unit(k)}`]));
+  kv(dl, entries.map(([k, v]) => [k, metricText(k, v)]));
   clear(box, dl);
 }
 
 function rank(k) {
   const i = PREFERRED.indexOf(k);
   return i < 0 ? PREFERRED.length : i;
+}
+
+function metricText(k, v) {
+  if (typeof v === "boolean" || typeof v === "string") return String(v);
+  // Improvements are fractions (1 − new/old): shown as percentages.
+  if (/(^|\.)improvement/.test(k) && Number.isFinite(Number(v))) return `${(Number(v) * 100).toFixed(1)} %`;
+  return `${fmtNum(v)}${unit(k)}`;
 }
 
 /** The unit of a metric, from the naming conventions of core (metrics.py, the training metrics). */
@@ -252,7 +268,7 @@ function renderParams() {
     }
   };
   walk(params, "");
-  const dl = el("dl", { class: "kv" });
+  const dl = el("dl", { class: flat.length > 8 ? "kv wide" : "kv" });
   kv(dl, flat);
   clear(box, dl);
 }
@@ -374,7 +390,10 @@ async function experimentPlots() {
   };
   if (!(await hasArtifact("timeseries.parquet"))) {
     if (terminal) noData(currentStatus() === "succeeded" ? "This experiment recorded no time series." : `No time series: the experiment ${currentStatus()} before recording one.`);
-    else clear(box, muted("The plots appear when the run has finished; the live view above shows it meanwhile."));
+    else {
+      clear(box, muted("The plots appear when the run has finished; the live view above shows it meanwhile."));
+      document.getElementById("err-hist").closest(".grid-2").hidden = true;
+    }
     return false;
   }
   let cols;
@@ -510,7 +529,7 @@ async function modelPlots() {
   if (names.length) {
     clear(curves);
     const xs = [...new Set(names.flatMap((n) => series[n].map((p) => p[0])))].sort((a, b) => a - b);
-    const chart = lineChart(curves, {
+    lineChart(curves, {
       title: "Loss per epoch",
       xlabel: "epoch",
       ylabel: "loss",
@@ -518,20 +537,23 @@ async function modelPlots() {
       x: xs,
       series: names.map((n) => ({ label: n, data: alignTo(xs, series[n]) })),
     });
-    // While training, progress events carry {epoch, loss, ...}: append them live.
-    liveCurves = (m) => {
-      if (m.epoch === undefined) return;
-      for (const n of names) if (m[n] !== undefined) (series[n] ||= []).push([m.epoch, m[n]]);
-      const x = [...new Set(names.flatMap((n) => series[n].map((p) => p[0])))].sort((a, b) => a - b);
-      chart.update(x, names.map((n) => alignTo(x, series[n])));
-    };
   } else if (!TERMINAL.has(currentStatus() || "")) {
-    // Nothing recorded yet: the first progress event with metrics starts the chart.
+    // While training the series are not recorded yet (they are written at the end); the job's progress events
+    // carry {epoch, loss, val_loss} once per validated epoch (the stream replays them from the start).
+    const live = { loss: new Map(), val_loss: new Map() };
+    let chart = null;
     liveCurves = (m) => {
-      if (m.epoch === undefined) return;
-      liveCurves = null;
-      modelPlots();
+      if (m.epoch === undefined || m.val_loss === undefined) return;
+      live.loss.set(m.epoch, m.loss ?? null);
+      live.val_loss.set(m.epoch, m.val_loss);
+      const x = [...live.val_loss.keys()].sort((a, b) => a - b);
+      const ys = ["loss", "val_loss"].map((n) => x.map((e) => live[n].get(e) ?? null));
+      if (!chart) {
+        clear(curves);
+        chart = lineChart(curves, { title: "Loss per epoch (live)", xlabel: "epoch", ylabel: "loss", log: true, x, series: [{ label: "loss", data: ys[0] }, { label: "val_loss", data: ys[1] }] });
+      } else chart.update(x, ys);
     };
+    for (const m of metricsLog) liveCurves(m);
   }
   const figs = document.getElementById("figures");
   if (TERMINAL.has(currentStatus() || "")) {

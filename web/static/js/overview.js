@@ -1,7 +1,7 @@
 // Overview: record counts, running jobs with progress and ETA, the queue, recent results. Polls every 2 s.
 import { API, api, items, progressOf, total, TERMINAL } from "./api.js";
 import { cancelJob } from "./job.js";
-import { badge, clear, el, elapsed, fmtDuration, fmtTime, muted, progressBar } from "./ui.js";
+import { badge, clear, el, elapsed, etaOf, fmtDuration, fmtTime, muted, progressBar } from "./ui.js";
 
 const POLL_MS = 2000;
 
@@ -13,16 +13,16 @@ export function init() {
 }
 
 async function counts() {
-  for (const node of document.querySelectorAll("[data-count]")) {
-    const kind = node.dataset.count;
-    try {
-      const resp = await api(`${API}/${kind}?limit=1`);
-      const n = total(resp);
-      node.textContent = n === null ? "?" : String(n);
-    } catch {
-      node.textContent = "?";
-    }
-  }
+  await Promise.all(
+    [...document.querySelectorAll("[data-count]")].map(async (node) => {
+      try {
+        const n = total(await api(`${API}/${node.dataset.count}?limit=1`));
+        node.textContent = n === null ? "?" : String(n);
+      } catch {
+        node.textContent = "?";
+      }
+    }),
+  );
 }
 
 export function recordHref(job) {
@@ -31,14 +31,14 @@ export function recordHref(job) {
 }
 
 function jobTitle(job) {
-  const what = job.record_type ? `${job.record_type} ${job.record_id ?? ""}` : job.kind;
-  return `${job.kind} · ${what}`.trim();
+  return job.record_type ? `${job.record_type} ${job.record_id ?? ""}`.trim() : `job ${job.id} (${job.kind})`;
 }
 
 function jobRow(job, { showCancel }) {
   const p = progressOf(job);
   const pct = Math.round(p.fraction * 100);
-  const eta = p.eta_s != null ? `ETA ${fmtDuration(p.eta_s)}` : job.status === "queued" ? "waiting" : "";
+  const left = job.status === "running" ? etaOf(job, p.fraction) : null;
+  const eta = left != null ? `ETA ${fmtDuration(left)}` : job.status === "queued" ? "waiting for a worker" : "";
   const cancel = showCancel
     ? el(
         "button",
@@ -100,7 +100,7 @@ function recentTable(jobs) {
       el("td", {}, badge(j.status)),
       el("td", {}, fmtTime(j.finished_at || j.created_at)),
       el("td", { class: "num" }, fmtDuration(elapsed(j))),
-      el("td", { class: "msg" }, j.error || j.message || ""),
+      el("td", { class: "msg" }, j.status === "succeeded" ? "" : j.error || ""),
     ),
   );
   const wrap = el("div", { class: "table-wrap" });
@@ -108,7 +108,7 @@ function recentTable(jobs) {
     el(
       "table",
       {},
-      el("thead", {}, el("tr", {}, ["What", "Status", "Finished", "Took", "Last message"].map((h) => el("th", { scope: "col", class: h === "Took" ? "num" : null }, h)))),
+      el("thead", {}, el("tr", {}, ["What", "Status", "Finished", "Took", "Error"].map((h) => el("th", { scope: "col", class: h === "Took" ? "num" : null }, h)))),
       el("tbody", {}, rows),
     ),
   );

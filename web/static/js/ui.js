@@ -149,3 +149,14 @@ export function showError(node, err) {
 export function qp(name) {
   return new URLSearchParams(location.search).get(name);
 }
+
+/**
+ * Seconds left for a running job, estimated from its overall progress and elapsed time. The ETA in progress
+ * events is the current stage's (a pipeline's sub-stage reports its own), so it is not used for the whole job.
+ */
+export function etaOf(job, fraction) {
+  const t = elapsed(job);
+  const f = Number(fraction);
+  if (t === null || !(f >= 0.02) || f >= 1) return null;
+  return (t * (1 - f)) / f;
+}
