@@ -38,7 +38,7 @@ class Settings(BaseSettings):
     migrate_on_start: bool = Field(True, description="Upgrade the database schema to head at start")
     heartbeat_s: float = Field(2.0, gt=0, le=60, description="Worker heartbeat period (s)")
     lease_s: float = Field(15.0, gt=0, le=600, description="A job whose heartbeat is older than this is lost")
-    jobs_paused: bool = Field(False, description="Accept and queue jobs but start none (maintenance, API fuzzing)")
+    jobs_paused: bool = Field(False, description="Queue jobs but start none (maintenance, API fuzzing)")
 
     @model_validator(mode="after")
     def _require_token_beyond_loopback(self) -> Settings:

@@ -8,6 +8,11 @@ previous run left ``running`` and resumes the queue). At shutdown: requeue runni
 from __future__ import annotations
 
 import logging
+import signal
+import threading
+from collections.abc import Callable
+from types import FrameType
+from typing import Any
 
 from fastapi import FastAPI
 from sqlalchemy import text
@@ -33,8 +38,27 @@ def open_database(settings: Settings) -> Database:
     return db
 
 
+def _watch_exit_signals(app: FastAPI) -> None:
+    """Set ``app.state.shutting_down`` as soon as SIGINT/SIGTERM arrives (before uvicorn waits for open
+    connections): the event streams end then, instead of keeping Ctrl-C waiting for their jobs to finish."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        previous = signal.getsignal(sig)
+        if not callable(previous):
+            continue
+
+        def handler(signum: int, frame: FrameType | None, previous: Callable[..., Any] = previous) -> None:
+            app.state.shutting_down.set()
+            previous(signum, frame)
+
+        signal.signal(sig, handler)
+
+
 async def startup(app: FastAPI) -> None:
     settings: Settings = app.state.settings
+    app.state.shutting_down = threading.Event()
+    _watch_exit_signals(app)
     db = await run_in_threadpool(open_database, settings)
     app.state.db = db
     supervisor = Supervisor(db, settings)
@@ -44,6 +68,8 @@ async def startup(app: FastAPI) -> None:
 
 
 async def shutdown(app: FastAPI) -> None:
+    if getattr(app.state, "shutting_down", None) is not None:
+        app.state.shutting_down.set()
     supervisor: Supervisor | None = getattr(app.state, "supervisor", None)
     if supervisor is not None:
         await run_in_threadpool(supervisor.stop)

@@ -14,7 +14,7 @@ import typer
 from pydantic import ValidationError
 
 from app.cli.common import bench, fail, parse_json
-from core.state import P_MAX, P_MIN, STATE_NAMES, STATE_UNITS, default_x0
+from core.state import P_MAX, P_MIN, default_x0
 
 dataset_app = typer.Typer(
     help="Datasets: generate runs from the analytical model or the rig.", no_args_is_help=True
@@ -66,40 +66,19 @@ def _x0(text: str | None) -> np.ndarray:
 
 
 def _make(plant: str, params: dict[str, Any], dt: float, seed: int) -> Any:
-    if plant == "analytical":
-        from core.physics.params import JointParams
-        from core.plants.analytical import AnalyticalPlant
-
-        try:
-            jp = JointParams(**params)
-        except ValidationError as exc:
-            fail(_validation_message("--params", exc))
-        n_sub = max(1, math.ceil(dt / 1e-3 - 1e-9))
-        return AnalyticalPlant(jp, dt=dt / n_sub, record=False)
-    if plant == "rig":
-        from core.plants.rig import RigConfig, RigPlant
-
-        try:
-            cfg = RigConfig(**params)
-            ratio = dt / cfg.dt_sim
-            if abs(ratio - round(ratio)) > 1e-6:
-                fail(f"--dt: must be a multiple of the rig's simulation step ({cfg.dt_sim:g} s)")
-            return RigPlant(cfg, seed=seed)
-        except ValidationError as exc:
-            fail(_validation_message("--params", exc))
-        except ValueError as exc:
-            fail(f"--params: {exc}")
-    from core.plants.learned import LearnedPlant
+    from core.plants.simulate import make_simulation_plant
 
     try:
-        pl = LearnedPlant.from_spec({**params, "seed": seed})
+        return make_simulation_plant(plant, params, dt, seed)
+    except ValidationError as exc:
+        fail(_validation_message("--params", exc))
     except FileNotFoundError as exc:
         fail(f"--params: {exc}")
-    except (ValueError, KeyError, RuntimeError) as exc:
+    except ValueError as exc:
+        msg = str(exc)
+        fail(f"--{msg}" if msg.startswith("dt:") else f"--params: {msg}")
+    except (KeyError, RuntimeError) as exc:
         fail(f"--params: {exc}")
-    if abs(pl.dt - dt) > 1e-9:
-        fail(f"--dt: must equal the learned model's step ({pl.dt:g} s)")
-    return pl
 
 
 def simulate(
@@ -131,23 +110,13 @@ def simulate(
     cmds = _commands(u, steps)
     x_init = _x0(x0)
     pl = _make(plant, p, dt, seed)
+    from core.plants.simulate import simulate_open_loop
+
     try:
-        s = pl.reset(x_init, seed=seed)
+        result = simulate_open_loop(pl, x_init, cmds, dt, seed=seed, truth=truth)
     except ValueError as exc:
         fail(f"--x0: {exc}")
-    use_truth = truth and pl.ground_truth() is not None
-
-    def row(sample: Any) -> list[float]:
-        x = pl.ground_truth() if use_truth else sample.x
-        return [float(v) for v in x]
-
-    xs = [[float(v) for v in x_init]]
-    ts = [0.0]
-    for i in range(steps):
-        s = pl.step(cmds[i], dt)
-        xs.append(row(s))
-        ts.append(round((i + 1) * dt, 12))
-    typer.echo(json.dumps({"t": ts, "x": xs, "state_names": list(STATE_NAMES), "units": list(STATE_UNITS)}))
+    typer.echo(json.dumps(result))
 
 
 @dataset_app.command("generate")
@@ -159,9 +128,14 @@ def dataset_generate(
     seed: int = typer.Option(0, "--seed"),
     rig: str | None = typer.Option(None, "--rig", help="JSON object of RigConfig fields (rig only)"),
     signal: str | None = typer.Option(None, "--signal", help="JSON signal spec (core.signals)"),
-    out: Path | None = typer.Option(None, "--out", help="output directory (default: DATA_DIR/datasets/...)"),
+    out: Path | None = typer.Option(
+        None, "--out", help="output directory (default: the record's artifact directory under DATA_DIR)"
+    ),
+    data_dir: Path | None = typer.Option(
+        None, "--data-dir", help="records database and artifacts [env SOFTMPC_DATA_DIR, default ./var]"
+    ),
 ) -> None:
-    """Generate a dataset with a progress bar; print a JSON summary."""
+    """Generate a dataset with a progress bar; record it in the database; print a JSON summary."""
     from core.data.format import save_dataset
     from core.data.generate import generate_dataset
     from core.data.presets import DATASET_PRESETS, preset_size
@@ -195,10 +169,6 @@ def dataset_generate(
     sig = parse_json("--signal", signal, None)
     if sig is not None and not isinstance(sig, dict):
         fail("--signal: expected a JSON object")
-    if out is None:
-        from app.settings import get_settings
-
-        out = Path(get_settings().data_dir) / "datasets" / f"{plant}-{preset}-seed{seed}"
     from tqdm import tqdm
 
     from core.progress import ProgressEvent
@@ -209,28 +179,37 @@ def dataset_generate(
         bar.n = int(ev.fraction * 1000)
         bar.refresh()
 
+    from app.db.recording import record
+
+    params = {"plant": plant, "preset": preset, "runs": n_runs, "duration_s": dur, "seed": seed,
+              "rig": rig_opts, "signal": sig}  # fmt: skip
     t0 = time.perf_counter()
-    try:
-        ds = generate_dataset(plant, n_runs, dur, seed, signal=sig, rig=rig_opts, progress=on_progress)
-    except SignalError as exc:
+    with record("dataset", params=params, seed=seed, data_dir=data_dir, artifact_dir=out,
+                name=f"{plant}-{preset}-seed{seed}") as rec:  # fmt: skip
+        try:
+            ds = generate_dataset(plant, n_runs, dur, seed, signal=sig, rig=rig_opts, progress=on_progress)
+        except SignalError as exc:
+            bar.close()
+            fail(f"--signal: {exc}")
+        except ValueError as exc:
+            bar.close()
+            fail(str(exc))
         bar.close()
-        fail(f"--signal: {exc}")
-    except ValueError as exc:
-        bar.close()
-        fail(str(exc))
-    bar.close()
-    gen_s = time.perf_counter() - t0
-    ds.metadata["preset"] = preset
-    path = save_dataset(ds, out)
-    summary = {
-        "out": str(path),
-        "plant": plant,
-        "runs": n_runs,
-        "duration_s": dur,
-        "samples": ds.n_samples,
-        "generate_s": round(gen_s, 2),
-        "total_s": round(time.perf_counter() - t0, 2),
-    }
+        gen_s = time.perf_counter() - t0
+        ds.metadata["preset"] = preset
+        path = save_dataset(ds, rec.artifact_dir)
+        summary = {
+            "out": str(path),
+            "record_id": rec.id,
+            "plant": plant,
+            "runs": n_runs,
+            "duration_s": dur,
+            "samples": ds.n_samples,
+            "generate_s": round(gen_s, 2),
+            "total_s": round(time.perf_counter() - t0, 2),
+        }
+        rec.set_metrics({"samples": ds.n_samples, "generate_s": round(gen_s, 2)})
+        rec.set(plant=plant, runs=n_runs, duration_s=dur)
     typer.echo(json.dumps(summary))
 
 

@@ -65,5 +65,7 @@ def register(app: FastAPI) -> None:
             await client.aclose()
             app.state.live_http = None
 
-    app.state.startup_hooks.append(start_live)
-    app.state.shutdown_hooks.append(stop_live)
+    # First to start (so workers the supervisor spawns at start-up already inherit SOFTMPC_LIVE_ADDRESS), last to
+    # stop (shutdown hooks run in reverse: the workers are stopped before the view).
+    app.state.startup_hooks.insert(0, start_live)
+    app.state.shutdown_hooks.insert(0, stop_live)

@@ -273,14 +273,18 @@ class LiveView:
                 self._shown = ("", -1)
 
     def play(self, playing: bool | None = None, speed: float | None = None) -> None:
-        """Play / pause the replay (toggle when ``playing`` is None) and set its speed (×)."""
+        """Set the replay's speed (×) and play / pause it; ``playing=None`` toggles, unless only a speed is given
+        (then it keeps playing or paused)."""
         with self._lock:
             r = self._replay
             if r is None:
                 return
             if speed is not None:
                 r.speed = speed
-            want = (not r.playing) if playing is None else playing
+            if playing is None:
+                want = r.playing if speed is not None else not r.playing
+            else:
+                want = playing
             if want and r.cursor >= r.ts.t[-1]:
                 r.cursor = float(r.ts.t[0])  # play again from the start
                 if self.scene is not None:
@@ -291,9 +295,7 @@ class LiveView:
         self.play()
 
     def _on_speed(self, event: Any) -> None:
-        self.play(
-            playing=self._replay.playing if self._replay else None, speed=float(self.speed.value.rstrip("×"))
-        )
+        self.play(speed=float(self.speed.value.rstrip("×")))
 
     # ----- the render thread --------------------------------------------------------------------------------
     def _run(self) -> None:

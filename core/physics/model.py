@@ -49,7 +49,6 @@ class JointKernel:
             coefficient_matrix(params.h, params.r)[::-1]
         )  # lowest power first
         self._pow_np = np.arange(N_TERMS, dtype=np.float64)
-        self._pow: dict[tuple[torch.dtype, torch.device], torch.Tensor] = {}
         self._coef: dict[tuple[torch.dtype, torch.device], torch.Tensor] = {}
 
     def _coefficients(self, s: Any) -> Any:
@@ -65,8 +64,8 @@ class JointKernel:
     def functions(self, s: Any) -> Any:
         """FUNCS at s (..., ) → (..., 9); series below the switch angle, closed form above.
 
-        The series is evaluated as powers of s times the coefficient matrix (two operations instead of a
-        Horner loop: per-operation overhead dominates at these sizes; no cancellation for φ ≤ 2).
+        numpy: the series as powers of s times the coefficient matrix (two operations instead of a Horner loop:
+        per-operation overhead dominates at these sizes; no cancellation for φ ≤ 2). torch: Horner (autograd-safe).
         """
         is_torch = isinstance(s, torch.Tensor)
         xp: Any = torch if is_torch else np
@@ -74,23 +73,18 @@ class JointKernel:
         s_sw = phi_sw * phi_sw
         coef = self._coefficients(s)
         se = s[..., None]
-        acc = (se ** self._powers(s)) @ coef
+        if is_torch:  # Horner: gradient-safe at s = 0 (d/ds s⁰ would be 0·∞ through a power)
+            acc = coef[N_TERMS - 1] * se + coef[N_TERMS - 2]
+            for k in range(N_TERMS - 3, -1, -1):
+                acc = acc * se + coef[k]
+        else:
+            acc = (se**self._pow_np) @ coef
         # Skip the closed form when every bend is small (CPU only: on CUDA the test would synchronise).
         if (not is_torch or s.device.type == "cpu") and bool((s < s_sw).all()):
             return acc
         phi = xp.sqrt(s.clip(min=s_sw))
         closed = xp.stack(_closed_form(phi, self.h, self.r, xp), -1)
         return xp.where(se < s_sw, acc, closed)
-
-    def _powers(self, s: Any) -> Any:
-        if not isinstance(s, torch.Tensor):
-            return self._pow_np
-        key = (s.dtype, s.device)
-        pw = self._pow.get(key)
-        if pw is None:
-            pw = torch.arange(N_TERMS, dtype=s.dtype, device=s.device)
-            self._pow[key] = pw
-        return pw
 
     # --- the terms of the equation of motion -------------------------------------------------------
     def mass_matrix(self, q: Any) -> Any:

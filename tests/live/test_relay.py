@@ -59,7 +59,7 @@ async def _collect_tips(base: str, until: threading.Event, timeout_s: float) -> 
         quiet_after: float | None = None
         while time.monotonic() < deadline:
             if until.is_set() and quiet_after is None:
-                quiet_after = time.monotonic() + 1.0  # the view draws the last frame within a tick or two
+                quiet_after = time.monotonic() + 2.0  # the view draws the last frame within a tick or two
             if quiet_after is not None and time.monotonic() > quiet_after:
                 break
             try:

@@ -98,14 +98,18 @@ def test_replay_with_slider_play_and_speed(view: LiveView, finished: tuple[Path,
     view.seek(float(result.t[5] - result.t[0]))
     assert wait(lambda: np.allclose(view.scene.tip.position, tip_of(result.x_meas[5]), atol=1e-6))
     assert "paused" in view.status_md.content
-    view.play(True, speed=4.0)
-    assert wait(lambda: "playing at 4×" in view.status_md.content)
+    view.play(True, speed=0.1)  # slow enough (≈1.4 s) to see it playing on a busy machine
+    assert wait(lambda: "playing at 0.1×" in view.status_md.content)
+    view.play(speed=10.0)  # keeps playing, faster
+    assert wait(
+        lambda: "playing at 10×" in view.status_md.content or "paused at 10×" in view.status_md.content
+    )
     # Played to the end, it stops there with the last pose shown and the slider at the end.
     assert wait(lambda: np.allclose(view.scene.tip.position, tip_of(result.x_meas[-1]), atol=1e-6), 20)
     assert wait(lambda: "paused" in view.status_md.content)
     assert view.slider.value == pytest.approx(result.t[-1] - result.t[0], abs=0.011)
-    plot_t = view.plot_u.data[0]
-    assert len(plot_t) == len(result.t) and view.plot_u.data[2][-1] == pytest.approx(
-        result.ref[-1, 0], abs=1e-5
-    )
+    # The plots end with the whole (short) run: θ against its reference.
+    assert wait(lambda: len(view.plot_u.data[0]) == len(result.t))
+    np.testing.assert_allclose(view.plot_u.data[1], result.x_meas[:, 6], atol=1e-5)
+    np.testing.assert_allclose(view.plot_u.data[2], result.ref[:, 0], atol=1e-5)
     assert view.stop_button.disabled  # a replay has nothing to stop

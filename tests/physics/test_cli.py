@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sqlite3
 
 import numpy as np
 import pytest
@@ -217,6 +218,8 @@ def test_dataset_generate_writes_a_dataset(tmp_path) -> None:
             "4",
             "--out",
             str(out),
+            "--data-dir",
+            str(tmp_path / "var"),
         ],
     )
     assert res.exit_code == 0, res.output
@@ -224,6 +227,10 @@ def test_dataset_generate_writes_a_dataset(tmp_path) -> None:
     assert summary["samples"] == 1001 and summary["out"] == str(out)
     ds = load_dataset(out)
     assert ds.metadata["seed"] == 4 and len(ds.runs) == 1
+    # the CLI records into the same database the service uses
+    with sqlite3.connect(tmp_path / "var" / "softmpc.db") as con:
+        rows = con.execute("SELECT id, status, seed, origin FROM datasets").fetchall()
+    assert rows == [(summary["record_id"], "succeeded", 4, "cli")]
 
 
 @pytest.mark.parametrize(

@@ -243,3 +243,7 @@ def test_step_model_clamps_and_matches_rk4() -> None:
     dx = model(x.requires_grad_(), uc)
     dx[0, 6].backward()
     assert x.grad is not None and float(x.grad.abs().sum()) > 0
+    # gradients are finite exactly at the straight configuration (the series has no singularity)
+    x0 = torch.tensor([[8.0, 8.0, 8.0, 8.0, 0.0, 0.0, 0.0, 0.0]], dtype=F64, requires_grad=True)
+    model(x0, uc)[0, 4:8].sum().backward()
+    assert x0.grad is not None and bool(torch.isfinite(x0.grad).all()) and float(x0.grad[0, 0]) > 0

@@ -73,15 +73,18 @@ class Server:
             time.sleep(0.2)
         raise RuntimeError(f"service not ready after {timeout} s:\n{self.log.read_text()[-3000:]}")
 
-    def stop(self) -> None:
+    def stop(self) -> int | None:
+        """Ctrl-C (SIGINT); SIGKILL if it has not exited after 30 s. Returns the exit code (-9: it hung)."""
+        rc = None
         if self.proc is not None and self.proc.poll() is None:
             self.proc.send_signal(signal.SIGINT)
             try:
-                self.proc.wait(timeout=20)
+                rc = self.proc.wait(timeout=30)
             except subprocess.TimeoutExpired:
                 self.proc.kill()
-                self.proc.wait()
+                rc = self.proc.wait()
         self.proc = None
+        return rc
 
     def kill(self) -> None:
         assert self.proc is not None

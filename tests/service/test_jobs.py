@@ -6,6 +6,8 @@ import contextlib
 import json
 import os
 import signal
+import threading
+import time
 from collections.abc import Iterator
 
 import httpx
@@ -186,13 +188,21 @@ def test_sigkill_service_then_restart_resolves_running_and_resumes_queue(short_l
 
 
 def test_clean_shutdown_requeues_running_jobs(short_lease: Server) -> None:
-    """Ctrl-C (SIGINT) puts running jobs back in the queue (their workers fenced out and stopped)."""
+    """Ctrl-C (SIGINT) stops the service even with an event stream open (the stream ends with a retry hint),
+    and puts running jobs back in the queue (their workers fenced out and stopped)."""
     srv = short_lease
     with srv.client() as c:
         job = sleep_job(c, seconds=60.0, steps=600)
         wait_for(lambda: c.get(f"/jobs/{job['id']}").json()["progress"] > 0, what="progress")
         pid = c.get(f"/jobs/{job['id']}").json()["pid"]
-    srv.stop()
+    streamed: list[dict] = []
+    reader = threading.Thread(target=lambda: streamed.extend(sse_events(srv, job["id"])), daemon=True)
+    reader.start()
+    wait_for(lambda: streamed or reader.is_alive(), what="the stream to open")
+    time.sleep(1.0)  # let the stream deliver a few events
+    assert srv.stop() == 0  # exited by itself: not killed for hanging on the open stream
+    reader.join(timeout=10)
+    assert not reader.is_alive()
     assert not _alive(pid)
     with srv.db() as con:
         status, attempt, message = con.execute(

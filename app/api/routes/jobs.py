@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import time
 from collections.abc import AsyncIterator
 from typing import Annotated, Any, Literal
 
@@ -24,6 +25,8 @@ from app.jobs import store
 router = api_router(prefix="/jobs", tags=["jobs"])
 #: Seconds between polls of the event table while a stream is open.
 EVENT_POLL_S = 0.25
+#: A stream ends after this long (the client reconnects with Last-Event-ID), so none is open forever.
+MAX_STREAM_S = 600.0
 MAX_LOG_BYTES = 1_000_000
 
 
@@ -175,7 +178,14 @@ async def job_events(
     """Each event's ``id`` is its sequence number; ``event`` is progress, log or status; ``data`` is JSON.
     The stream ends after the job's terminal status event."""
     cursor = start
+    shutting_down = getattr(request.app.state, "shutting_down", None)
+    opened = time.monotonic()
     while True:
+        if (shutting_down is not None and shutting_down.is_set()) or time.monotonic() - opened > MAX_STREAM_S:
+            # The service is stopping (or the stream is old): end it; an EventSource reconnects with
+            # Last-Event-ID and misses nothing.
+            yield ServerSentEvent(comment="reconnect", retry=2000)
+            return
         rows, status = await run_in_threadpool(_events_after, db, job_id, cursor)
         for ev in rows:
             cursor = ev.id

@@ -20,7 +20,7 @@ from app.api.deps import DbDep, SettingsDep
 from app.api.errors import ApiError, api_router
 from app.api.routes.records import artifact_root, get_record
 from app.api.schemas import RecordId, Seed, Strict
-from core.state import P_MAX, P_MIN, STATE_NAMES, STATE_UNITS, default_x0
+from core.state import P_MAX, P_MIN, default_x0
 
 router = api_router(tags=["simulate"])
 MAX_STEPS = 10_000
@@ -74,49 +74,28 @@ class SimulateResponse(Strict):
     units: list[str]
 
 
-def _plant(req: SimulateRequest, bundle: str | None) -> Any:
+def run_simulation(req: SimulateRequest, bundle: str | None = None) -> dict[str, Any]:
+    """Simulate ``req`` (the contract of ``softmpc simulate``); raises ApiError naming a bad field."""
+    from core.plants.simulate import make_simulation_plant, simulate_open_loop
+
+    u = np.asarray(req.u, dtype=np.float64)
+    cmds = u if u.ndim == 2 else np.tile(u, (req.steps, 1))
+    x_init = default_x0() if req.x0 is None else np.asarray(req.x0, dtype=np.float64)
+    params = dict(req.params) if req.plant != "learned" else {}
     try:
-        if req.plant == "analytical":
-            from core.physics.params import JointParams
-            from core.plants.analytical import AnalyticalPlant
-
-            n_sub = max(1, math.ceil(req.dt / 1e-3 - 1e-9))
-            return AnalyticalPlant(JointParams(**req.params), dt=req.dt / n_sub, record=False)
-        from core.plants.factory import make_plant
-
-        if req.plant == "rig":
-            return make_plant({"plant": "rig", **req.params, "seed": req.seed})
-        plant = make_plant({"plant": "learned", "bundle": bundle, "seed": req.seed})
-        if abs(plant.dt - req.dt) > 1e-9:
-            raise ApiError(422, f"must equal the learned model's step ({plant.dt:g} s)", field="body.dt")
-        return plant
+        plant = make_simulation_plant(req.plant, params, req.dt, req.seed, bundle=bundle)
     except ValidationError as exc:
         err = exc.errors()[0]
         loc = ".".join(str(p) for p in err.get("loc", ()))
         raise ApiError(422, str(err.get("msg")), field=f"body.params.{loc}") from None
     except (TypeError, ValueError) as exc:
-        raise ApiError(422, str(exc), field="body.params") from None
-
-
-def run_simulation(req: SimulateRequest, bundle: str | None = None) -> dict[str, Any]:
-    """Simulate ``req`` (the contract of ``softmpc simulate``); raises ApiError naming a bad field."""
-    u = np.asarray(req.u, dtype=np.float64)
-    cmds = u if u.ndim == 2 else np.tile(u, (req.steps, 1))
-    x_init = default_x0() if req.x0 is None else np.asarray(req.x0, dtype=np.float64)
-    plant = _plant(req, bundle)
-    try:
-        plant.reset(x_init, seed=req.seed)
-        use_truth = req.truth and plant.ground_truth() is not None
-        xs = [[float(v) for v in x_init]]
-        ts = [0.0]
-        for i in range(req.steps):
-            s = plant.step(cmds[i], req.dt)
-            x = plant.ground_truth() if use_truth else s.x
-            xs.append([float(v) if math.isfinite(float(v)) else 0.0 for v in x])
-            ts.append(round((i + 1) * req.dt, 12))
-    finally:
-        plant.close()
-    return {"t": ts, "x": xs, "state_names": list(STATE_NAMES), "units": list(STATE_UNITS)}
+        msg = str(exc)
+        if msg.startswith("dt:"):
+            raise ApiError(422, msg[3:].strip(), field="body.dt") from None
+        raise ApiError(422, msg, field="body.params") from None
+    result = simulate_open_loop(plant, x_init, cmds, req.dt, seed=req.seed, truth=req.truth)
+    result["x"] = [[v if math.isfinite(v) else 0.0 for v in row] for row in result["x"]]
+    return result
 
 
 @router.post("/simulate", response_model=SimulateResponse, summary="Open-loop simulation (softmpc simulate)")

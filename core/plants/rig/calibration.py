@@ -232,7 +232,9 @@ def calibration_figure(path: str, dlmpc_dir: str, config: RigConfig | None = Non
         axes[0].plot(t_rig, rig_tr[i], col, label=f"{a:g}→{b:g} rig")
         axes[0].plot(t_net, traces["real-robot net"][i], col, ls="--")
         axes[0].plot(t_net, traces["analytical"][i], col, ls=":")
-    axes[0].set(xlabel="t after the step (s)", ylabel="p1 (kPa)", title="pressure steps: rig —, net --, analytical ··")
+    axes[0].set(
+        xlabel="t after the step (s)", ylabel="p1 (kPa)", title="pressure steps: rig —, net --, analytical ··"
+    )
     axes[0].legend(fontsize=7)
     for j, axis in enumerate(("u", "v")):
         ax = axes[1 + j]

@@ -52,12 +52,20 @@ class MechanicsLayer:
         self.q0 = rp["rest_offset"] if hy else np.zeros(2)
         self.drift = float(rp["offset_drift"]) if hy else 0.0
         self.drift_w = 2 * math.pi / float(rp["offset_drift_period_s"])
+        self._rest_t = math.nan
+        self._rest = self.q0
+        self.stiff_coef = self.k * self.gamma / self.width**2
 
     def rest(self, t: float) -> np.ndarray:
         """The plastic rest configuration q_rest(t) (2,) rad, drifting slowly."""
         if self.drift == 0.0:
             return self.q0
-        return self.q0 + self.drift * np.array([math.sin(self.drift_w * t), math.sin(self.drift_w * t + 2.0)])
+        if t != self._rest_t:  # the four RK4 stages of a step share t
+            self._rest_t = t
+            self._rest = self.q0 + self.drift * np.array(
+                [math.sin(self.drift_w * t), math.sin(self.drift_w * t + 2.0)]
+            )
+        return self._rest
 
     def pressure_torque(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
         """Torque (B, 2) of chamber pressures p (B, 4) kPa at angles q (B, 2)."""
@@ -74,10 +82,8 @@ class MechanicsLayer:
         """(q̈ (B, 2), ż (B, 2), τ̇_maxwell (B, 2, 2))."""
         s = (q * q).sum(-1)
         f = self.kernel.functions(s)
-        b = self.m * f[:, _IDX["Bm"]]
-        bs = self.m * f[:, _IDX["Bs"]]
-        g = self.m * f[:, _IDX["Gm"]]
-        gs = self.m * f[:, _IDX["Gs"]]
+        mf = self.m * f[:, _IDX["Bm"] : _IDX["Gs"] + 1]  # Bm, Bs, Gm, Gs (contiguous)
+        b, bs, g, gs = mf[:, 0], mf[:, 1], mf[:, 2], mf[:, 3]
         qq = (q * qd).sum(-1)
         vv = (qd * qd).sum(-1)
         cqd = (2 * bs * qq)[:, None] * qd + (gs * qq * qq + (g - bs) * vv)[:, None] * q
@@ -86,7 +92,7 @@ class MechanicsLayer:
         tau = tau - self.kernel._gravity(q, f)
         if self.gamma:
             x = np.maximum(np.abs(q) - self.onset, 0.0)
-            tau = tau - np.sign(q) * (self.k * self.gamma / self.width**2) * x * x * x
+            tau = tau - np.sign(q) * self.stiff_coef * x * x * x
         if self.tau_c:
             tau = tau - self.tau_c * np.tanh(qd / self.eps_v)
         if self.hyst:

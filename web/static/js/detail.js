@@ -538,19 +538,29 @@ async function modelPlots() {
       series: names.map((n) => ({ label: n, data: alignTo(xs, series[n]) })),
     });
   } else if (!TERMINAL.has(currentStatus() || "")) {
-    // While training the series are not recorded yet (they are written at the end); the job's progress events
-    // carry {epoch, loss, val_loss} once per validated epoch (the stream replays them from the start).
+    // While training the series are not recorded yet (they are written at the end). The job's progress events
+    // carry {epoch, loss} (a batch's loss) and, after validation, val_loss; the service forwards at most a few
+    // per second, so each epoch keeps its latest value of each (the stream replays them from the start).
     const live = { loss: new Map(), val_loss: new Map() };
     let chart = null;
     liveCurves = (m) => {
-      if (m.epoch === undefined || m.val_loss === undefined) return;
-      live.loss.set(m.epoch, m.loss ?? null);
-      live.val_loss.set(m.epoch, m.val_loss);
-      const x = [...live.val_loss.keys()].sort((a, b) => a - b);
+      if (m.epoch === undefined || (m.loss === undefined && m.val_loss === undefined)) return;
+      for (const n of ["loss", "val_loss"]) if (m[n] !== undefined) live[n].set(m.epoch, m[n]);
+      const x = [...new Set([...live.loss.keys(), ...live.val_loss.keys()])].sort((a, b) => a - b);
       const ys = ["loss", "val_loss"].map((n) => x.map((e) => live[n].get(e) ?? null));
       if (!chart) {
         clear(curves);
-        chart = lineChart(curves, { title: "Loss per epoch (live)", xlabel: "epoch", ylabel: "loss", log: true, x, series: [{ label: "loss", data: ys[0] }, { label: "val_loss", data: ys[1] }] });
+        chart = lineChart(curves, {
+          title: "Loss per epoch (live, from the job's progress)",
+          xlabel: "epoch",
+          ylabel: "loss",
+          log: true,
+          x,
+          series: [
+            { label: "training loss (latest batch)", data: ys[0] },
+            { label: "validation loss", data: ys[1] },
+          ],
+        });
       } else chart.update(x, ys);
     };
     for (const m of metricsLog) liveCurves(m);
