@@ -37,7 +37,7 @@ COPY --chown=softmpc:softmpc migrations ./migrations
 COPY --chown=softmpc:softmpc alembic.ini ./
 USER 10001:10001
 VOLUME ["/data"]
-EXPOSE 8000 8080
+EXPOSE 8000
 HEALTHCHECK --interval=30s --timeout=5s --start-period=60s --retries=3 \
     CMD ["python", "-c", "import urllib.request,sys; sys.exit(0 if urllib.request.urlopen('http://127.0.0.1:8000/healthz', timeout=4).status == 200 else 1)"]
 CMD ["softmpc", "serve"]

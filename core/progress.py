@@ -51,6 +51,7 @@ def sub_callback(callback: ProgressCallback | None, lo: float, hi: float) -> Pro
     parent = callback
 
     def cb(ev: ProgressEvent) -> None:
-        parent(ProgressEvent(lo + (hi - lo) * ev.fraction, ev.message, ev.eta_s, ev.metrics))
+        # The child's ETA covers only its own stage; the parent's is unknown here, so none is passed on.
+        parent(ProgressEvent(lo + (hi - lo) * ev.fraction, ev.message, None, ev.metrics))
 
     return cb

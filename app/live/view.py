@@ -168,6 +168,9 @@ class LiveView:
             "Stop experiment", color="red", icon=viser.Icon.PLAYER_STOP, disabled=True
         )
         self.stop_md = gui.add_markdown("")
+        self.estop_button = gui.add_button(
+            "E-stop (vent all hardware)", color="red", icon=viser.Icon.ALERT_OCTAGON
+        )
         with gui.add_folder("Pressures (kPa)"):
             self.pressure_bars = [
                 gui.add_progress_bar(0.0, color=c) for c in ("red", "orange", "blue", "cyan")
@@ -201,6 +204,7 @@ class LiveView:
         self.selector.on_update(self._on_select)
         self.refresh.on_click(lambda _: self._refresh_list(force=True))
         self.stop_button.on_click(self._on_stop)
+        self.estop_button.on_click(lambda _: self._on_estop())
         self.slider.on_update(self._on_slider)
         self.play_button.on_click(self._on_play)
         self.speed.on_update(self._on_speed)
@@ -244,6 +248,35 @@ class LiveView:
         if stream is None or stream.ended:
             return
         self.stop_md.content = self.cancel_job(stream.job_id)
+
+    def _on_estop(self) -> None:
+        self.stop_md.content = self.estop()
+
+    def estop(self) -> str:
+        """The e-stop through the REST API (``POST /api/v1/estop``), as the dashboard's button does."""
+        if not self.api_base:
+            return "E-stop: the service's API address is unknown."
+        import httpx
+
+        headers = {"Authorization": f"Bearer {self.api_token}"} if self.api_token else {}
+        try:
+            r = httpx.post(
+                f"{self.api_base}/api/v1/estop",
+                json={"reason": "e-stop from the live view"},
+                headers=headers,
+                timeout=5.0,
+            )
+        except httpx.HTTPError as exc:
+            return f"E-stop failed: {exc}"
+        if not r.is_success:
+            return f"E-stop failed: HTTP {r.status_code}"
+        runs = r.json().get("runs", [])
+        acked = sum(1 for x in runs if x.get("acknowledged"))
+        return (
+            f"E-stop sent: {acked}/{len(runs)} hardware runs confirmed vented."
+            if runs
+            else "E-stop sent: no hardware run is active."
+        )
 
     def cancel_job(self, job_id: str) -> str:
         """Ask the service to cancel ``job_id`` (through the REST API unless ``cancel`` was given)."""

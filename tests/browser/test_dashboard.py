@@ -357,3 +357,16 @@ def _api_table2(svc: Service, pid: int, url: str) -> dict[tuple[str, str], float
             v = metrics.get("step_time_ms_median") if c == "execution_time_s" else metrics.get(c)
             out[(name, c)] = None if v is None else (v / 1000 if c == "execution_time_s" else v)
     return out
+
+
+def test_the_header_estop_goes_through_the_rest_api(service: Service, page: Watched) -> None:
+    """The e-stop button on every page posts to /api/v1/estop and says what it reached."""
+    pg = page.page
+    pg.goto("/experiments")
+    with pg.expect_request(lambda r: r.url.endswith("/api/v1/estop") and r.method == "POST") as req:
+        pg.get_by_role("button", name="E-stop").click()
+    assert json.loads(req.value.post_data or "{}")["reason"] == "e-stop from the dashboard"
+    pg.locator("#estop-status", has_text="E-stop sent").wait_for()
+    # nothing is connected in this service, and the page says so rather than claiming a stop
+    assert "no hardware run is active" in pg.locator("#estop-status").inner_text()
+    assert page.problems() == []

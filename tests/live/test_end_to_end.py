@@ -124,3 +124,18 @@ def test_experiment_job_streams_stops_and_replays(service: tuple[FastAPI, str]) 
     assert out["job_status"] == "cancelled"  # the stop button went through POST /api/v1/jobs/{id}/cancel
     assert out["stream_status"] == "cancelled"
     assert "Replaying" in out["replay_md"] and 0 < out["slider_max"] < 30
+
+
+def test_the_panels_estop_goes_through_the_rest_api(service: tuple[FastAPI, str]) -> None:
+    """The viser panel's e-stop calls POST /api/v1/estop on the service, as the dashboard's button does."""
+    app, _base = service
+    live = app.state.live
+    assert live.estop_button.label.startswith("E-stop")
+    assert live.estop() == "E-stop sent: no hardware run is active."
+    live.api_base = (
+        "http://127.0.0.1:9"  # nothing listens there: the panel says it failed, it does not pretend
+    )
+    try:
+        assert live.estop().startswith("E-stop failed")
+    finally:
+        live.api_base = _base

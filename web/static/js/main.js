@@ -20,3 +20,23 @@ if (pages[page]) {
       document.getElementById("main")?.prepend(box);
     });
 }
+
+// The e-stop in the header, on every page: POST /api/v1/estop vents every hardware run at once.
+const estop = document.getElementById("estop");
+if (estop) {
+  estop.addEventListener("click", async () => {
+    const status = document.getElementById("estop-status");
+    estop.disabled = true;
+    try {
+      const { api } = await import("./api.js");
+      const res = await api("estop", { method: "POST", body: { reason: "e-stop from the dashboard" } });
+      const n = (res.runs || []).length;
+      const acked = (res.runs || []).filter((r) => r.acknowledged).length;
+      status.textContent = n ? `E-stop sent: ${acked}/${n} hardware runs confirmed vented` : "E-stop sent: no hardware run is active";
+    } catch (err) {
+      status.textContent = `E-stop failed: ${err.message || err}`;
+    } finally {
+      estop.disabled = false;
+    }
+  });
+}
