@@ -39,6 +39,19 @@ class Settings(BaseSettings):
     heartbeat_s: float = Field(2.0, gt=0, le=60, description="Worker heartbeat period (s)")
     lease_s: float = Field(15.0, gt=0, le=600, description="A job whose heartbeat is older than this is lost")
     jobs_paused: bool = Field(False, description="Queue jobs but start none (maintenance, API fuzzing)")
+    executor: Literal["local", "ray"] = Field(
+        "local",
+        description="Where jobs fan out: 'local' (supervised processes only) or 'ray' (the job's supervised "
+        "process stays its owner and submits its fan-out work as Ray tasks; see docs/ray.md)",
+    )
+    ray_address: str | None = Field(
+        None,
+        description="With executor=ray: an existing Ray cluster's address (host:port of its GCS, or 'auto'); "
+        "unset: the service starts a local Ray",
+    )
+    ray_num_cpus: int | None = Field(
+        None, ge=1, le=1024, description="CPUs of the local Ray the service starts (unset: all cores)"
+    )
 
     @model_validator(mode="after")
     def _require_token_beyond_loopback(self) -> Settings:

@@ -13,6 +13,12 @@ DLMPC_DIR = SHARED / "data" / "dlmpc"
 ARTIFACTS = ROOT / "test-artifacts"
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _private_data_dir(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """CLI commands record into SOFTMPC_DATA_DIR (default ./var): tests never touch the developer's ./var."""
+    os.environ.setdefault("SOFTMPC_DATA_DIR", str(tmp_path_factory.mktemp("softmpc-var")))
+
+
 @pytest.fixture(scope="session")
 def dlmpc_dir() -> Path:
     """The paper's published networks (../shared/data/dlmpc); skipped where shared/ is absent, outside CI."""

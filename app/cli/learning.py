@@ -84,6 +84,56 @@ def _report(out: Path, metrics: dict[str, Any]) -> None:
     typer.echo(json.dumps({"bundle": str(out), **{k: metrics[k] for k in keys}}, indent=2))
 
 
+DATA_DIR_OPTION = typer.Option(
+    None, "--data-dir", help="records database and artifacts [env SOFTMPC_DATA_DIR, default ./var]"
+)
+
+
+def _train_and_save(
+    kind: str,
+    train: Any,
+    *,
+    out: Path,
+    params: dict[str, Any],
+    seed: int,
+    data_dir: Path | None,
+    extra_meta: Any = None,
+) -> None:
+    """Run ``train(progress)`` with a progress bar inside a model record; save the bundle to ``out``.
+
+    Bad overrides (pydantic) and bad data (ValueError) exit with code 2; the record then says failed.
+    """
+    from pydantic import ValidationError
+
+    from app.db.recording import record
+    from core.learning.bundle import save_bundle
+
+    bar = _Bar("N_sim" if kind == "surrogate" else "N_err")
+    with record("model", params=params, seed=seed, data_dir=data_dir, artifact_dir=out,
+                name=f"{kind}-{params.get('preset')}-seed{seed}") as rec:  # fmt: skip
+        try:
+            res = train(bar)
+        except ValidationError as exc:
+            bar.close()
+            err = exc.errors()[0]
+            fail(f"--set: {'.'.join(str(p) for p in err['loc'])}: {err['msg']}")
+        except ValueError as exc:
+            bar.close()
+            fail(str(exc))
+        bar.close()
+        meta = {**res.metadata, "metrics": res.metrics, "history": res.history}
+        if extra_meta is not None:
+            meta.update(extra_meta(res))
+        save_bundle(res.model, out, meta)
+        rec.set(kind=kind)
+        rec.set_metrics({k: v for k, v in res.metrics.items() if isinstance(v, int | float)})
+        for key in ("loss", "val_loss"):
+            pts = [(float(h["epoch"]), float(h[key])) for h in res.history if key in h and "epoch" in h]
+            if pts:
+                rec.add_series(key, pts)
+    _report(out, res.metrics)
+
+
 @train_app.command("surrogate")
 def train_surrogate_cmd(
     dataset: Path = typer.Option(
@@ -97,11 +147,9 @@ def train_surrogate_cmd(
         None, "--set", help="JSON object of TrainConfig fields to override."
     ),
     threads: int | None = typer.Option(None, "--threads", help="torch CPU threads."),
+    data_dir: Path | None = DATA_DIR_OPTION,
 ) -> None:
-    """Train the surrogate N_sim on simulated runs (Algorithm 1) and write a bundle."""
-    from pydantic import ValidationError
-
-    from core.learning.bundle import save_bundle
+    """Train the surrogate N_sim on simulated runs (Algorithm 1), write a bundle and record it."""
     from core.learning.train import train_surrogate
 
     _check_preset(preset)
@@ -111,19 +159,16 @@ def train_surrogate_cmd(
     dev = _device(device)
     _threads(threads)
     ds = _load_dataset(dataset)
-    bar = _Bar("N_sim")
-    try:
-        res = train_surrogate(ds, preset=preset, seed=seed, device=dev, progress=bar, overrides=ov)
-    except ValidationError as exc:
-        bar.close()
-        err = exc.errors()[0]
-        fail(f"--set: {'.'.join(str(p) for p in err['loc'])}: {err['msg']}")
-    except ValueError as exc:
-        bar.close()
-        fail(str(exc))
-    bar.close()
-    save_bundle(res.model, out, {**res.metadata, "metrics": res.metrics, "history": res.history})
-    _report(out, res.metrics)
+    params = {"kind": "surrogate", "dataset": str(dataset), "preset": preset, "seed": seed, "device": dev,
+              "overrides": ov}  # fmt: skip
+    _train_and_save(
+        "surrogate",
+        lambda bar: train_surrogate(ds, preset=preset, seed=seed, device=dev, progress=bar, overrides=ov),
+        out=out,
+        params=params,
+        seed=seed,
+        data_dir=data_dir,
+    )
 
 
 @train_app.command("error")
@@ -141,11 +186,12 @@ def train_error_cmd(
     ),
     params: str | None = typer.Option(None, "--params", help="JSON JointParams for --base analytical."),
     threads: int | None = typer.Option(None, "--threads", help="torch CPU threads."),
+    data_dir: Path | None = DATA_DIR_OPTION,
 ) -> None:
-    """Train the error network N_err on rig runs on top of a frozen base (Algorithm 2) and write a bundle."""
+    """Train the error network N_err on rig runs on top of a frozen base (Algorithm 2), write and record a bundle."""
     from pydantic import ValidationError
 
-    from core.learning.bundle import base_reference, load_bundle, save_bundle
+    from core.learning.bundle import base_reference, load_bundle
     from core.learning.networks import StepModel
     from core.learning.train import train_error
 
@@ -173,22 +219,20 @@ def train_error_cmd(
         if not isinstance(base_model, StepModel) or base_model.kind != "surrogate":
             fail(f"--base: {bp} is not a surrogate bundle")
     ds = _load_dataset(dataset)
-    bar = _Bar("N_err")
-    try:
-        res = train_error(ds, base_model, preset=preset, seed=seed, device=dev, progress=bar, overrides=ov)
-    except ValidationError as exc:
-        bar.close()
-        err = exc.errors()[0]
-        fail(f"--set: {'.'.join(str(p) for p in err['loc'])}: {err['msg']}")
-    except ValueError as exc:
-        bar.close()
-        fail(str(exc))
-    bar.close()
-    meta = {**res.metadata, "metrics": res.metrics, "history": res.history}
-    if isinstance(base_model, StepModel) and base_model.kind == "surrogate":
-        meta["base"] = base_reference(base_model, base)
-    save_bundle(res.model, out, meta)
-    _report(out, res.metrics)
+    is_surrogate_base = isinstance(base_model, StepModel) and base_model.kind == "surrogate"
+    record_params = {"kind": "error", "dataset": str(dataset), "base": base, "preset": preset, "seed": seed,
+              "device": dev, "overrides": ov, "params": parse_json("--params", params)}  # fmt: skip
+    _train_and_save(
+        "error",
+        lambda bar: train_error(
+            ds, base_model, preset=preset, seed=seed, device=dev, progress=bar, overrides=ov
+        ),
+        out=out,
+        params=record_params,
+        seed=seed,
+        data_dir=data_dir,
+        extra_meta=(lambda _res: {"base": base_reference(base_model, base)}) if is_surrogate_base else None,
+    )
 
 
 #: Evaluation command sets (section 2.5): random steps (Figs. 4–6), sines and ramps (Fig. 7).

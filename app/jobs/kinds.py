@@ -63,15 +63,20 @@ def run_dataset(ctx: JobContext) -> KindResult:
     from core.data.generate import generate_dataset
 
     p = ctx.params
-    ds = generate_dataset(
-        p["plant"],
-        int(p["runs"]),
-        float(p["duration_s"]),
-        int(p["seed"]),
-        signal=p.get("signal"),
-        rig=p.get("rig"),
-        progress=sub_callback(ctx.progress, 0.0, 0.9),
-    )
+    if ctx.executor == "ray":
+        from app.jobs.ray_executor import generate_dataset_job
+
+        ds = generate_dataset_job(ctx)
+    else:
+        ds = generate_dataset(
+            p["plant"],
+            int(p["runs"]),
+            float(p["duration_s"]),
+            int(p["seed"]),
+            signal=p.get("signal"),
+            rig=p.get("rig"),
+            progress=sub_callback(ctx.progress, 0.0, 0.9),
+        )
     ctx.progress(ProgressEvent(0.9, "saving"))
     save_dataset(ds, ctx.artifact_dir)
     meta = json.loads((ctx.artifact_dir / "metadata.json").read_text())
@@ -160,6 +165,12 @@ def run_experiment(ctx: JobContext) -> KindResult:
     from app.jobs.experiment import run_experiment_job
 
     return run_experiment_job(ctx)
+
+
+def run_sweep(ctx: JobContext) -> KindResult:
+    from app.jobs.sweep import run_sweep as run
+
+    return run(ctx)
 
 
 def run_pipeline(ctx: JobContext) -> KindResult:
@@ -283,4 +294,5 @@ KINDS: dict[str, JobKind] = {
     "model": JobKind("model", "model", run_model),
     "experiment": JobKind("experiment", "experiment", run_experiment, soft_cancel=True),
     "pipeline": JobKind("pipeline", "pipeline", run_pipeline),
+    "sweep": JobKind("sweep", None, run_sweep),  # Ray Tune; see app/jobs/sweep.py and docs/ray.md
 }

@@ -91,11 +91,17 @@ class Supervisor:
         self._lock_file: IO[str] | None = None
         self._last_sweep = 0.0
         self.last_tick = 0.0
+        #: With executor=ray: the cluster the job processes join (resolved at start).
+        self.ray_address: str | None = None
 
     # -- lifecycle -------------------------------------------------------------------------------------
     def start(self) -> None:
         self._acquire_lock()
         self.recover()
+        if self.settings.executor == "ray":
+            from app.jobs.ray_executor import cluster_address
+
+            self.ray_address = cluster_address(self.settings)
         self._thread = threading.Thread(target=self._loop, name="job-supervisor", daemon=True)
         self._thread.start()
 
@@ -298,6 +304,8 @@ class Supervisor:
                 device=self.settings.device,
                 parent_pid=os.getpid(),
                 torch_threads=max(1, (os.cpu_count() or 1) // self.settings.workers),
+                executor=self.settings.executor,
+                ray_address=self.ray_address,
             )
             proc = self.ctx.Process(target=run_worker, args=(spec,), name=f"softmpc-job-{job_id}")
             try:

@@ -55,6 +55,9 @@ class WorkerSpec:
     device: str
     parent_pid: int
     torch_threads: int = 1
+    #: "local" or "ray" (Settings.executor) and the Ray cluster's address (see app/jobs/ray_executor.py).
+    executor: str = "local"
+    ray_address: str | None = None
 
 
 @dataclass
@@ -81,6 +84,9 @@ class JobContext:
     cancelled: threading.Event = field(default_factory=threading.Event)
     #: The kind stops by itself when ``cancelled`` is set (saving what it has) instead of being interrupted.
     soft_cancel: bool = False
+    #: "local" or "ray": where the kind's fan-out work runs (app/jobs/ray_executor.py).
+    executor: str = "local"
+    ray_address: str | None = None
 
     def progress(self, ev: ProgressEvent) -> None:
         if self.cancelled.is_set() and not self.soft_cancel:
@@ -281,6 +287,8 @@ def run_worker(spec: WorkerSpec) -> None:
         log,
         reporter,
         soft_cancel=KINDS[kind].soft_cancel,
+        executor=spec.executor,
+        ray_address=spec.ray_address,
     )
 
     def on_term(_sig: int, _frame: FrameType | None) -> None:

@@ -204,7 +204,11 @@ def fit(
             tracker.update(
                 done,
                 f"stage {si + 1} n={n} epoch {ep + 1} validated",
-                **{k: float(v) for k, v in rec.items() if k in ("epoch", "step", "loss", "val_loss")},
+                **{
+                    k: float(v)
+                    for k, v in rec.items()
+                    if k in ("epoch", "step", "loss", "val_loss", "horizon", "stage")
+                },
             )
             if val < best - 1e-9:
                 best, bad = val, 0

@@ -28,7 +28,7 @@ EXPERIMENTS = (
 @pytest.fixture(scope="module")
 def smoke(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     out = tmp_path_factory.mktemp("reproduce")
-    return out, reproduce("smoke", out, seed=3, rig={"instance_seed": 5}, figures=True)
+    return out, reproduce("smoke", out, seed=3, rig={"instance_seed": 5}, figures=True, hybrid=True)
 
 
 def test_results_json_has_the_contracted_content(smoke: tuple[Path, dict]) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sqlite3
 from pathlib import Path
 
 import pytest
@@ -26,9 +27,10 @@ def datasets(tmp_path_factory: pytest.TempPathFactory, sim_runs: list[Run], rig_
 
 def test_train_both_networks_then_evaluate(datasets: Path, tmp_path: Path) -> None:
     sim, comb, ev = tmp_path / "sim", tmp_path / "comb", tmp_path / "eval"
+    var = tmp_path / "var"
     r = runner.invoke(
         cli, ["train", "surrogate", "--dataset", str(datasets / "sim"), "--preset", "smoke", "--out", str(sim),
-              "--set", SMALL, "--seed", "2"],
+              "--set", SMALL, "--seed", "2", "--data-dir", str(var)],
     )  # fmt: skip
     assert r.exit_code == 0, r.output
     meta = read_metadata(sim)
@@ -37,10 +39,16 @@ def test_train_both_networks_then_evaluate(datasets: Path, tmp_path: Path) -> No
     assert meta["train_config"]["stages"] == [{"horizon": 3, "epochs": 1}]
     r = runner.invoke(
         cli, ["train", "error", "--dataset", str(datasets / "rig"), "--base", str(sim), "--preset", "smoke",
-              "--out", str(comb), "--set", SMALL],
+              "--out", str(comb), "--set", SMALL, "--data-dir", str(var)],
     )  # fmt: skip
     assert r.exit_code == 0, r.output
     assert load_bundle(comb).kind == "combined"  # type: ignore[union-attr]
+    # both runs are records in the service's database, with their training curves as metric series
+    with sqlite3.connect(var / "softmpc.db") as con:
+        models = con.execute("SELECT kind, status, seed, origin FROM models ORDER BY id").fetchall()
+        n_loss = con.execute("SELECT count(*) FROM metric_points WHERE name = 'val_loss'").fetchone()[0]
+    assert models == [("surrogate", "succeeded", 2, "cli"), ("error", "succeeded", 0, "cli")]
+    assert n_loss >= 2
     assert read_metadata(comb)["base"]["id"] == meta["id"]
     r = runner.invoke(
         cli, ["evaluate", "--models", f"sim={sim},comb={comb}", "--dataset", str(datasets / "rig"),

@@ -134,7 +134,11 @@ def test_progress_reports_epochs_losses_and_eta(sim_runs: list[Run]) -> None:
     assert any("val_loss" in e.metrics for e in events)
     assert all({"step"} <= set(e.metrics) for e in events)
     assert any(e.eta_s is not None for e in events)
-    assert len(res.history) == sum(1 for e in events if "validated" in e.message)
+    validated = [e for e in events if "validated" in e.message]
+    assert len(res.history) == len(validated)
+    # per-step losses, with the horizon they belong to
+    assert [e.metrics["horizon"] for e in validated] == [h["horizon"] for h in res.history]
+    assert [e.metrics["val_loss"] for e in validated] == pytest.approx([h["val_loss"] for h in res.history])
 
 
 def test_normalisation_statistics_live_in_the_model(sim_runs: list[Run]) -> None:

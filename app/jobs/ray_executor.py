@@ -1,0 +1,148 @@
+"""The Ray executor (``SOFTMPC_EXECUTOR=ray``): a job's fan-out work runs as Ray tasks; the job stays ours.
+
+Design (docs/ray.md): the supervisor still starts one supervised, spawned process per job attempt, with its lease,
+heartbeats, attempt fencing, cancel and crash handling unchanged. With ``executor=ray`` that process connects to
+the Ray cluster as a driver and submits the kind's fan-out items (chunks of dataset runs) as Ray tasks, waits
+for them, reports progress as they finish, and aggregates. Ray tasks return plain results to the job process;
+only the job process (on the service's host) writes the database and the artifacts, so remote hosts never touch
+the SQLite file. Consequences:
+
+* cancel: SIGTERM raises :class:`~app.jobs.worker.JobCancelled` in the job process (in ``ray.wait`` or in a
+  progress call); :func:`ray_map` then cancels the outstanding tasks (``force=True``) before it re-raises;
+* a crashed Ray worker: Ray retries the task ``max_retries`` times (the kind's :data:`RESOURCES` policy); after
+  that the task's error surfaces in the job process and the job is ``failed`` with that error. The job never
+  stays ``running``: its own process keeps heartbeating while it waits, and if *it* dies, the supervisor's
+  reaper/sweeper resolve it exactly as with the local executor;
+* resources per kind are declared in :data:`RESOURCES` and passed to ``.options(num_cpus=, num_gpus=)``.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Sequence
+from typing import Any, TypeVar
+
+from app.settings import Settings
+
+log = logging.getLogger("softmpc.ray")
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+#: Declared resources and retry policy of one fan-out task, per job kind.
+RESOURCES: dict[str, dict[str, float | int]] = {
+    "dataset": {"num_cpus": 1, "num_gpus": 0, "max_retries": 1},
+    "sweep": {"num_cpus": 1, "num_gpus": 0, "max_retries": 0},
+}
+
+
+class RayTaskFailed(RuntimeError):
+    """A Ray task failed for good (its worker crashed more often than the retry policy allows, or it raised)."""
+
+
+def connect(address: str | None, *, num_cpus: int | None = None) -> str:
+    """Join the cluster at ``address`` (or start a local Ray with ``num_cpus``); returns the GCS address.
+
+    Idempotent in one process. The Ray dashboard is not started (the service is the system of record).
+    """
+    import ray
+
+    if not ray.is_initialized():
+        if address:
+            ray.init(address=address, include_dashboard=False, log_to_driver=True)
+        else:
+            ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
+    return str(ray.get_runtime_context().gcs_address)
+
+
+def cluster_address(settings: Settings) -> str:
+    """The address the job processes connect to: ``ray_address``, or a local Ray started in this process."""
+    if settings.ray_address:
+        return settings.ray_address
+    return connect(None, num_cpus=settings.ray_num_cpus)
+
+
+def cluster_cpus() -> int:
+    import ray
+
+    return max(1, int(ray.cluster_resources().get("CPU", 1)))
+
+
+def ray_map(
+    fn: Callable[[T], R],
+    items: Sequence[T],
+    *,
+    kind: str = "dataset",
+    on_done: Callable[[int, int], None] | None = None,
+    poll_s: float = 0.5,
+) -> list[R]:
+    """``[fn(x) for x in items]`` as Ray tasks with the kind's resources; results in the order of ``items``.
+
+    ``on_done(done, total)`` is called in this process as tasks finish and at least every ``poll_s`` (the job's
+    progress callback goes here, so a cancel raises there). Whatever ends the wait early (a failed task, a
+    cancel) cancels the outstanding tasks first.
+    """
+    import ray
+    from ray.exceptions import RayError
+
+    res = RESOURCES[kind]
+    remote = ray.remote(fn).options(  # type: ignore[call-overload]
+        num_cpus=res["num_cpus"], num_gpus=res["num_gpus"], max_retries=int(res["max_retries"]),
+        retry_exceptions=False, name=f"softmpc-{kind}",
+    )  # fmt: skip
+    refs = [remote.remote(x) for x in items]
+    index = {ref: i for i, ref in enumerate(refs)}
+    out: dict[int, R] = {}
+    pending = list(refs)
+    try:
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=len(pending), timeout=poll_s)
+            for ref in ready:
+                try:
+                    out[index[ref]] = ray.get(ref)
+                except RayError as exc:
+                    raise RayTaskFailed(
+                        f"Ray task {index[ref] + 1}/{len(refs)} of this {kind} job failed "
+                        f"(retry policy: {res['max_retries']} retries): {type(exc).__name__}: {exc}"[:1500]
+                    ) from None
+            if on_done is not None:
+                on_done(len(out), len(refs))
+    except BaseException:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise
+    return [out[i] for i in range(len(refs))]
+
+
+def generate_dataset_job(ctx: Any) -> Any:
+    """The dataset kind on Ray: runs split into chunks (param ``chunks``, default: the cluster's CPUs)."""
+    from core.data.fanout import generate_fanout
+    from core.progress import ProgressEvent
+
+    p = ctx.params
+    t0 = time.monotonic()
+    address = connect(ctx.ray_address)
+    chunks = int(p.get("chunks") or cluster_cpus())
+    ctx.log.info("dataset on Ray at %s: %d run(s) in up to %d chunk(s)", address, int(p["runs"]), chunks)
+
+    def on_done(done: int, total: int) -> None:
+        frac = 0.9 * done / total
+        elapsed = time.monotonic() - t0
+        eta = elapsed * (total - done) / done if done else None
+        ctx.progress(ProgressEvent(frac, f"{done}/{total} Ray chunk(s) done", eta, {"chunks_done": done}))
+
+    def map_chunks(fn: Callable[[Any], Any], items: list[Any]) -> list[Any]:
+        return ray_map(fn, items, kind="dataset", on_done=on_done)
+
+    return generate_fanout(
+        p["plant"],
+        int(p["runs"]),
+        float(p["duration_s"]),
+        int(p["seed"]),
+        chunks=chunks,
+        map_chunks=map_chunks,
+        engine=f"ray ({address})",
+        signal=p.get("signal"),
+        rig=p.get("rig"),
+    )
