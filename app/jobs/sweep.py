@@ -57,7 +57,10 @@ def _trainable(config: dict[str, Any], *, dataset: Any, options: dict[str, Any])
 
     def on_epoch(epoch: int, m: dict[str, float]) -> None:
         curves.append({"epoch": float(epoch), **m})
-        tune.report({"epoch": epoch, "val_loss_per_step": m["val_loss_per_step"], "objective": math.nan})
+        tune.report(
+            {"epoch": epoch, "val_loss": m["val_loss"], "val_loss_per_step": m["val_loss_per_step"],
+             "objective": math.nan}
+        )  # fmt: skip
 
     outcome = evaluate_trial(dataset, config, on_epoch=on_epoch, **options)
     with tempfile.TemporaryDirectory() as d:
@@ -163,6 +166,23 @@ def run_sweep(ctx: JobContext) -> dict[str, Any]:
     return _register(ctx, grid, time.monotonic() - t0)
 
 
+def _curves(result: Any) -> list[tuple[str, float, float]]:
+    """(name, epoch, value) of a trial's per-epoch reports (Tune keeps them, also for pruned trials)."""
+    df = result.metrics_dataframe
+    out: list[tuple[str, float, float]] = []
+    if df is None or "epoch" not in df:
+        return out
+    for _, row in df.iterrows():
+        epoch = float(row["epoch"])
+        if not 1 <= epoch <= EPOCHS_PER_TRIAL:
+            continue
+        for name in ("val_loss", "val_loss_per_step"):
+            value = row.get(name)
+            if isinstance(value, int | float) and math.isfinite(float(value)):
+                out.append((name, epoch, float(value)))
+    return out
+
+
 def _register(ctx: JobContext, grid: Any, seconds: float) -> dict[str, Any]:
     from app.db.models import MetricPoint, Model
     from app.jobs import store
@@ -177,6 +197,7 @@ def _register(ctx: JobContext, grid: Any, seconds: float) -> dict[str, Any]:
                 "metrics": dict(r.metrics or {}),
                 "checkpoint": r.checkpoint,
                 "error": repr(r.error) if r.error else None,
+                "curves": _curves(r),
             }
         )
     finished = [r for r in rows if r["checkpoint"] is not None and r["error"] is None]
@@ -215,17 +236,12 @@ def _register(ctx: JobContext, grid: Any, seconds: float) -> dict[str, Any]:
                     shutil.rmtree(out)
                 row["checkpoint"].to_directory(str(out))
                 rec.artifact_dir = ctx.relative(out)
-                curves_path = out / "curves.json"
-                if curves_path.is_file():
-                    curves = json.loads(curves_path.read_text())["curves"]
-                    points = [
-                        {"record_type": "model", "record_id": rec.id, "name": key, "step": c["epoch"],
-                         "value": float(c[key])}
-                        for c in curves for key in ("val_loss", "val_loss_per_step")
-                        if isinstance(c.get(key), int | float) and math.isfinite(float(c[key]))
-                    ]  # fmt: skip
-                    if points:
-                        s.execute(insert(MetricPoint), points)
+            points = [
+                {"record_type": "model", "record_id": rec.id, "name": name, "step": step, "value": value}
+                for name, step, value in row["curves"]
+            ]
+            if points:
+                s.execute(insert(MetricPoint), points)
             row["model_id"] = rec.id
     if best is not None:
         summary.update(
