@@ -13,7 +13,9 @@ RUN pip install "torch==${TORCH_VERSION}" --index-url "${TORCH_INDEX}"
 COPY pyproject.toml README.md ./
 COPY core ./core
 COPY app ./app
-RUN pip install ".[ros2]"
+# EXTRAS=ros2,ray for the Ray images (docker compose --profile ray)
+ARG EXTRAS=ros2
+RUN pip install ".[${EXTRAS}]"
 
 FROM python:${PYTHON_VERSION}-slim AS runtime
 LABEL org.opencontainers.image.title="softmpc" \

@@ -1,5 +1,6 @@
 # docker compose up            — the lab on CPU, http://localhost:8000
 # docker compose --profile gpu up softmpc-gpu   — the same with the GPU reserved (build arg for CUDA torch)
+# docker compose --profile ray up ray-head ray-worker softmpc-ray   — jobs fan out on a Ray cluster (docs/ray.md)
 services:
   softmpc:
     build:
@@ -35,6 +36,49 @@ services:
             - driver: nvidia
               count: 1
               capabilities: [gpu]
+    restart: unless-stopped
+
+  # Cluster mode: a Ray head and a worker (same image, so the same code); the service joins the cluster as a
+  # node without CPUs of its own and stays the only writer of the database. Tune checkpoints need storage that
+  # every node sees: the data volume is mounted on all three (workers write only under artifacts/jobs/*/tune).
+  ray-head:
+    profiles: ["ray"]
+    build:
+      context: .
+      args:
+        EXTRAS: ros2,ray
+    image: softmpc:ray
+    command: ["ray", "start", "--head", "--port=6379", "--num-cpus=2", "--include-dashboard=false", "--block"]
+    volumes:
+      - softmpc-data:/data
+    shm_size: 2gb
+    restart: unless-stopped
+
+  ray-worker:
+    profiles: ["ray"]
+    image: softmpc:ray
+    depends_on: [ray-head]
+    command: ["ray", "start", "--address=ray-head:6379", "--num-cpus=2", "--block"]
+    volumes:
+      - softmpc-data:/data
+    shm_size: 2gb
+    restart: unless-stopped
+
+  softmpc-ray:
+    profiles: ["ray"]
+    image: softmpc:ray
+    depends_on: [ray-head]
+    ports:
+      - "8000:8000"
+    command: ["sh", "-c", "ray start --address=ray-head:6379 --num-cpus=0 && exec softmpc serve"]
+    environment:
+      SOFTMPC_API_TOKEN: ${SOFTMPC_API_TOKEN:?set SOFTMPC_API_TOKEN (required beyond loopback)}
+      SOFTMPC_DEVICE: cpu
+      SOFTMPC_EXECUTOR: ray
+      SOFTMPC_RAY_ADDRESS: auto
+    volumes:
+      - softmpc-data:/data
+    shm_size: 2gb
     restart: unless-stopped
 
 volumes:

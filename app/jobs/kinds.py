@@ -173,6 +173,12 @@ def run_sweep(ctx: JobContext) -> KindResult:
     return run(ctx)
 
 
+def run_experiment_batch(ctx: JobContext) -> KindResult:
+    from app.jobs.batch import run_experiment_batch as run
+
+    return run(ctx)
+
+
 def run_pipeline(ctx: JobContext) -> KindResult:
     from core.experiments.reproduce import reproduce
 
@@ -294,5 +300,8 @@ KINDS: dict[str, JobKind] = {
     "model": JobKind("model", "model", run_model),
     "experiment": JobKind("experiment", "experiment", run_experiment, soft_cancel=True),
     "pipeline": JobKind("pipeline", "pipeline", run_pipeline),
-    "sweep": JobKind("sweep", None, run_sweep),  # Ray Tune; see app/jobs/sweep.py and docs/ray.md
+    "sweep": JobKind("sweep", None, run_sweep),
+    "experiment_batch": JobKind(
+        "experiment_batch", None, run_experiment_batch
+    ),  # fans out on Ray  # Ray Tune; see app/jobs/sweep.py and docs/ray.md
 }

@@ -19,6 +19,8 @@ the SQLite file. Consequences:
 from __future__ import annotations
 
 import logging
+import signal
+import threading
 import time
 from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
@@ -34,6 +36,7 @@ R = TypeVar("R")
 RESOURCES: dict[str, dict[str, float | int]] = {
     "dataset": {"num_cpus": 1, "num_gpus": 0, "max_retries": 1},
     "sweep": {"num_cpus": 1, "num_gpus": 0, "max_retries": 0},
+    "experiment_batch": {"num_cpus": 1, "num_gpus": 0, "max_retries": 1},
 }
 
 
@@ -46,13 +49,21 @@ def connect(address: str | None, *, num_cpus: int | None = None) -> str:
 
     Idempotent in one process. The Ray dashboard is not started (the service is the system of record).
     """
-    import ray
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError("executor=ray needs Ray: pip install -e '.[ray]'") from None
 
     if not ray.is_initialized():
+        # ray.init installs its own SIGTERM handler in a driver (sys.exit); the job's cancel handler must stay.
+        main = threading.current_thread() is threading.main_thread()
+        previous = signal.getsignal(signal.SIGTERM) if main else None
         if address:
             ray.init(address=address, include_dashboard=False, log_to_driver=True)
         else:
             ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
+        if main and previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     return str(ray.get_runtime_context().gcs_address)
 
 
@@ -67,6 +78,45 @@ def cluster_cpus() -> int:
     import ray
 
     return max(1, int(ray.cluster_resources().get("CPU", 1)))
+
+
+class DeferredSigterm:
+    """While active, SIGTERM only sets a flag; :meth:`check` then hands it to the previous handler.
+
+    A Python handler that raises (the job worker's cancel handler raises ``JobCancelled``) must not run inside
+    Ray's C++ calls (``ray.wait`` then fails with a ``SystemError``); :meth:`check` re-delivers the signal at a
+    point of our choosing, so the job is recorded ``cancelled`` as with the local executor.
+    """
+
+    def __init__(self) -> None:
+        self.flag = threading.Event()
+        self.active = threading.current_thread() is threading.main_thread()
+        self.previous: Any = None
+
+    def __enter__(self) -> DeferredSigterm:
+        if self.active:
+            self.previous = signal.getsignal(signal.SIGTERM)
+            signal.signal(signal.SIGTERM, lambda _s, _f: self.flag.set())
+        return self
+
+    def check(self) -> None:
+        if self.flag.is_set():
+            self.flag.clear()
+            self._restore()
+            signal.raise_signal(signal.SIGTERM)  # the previous handler runs here, in plain Python
+
+    def _restore(self) -> None:
+        if self.active and self.previous is not None:
+            signal.signal(signal.SIGTERM, self.previous)
+            self.previous = None
+
+    def __exit__(self, *exc: object) -> None:
+        self._restore()
+
+
+def _apply(fn: Callable[[Any], Any], x: Any) -> Any:
+    """The one Ray remote function: ``fn`` (any picklable callable, e.g. a ``functools.partial``) applied."""
+    return fn(x)
 
 
 def ray_map(
@@ -87,27 +137,28 @@ def ray_map(
     from ray.exceptions import RayError
 
     res = RESOURCES[kind]
-    remote = ray.remote(fn).options(  # type: ignore[call-overload]
+    remote = ray.remote(_apply).options(  # type: ignore[call-overload]
         num_cpus=res["num_cpus"], num_gpus=res["num_gpus"], max_retries=int(res["max_retries"]),
         retry_exceptions=False, name=f"softmpc-{kind}",
     )  # fmt: skip
-    refs = [remote.remote(x) for x in items]
+    refs = [remote.remote(fn, x) for x in items]
     index = {ref: i for i, ref in enumerate(refs)}
     out: dict[int, R] = {}
     pending = list(refs)
     try:
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=len(pending), timeout=poll_s)
-            for ref in ready:
-                try:
-                    out[index[ref]] = ray.get(ref)
-                except RayError as exc:
-                    raise RayTaskFailed(
-                        f"Ray task {index[ref] + 1}/{len(refs)} of this {kind} job failed "
-                        f"(retry policy: {res['max_retries']} retries): {type(exc).__name__}: {exc}"[:1500]
-                    ) from None
-            if on_done is not None:
-                on_done(len(out), len(refs))
+        with DeferredSigterm() as term:
+            while pending:
+                ready, pending = ray.wait(pending, num_returns=len(pending), timeout=poll_s)
+                term.check()
+                for ref in ready:
+                    try:
+                        out[index[ref]] = ray.get(ref)
+                    except RayError as exc:
+                        msg = f"Ray task {index[ref] + 1}/{len(refs)} of this {kind} job failed "
+                        msg += f"(retry policy: {res['max_retries']} retries): {type(exc).__name__}: {exc}"
+                        raise RayTaskFailed(msg[:1500]) from None
+                if on_done is not None:
+                    on_done(len(out), len(refs))
     except BaseException:
         for ref in pending:
             ray.cancel(ref, force=True)

@@ -84,7 +84,7 @@ def _dataset_dir(ctx: JobContext, dataset_id: int) -> Path:
 
 
 #: The job context the Tune callback reports to (Tune pickles its run config: the callback holds no context).
-_ACTIVE: dict[str, JobContext] = {}
+_ACTIVE: dict[str, Any] = {}
 
 
 class _Progress(tune.Callback):
@@ -95,6 +95,7 @@ class _Progress(tune.Callback):
         self.done = 0
 
     def on_step_begin(self, iteration: int, trials: list[Any], **info: Any) -> None:
+        _ACTIVE["term"].check()  # a cancel (SIGTERM) is delivered here, outside Ray's C++ calls
         ctx = _ACTIVE["ctx"]
         n = int(ctx.params.get("trials", 8))
         ctx.progress(ProgressEvent(0.9 * self.done / n, f"{self.done}/{n} trial(s) done"))
@@ -113,7 +114,7 @@ def run_sweep(ctx: JobContext) -> dict[str, Any]:
     from ray.tune.schedulers import ASHAScheduler
     from ray.tune.search.optuna import OptunaSearch
 
-    from app.jobs.ray_executor import RESOURCES, connect
+    from app.jobs.ray_executor import RESOURCES, DeferredSigterm, connect
     from core.data.format import load_dataset
 
     p = ctx.params
@@ -152,6 +153,7 @@ def run_sweep(ctx: JobContext) -> dict[str, Any]:
             ),
             num_samples=trials,
             max_concurrent_trials=int(p.get("concurrency", 2)),
+            reuse_actors=True,  # a trial actor imports torch once, not once per trial
         ),
         run_config=tune.RunConfig(
             name="sweep",
@@ -161,7 +163,10 @@ def run_sweep(ctx: JobContext) -> dict[str, Any]:
             failure_config=tune.FailureConfig(max_failures=int(res["max_retries"])),
         ),
     )
-    grid = tuner.fit()
+    with DeferredSigterm() as term:
+        _ACTIVE["term"] = term
+        grid = tuner.fit()
+        term.check()
     ctx.progress(ProgressEvent(0.9, "registering the trials"))
     return _register(ctx, grid, time.monotonic() - t0)
 

@@ -131,8 +131,10 @@ def new_context(browser: Any, svc: Service, *, logged_in: bool = True) -> Any:
     return context
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
+    # Module scope, not session: Playwright's sync API keeps an asyncio loop running in the main thread while
+    # it is open, which would break every later test that calls asyncio.run().
     if not CHROMIUM.exists() or shutil.which(str(CHROMIUM)) is None:
         msg = f"{CHROMIUM} missing: run `make browser` (apt-get install chromium)"
         if os.environ.get("CI"):

@@ -30,9 +30,9 @@ def test_trial_config_maps_every_hyper_parameter() -> None:
 @pytest.mark.slow
 def test_sweep_of_8_smoke_trials_registers_every_trial_and_the_best(supervisor: Any) -> None:
     data_dir = supervisor.data_dir
-    ds = generate_dataset("analytical", 6, 3.0, 0)
+    ds = generate_dataset("analytical", 4, 3.0, 0)
     with supervisor.db.write() as s:
-        rec = DatasetRecord(name="sweep data", plant="analytical", status="succeeded", origin="api", runs=6)
+        rec = DatasetRecord(name="sweep data", plant="analytical", status="succeeded", origin="api", runs=4)
         s.add(rec)
         s.flush()
         out = data_dir / "artifacts" / "datasets" / str(rec.id)
@@ -76,3 +76,31 @@ def test_sweep_of_8_smoke_trials_registers_every_trial_and_the_best(supervisor: 
     model = load_bundle(best_dir)
     x = torch.zeros(3, 8) + torch.tensor([100.0, 100, 100, 100, 0, 0, 0, 0])
     assert model.step(x, torch.full((3, 4), 150.0)).shape == (3, 8)
+
+
+def test_cancelled_sweep_is_cancelled(supervisor: Any) -> None:
+    data_dir = supervisor.data_dir
+    with supervisor.db.write() as s:
+        rec = DatasetRecord(name="sweep data", plant="analytical", status="succeeded", origin="api", runs=4)
+        s.add(rec)
+        s.flush()
+        out = data_dir / "artifacts" / "datasets" / str(rec.id)
+        save_dataset(generate_dataset("analytical", 4, 3.0, 1), out)
+        rec.artifact_dir = str(out.relative_to(data_dir))
+        job_id = int(store.enqueue(s, "sweep", {"dataset_id": rec.id, "trials": 8, "population": 64}).id)
+    supervisor.wake()
+    requested = False
+
+    def cancel_when_trials_run(status: str) -> None:
+        nonlocal requested
+        tune_dir = data_dir / "artifacts" / "jobs" / str(job_id) / "tune"
+        if not requested and status == "running" and (tune_dir / "sweep").is_dir():
+            with supervisor.db.write() as s:
+                job = s.get(Job, job_id)
+                assert job is not None
+                job.cancel_requested = True
+            supervisor.wake()
+            requested = True
+
+    status, error = wait_job(supervisor, job_id, timeout=120, on_poll=cancel_when_trials_run)
+    assert requested and status == "cancelled", error

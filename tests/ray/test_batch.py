@@ -1,0 +1,72 @@
+"""Experiment batches: seeds × rig instances × controller settings fanned out on Ray, aggregated with 95 % CIs."""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from app.jobs import store
+from core.experiments.batch import aggregate, expand, t95
+from tests.ray.conftest import wait_job
+
+finite = st.floats(-1e3, 1e3, allow_nan=False)
+
+
+@given(st.lists(finite, min_size=2, max_size=40))
+@settings(max_examples=80, deadline=None)
+def test_aggregate_mean_std_and_interval(values: list[float]) -> None:
+    rows = [{"g": "a", "m": v} for v in values]
+    (row,) = aggregate(rows, ["g"], ["m"])
+    s = row["m"]
+    n = len(values)
+    assert s["n"] == n and row["runs"] == n
+    assert min(values) - 1e-9 <= s["mean"] <= max(values) + 1e-9
+    lo, hi = s["ci95"]
+    assert math.isclose(hi - s["mean"], s["mean"] - lo, rel_tol=1e-9, abs_tol=1e-9)
+    assert math.isclose(hi - lo, 2 * t95(n - 1) * s["std"] / math.sqrt(n), rel_tol=1e-9, abs_tol=1e-9)
+    shifted = aggregate([{"g": "a", "m": v + 10.0} for v in values], ["g"], ["m"])[0]["m"]
+    assert math.isclose(shifted["std"], s["std"], rel_tol=1e-6, abs_tol=1e-6)
+
+
+def test_aggregate_groups_skips_non_finite_and_single_runs_have_no_interval() -> None:
+    rows = [{"g": 1, "m": 1.0}, {"g": 1, "m": float("nan")}, {"g": 1, "m": 3.0}, {"g": 2, "m": 5.0}]
+    by_group = {r["g"]: r for r in aggregate(rows, ["g"], ["m"])}
+    assert by_group[1]["runs"] == 3 and by_group[1]["m"]["n"] == 2 and by_group[1]["m"]["mean"] == 2.0
+    assert by_group[2]["m"]["mean"] == 5.0 and math.isnan(by_group[2]["m"]["std"])
+    assert t95(1) > t95(10) > t95(1000) == 1.96
+
+
+def test_expand_is_the_full_grid() -> None:
+    items = expand([0, 1, 2], [None, 7], {"a": {"population": 32}, "b": {}})
+    assert len(items) == 12
+    assert {(i.seed, i.instance_seed, i.label) for i in items} == {
+        (s, k, c) for s in (0, 1, 2) for k in (None, 7) for c in ("a", "b")
+    }
+
+
+def test_batch_job_on_ray_fans_out_and_aggregates(supervisor: Any) -> None:
+    params = {
+        "plant": "rig",
+        "seeds": [0, 1],
+        "instance_seeds": [None, 5],
+        "controllers": {"small": {"population": 32, "control_dt": 0.02}},
+        "duration_s": 0.3,
+    }
+    with supervisor.db.write() as s:
+        job_id = int(store.enqueue(s, "experiment_batch", params).id)
+    supervisor.wake()
+    status, error = wait_job(supervisor, job_id, timeout=120)
+    assert status == "succeeded", error
+    out = json.loads((supervisor.data_dir / "artifacts" / "jobs" / str(job_id) / "batch.json").read_text())
+    rows, table = out["rows"], out["table"]
+    assert sorted((r["seed"], r["instance_seed"]) for r in rows) == [(0, None), (0, 5), (1, None), (1, 5)]
+    assert len(table) == 2 and all(g["runs"] == 2 and g["itae"]["n"] == 2 for g in table)
+    for g in table:
+        vals = [r["itae"] for r in rows if r["instance_seed"] == g["instance_seed"]]
+        assert math.isclose(g["itae"]["mean"], sum(vals) / 2)
+        lo, hi = g["itae"]["ci95"]
+        assert lo <= min(vals) and hi >= max(vals)
