@@ -79,9 +79,14 @@ def register(cli: typer.Typer) -> None:
         device: str = typer.Option("cpu", help="cpu | cuda."),
         threads: int | None = typer.Option(1, help="torch CPU threads."),
         dlmpc_dir: Path = typer.Option(DEFAULT_DLMPC, help="The paper's networks (for dlmpc:*)."),
-        out: Path | None = typer.Option(None, help="Write timeseries.csv and result.json here."),
+        out: Path | None = typer.Option(
+            None, help="Write timeseries.csv and result.json here (default: the record's artifact directory)."
+        ),
+        data_dir: Path | None = typer.Option(
+            None, "--data-dir", help="records database and artifacts [env SOFTMPC_DATA_DIR, default ./var]"
+        ),
     ) -> None:
-        """Run one closed-loop experiment; print its metrics as one JSON line."""
+        """Run one closed-loop experiment, record it; print its metrics as one JSON line."""
         import torch
 
         from core.control import NEMPC, NEMPCConfig
@@ -116,26 +121,33 @@ def register(cli: typer.Typer) -> None:
             net = load_model(model, device, dlmpc_dir)
         except (FileNotFoundError, ValueError) as exc:
             fail(f"--model: {exc}")
+        from app.db.recording import record
+
         ctrl = NEMPC(net, cfg, device)
-        with _progress_bar("experiment") as cb:
-            res = run_closed_loop(
-                the_plant,
-                ctrl,
-                ref,
-                duration_s=duration,
-                control_dt=cfg.control_dt,
-                mode=mode,  # type: ignore[arg-type]
-                preview=preview,
-                seed=seed,
-                progress=cb,
-            )
-        the_plant.close()
-        if out is not None:
-            out.mkdir(parents=True, exist_ok=True)
-            res.write_csv(out / "timeseries.csv")
-            (out / "result.json").write_text(
+        params = {"plant": pspec, "model": model, "reference": parse_json("--reference", reference),
+                  "controller": cfg.model_dump(mode="json"), "duration_s": duration, "mode": mode,
+                  "preview": preview, "seed": seed, "device": device}  # fmt: skip
+        with record("experiment", params=params, seed=seed, data_dir=data_dir, artifact_dir=out,
+                    name=f"{pspec.get('plant', 'plant')}-{model}") as rec:  # fmt: skip
+            with _progress_bar("experiment") as cb:
+                res = run_closed_loop(
+                    the_plant,
+                    ctrl,
+                    ref,
+                    duration_s=duration,
+                    control_dt=cfg.control_dt,
+                    mode=mode,  # type: ignore[arg-type]
+                    preview=preview,
+                    seed=seed,
+                    progress=cb,
+                )
+            the_plant.close()
+            res.write_csv(rec.artifact_dir / "timeseries.csv")
+            (rec.artifact_dir / "result.json").write_text(
                 json.dumps({"metrics": res.metrics, "meta": res.meta}, indent=2, default=str)
             )
+            rec.set(plant=str(pspec.get("plant", "")))
+            rec.set_metrics(res.metrics)
         typer.echo(json.dumps(res.metrics))
 
     @cli.command("reproduce")
@@ -157,8 +169,13 @@ def register(cli: typer.Typer) -> None:
         ),
         surrogate: Path | None = typer.Option(None, help="Reuse this N_sim bundle instead of training one."),
         only: str | None = typer.Option(None, help="Comma-separated experiment names to run (default: all)."),
+        data_dir: Path | None = typer.Option(
+            None, "--data-dir", help="records database and artifacts [env SOFTMPC_DATA_DIR, default ./var]"
+        ),
     ) -> None:
-        """Data → N_sim → N_err → closed-loop experiments → results.json, table2.md, figures (Table 2)."""
+        """Data → N_sim → N_err → closed-loop experiments → results.json, table2.md, figures (Table 2).
+
+        The run is recorded as a pipeline in the database (its summary metrics; the files stay in --out)."""
         from core.experiments.reproduce import EXPERIMENT_PRESETS, reproduce
 
         if preset not in EXPERIMENT_PRESETS:
@@ -168,23 +185,32 @@ def register(cli: typer.Typer) -> None:
         rig_over = parse_json("--rig", rig, None)
         if rig_over is not None and not isinstance(rig_over, dict):
             fail("--rig: must be a JSON object")
-        with _progress_bar(f"reproduce {preset}") as cb:
-            try:
-                result = reproduce(
-                    preset,  # type: ignore[arg-type]
-                    out,
-                    seed,
-                    device,
-                    rig_over,
-                    cb,
-                    threads=threads,
-                    figures=figures,
-                    hybrid=hybrid,
-                    surrogate_bundle=surrogate,
-                    experiments=tuple(only.split(",")) if only else None,
-                )
-            except ValidationError as exc:
-                fail(f"--rig: {_first_error(exc)}")
+        from app.db.recording import record
+        from app.jobs.kinds import pipeline_metrics
+
+        params = {"preset": preset, "seed": seed, "device": device, "rig": rig_over, "hybrid": hybrid,
+                  "surrogate": str(surrogate) if surrogate else None, "only": only}  # fmt: skip
+        with record("pipeline", params=params, seed=seed, data_dir=data_dir, artifact_dir=out,
+                    name=f"reproduce-{preset}-seed{seed}") as rec:  # fmt: skip
+            with _progress_bar(f"reproduce {preset}") as cb:
+                try:
+                    result = reproduce(
+                        preset,  # type: ignore[arg-type]
+                        out,
+                        seed,
+                        device,
+                        rig_over,
+                        cb,
+                        threads=threads,
+                        figures=figures,
+                        hybrid=hybrid,
+                        surrogate_bundle=surrogate,
+                        experiments=tuple(only.split(",")) if only else None,
+                    )
+                except ValidationError as exc:
+                    fail(f"--rig: {_first_error(exc)}")
+            rec.set(preset=preset)
+            rec.set_metrics(pipeline_metrics(result))
         ex = result["experiments"]
         typer.echo(
             json.dumps(

@@ -193,6 +193,11 @@ def run_pipeline(ctx: JobContext) -> KindResult:
     )
     ctx.progress(ProgressEvent(1.0, "recording the pipeline's datasets, models and experiments"))
     link_pipeline_children(ctx, results)
+    return {"metrics": pipeline_metrics(results)}
+
+
+def pipeline_metrics(results: dict[str, Any]) -> dict[str, Any]:
+    """A pipeline record's summary metrics from reproduce's results (the API job and the CLI record the same)."""
     experiments = results.get("experiments") or {}
     metrics: dict[str, Any] = {}
     for name in ("rig_surrogate", "rig_combined"):
@@ -202,7 +207,7 @@ def run_pipeline(ctx: JobContext) -> KindResult:
                 metrics[f"{name}.{key}"] = value
     metrics.update({f"improvement.{k}": v for k, v in (results.get("improvement") or {}).items()})
     metrics["total_s"] = (results.get("timing") or {}).get("total_s")
-    return {"metrics": _json_safe(metrics)}
+    return _json_safe(metrics)
 
 
 #: Model directories of a reproduce output and their record kind.

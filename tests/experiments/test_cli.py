@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sqlite3
 from pathlib import Path
 
 import pytest
@@ -81,6 +82,8 @@ def test_experiment_runs_and_writes_its_time_series(dlmpc_dir: Path, tmp_path: P
         '{"population": 32, "control_dt": 0.02}',
         "--out",
         str(tmp_path),
+        "--data-dir",
+        str(tmp_path / "var"),
     ]
     result = runner.invoke(cli, args)
     assert result.exit_code == 0, result.output
@@ -89,3 +92,8 @@ def test_experiment_runs_and_writes_its_time_series(dlmpc_dir: Path, tmp_path: P
     assert (tmp_path / "timeseries.csv").read_text().count("\n") == 21
     saved = json.loads((tmp_path / "result.json").read_text())
     assert saved["metrics"] == metrics and saved["meta"]["controller"]["population"] == 32
+    # recorded in the service's database with the metrics it printed
+    with sqlite3.connect(tmp_path / "var" / "softmpc.db") as con:
+        rows = con.execute("SELECT status, plant, origin, metrics FROM experiments").fetchall()
+    assert len(rows) == 1 and rows[0][:3] == ("succeeded", "analytical", "cli")
+    assert json.loads(rows[0][3])["mean_error"] == pytest.approx(metrics["mean_error"])

@@ -63,7 +63,8 @@ def test_batch_job_on_ray_fans_out_and_aggregates(supervisor: Any) -> None:
     assert status == "succeeded", error
     out = json.loads((supervisor.data_dir / "artifacts" / "jobs" / str(job_id) / "batch.json").read_text())
     rows, table = out["rows"], out["table"]
-    assert sorted((r["seed"], r["instance_seed"]) for r in rows) == [(0, None), (0, 5), (1, None), (1, 5)]
+    assert {(r["seed"], r["instance_seed"]) for r in rows} == {(0, None), (0, 5), (1, None), (1, 5)}
+    assert len(rows) == 4
     assert len(table) == 2 and all(g["runs"] == 2 and g["itae"]["n"] == 2 for g in table)
     for g in table:
         vals = [r["itae"] for r in rows if r["instance_seed"] == g["instance_seed"]]
