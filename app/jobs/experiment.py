@@ -33,6 +33,8 @@ def _live_publisher(ctx: JobContext, label: str) -> Any | None:
 
 def plant_spec(params: dict[str, Any]) -> dict[str, Any]:
     """The ``core.plants.factory.make_plant`` spec of an experiment's parameters."""
+    if params.get("plant") == "hardware":
+        return {"plant": "hardware", **(params.get("hardware") or {})}
     spec: dict[str, Any] = {"plant": params.get("plant", "rig"), **(params.get("rig") or {})}
     if spec["plant"] == "rig":
         spec["seed"] = int(params.get("seed", 0))
@@ -71,7 +73,8 @@ def run_experiment_job(ctx: JobContext) -> dict[str, Any]:
             reference,
             duration_s=p.get("duration_s"),
             control_dt=cfg.control_dt,
-            mode="simulated",
+            # a robot runs in wall-clock time: the command takes effect after the actual compute time
+            mode="realtime" if p.get("plant") == "hardware" else "simulated",
             on_frame=publisher,
             progress=ctx.progress,
             seed=int(p.get("seed", 0)),

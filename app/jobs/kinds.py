@@ -63,7 +63,9 @@ def run_dataset(ctx: JobContext) -> KindResult:
     from core.data.generate import generate_dataset
 
     p = ctx.params
-    if ctx.executor == "ray":
+    if p["plant"] == "hardware":
+        ds = _collect_from_robot(ctx)
+    elif ctx.executor == "ray":
         from app.jobs.ray_executor import generate_dataset_job
 
         ds = generate_dataset_job(ctx)
@@ -91,6 +93,30 @@ def run_dataset(ctx: JobContext) -> KindResult:
         },
         "fields": {"content_hash": meta.get("hash")},
     }
+
+
+def _collect_from_robot(ctx: JobContext) -> Any:
+    """Hardware data collection (section 2.4): square-wave commands through the safety layer to the robot."""
+    from core.hardware.collect import collect_dataset
+    from core.hardware.plant import HardwareConfig, HardwarePlant
+
+    p = ctx.params
+    plant = HardwarePlant(HardwareConfig.model_validate(p["hardware"]))
+    try:
+        ds = collect_dataset(
+            plant,
+            int(p["runs"]),
+            float(p["duration_s"]),
+            int(p["seed"]),
+            signal=p.get("signal"),
+            progress=sub_callback(ctx.progress, 0.0, 0.9),
+        )
+    finally:
+        plant.close()
+    stop = ds.metadata.get("safety_stop")
+    if stop is not None:
+        ctx.log.warning("safety stop during collection: %s (the runs so far are kept)", stop)
+    return ds
 
 
 def _record_dir(ctx: JobContext, record_type: str, record_id: int) -> Path:
@@ -305,8 +331,7 @@ KINDS: dict[str, JobKind] = {
     "model": JobKind("model", "model", run_model),
     "experiment": JobKind("experiment", "experiment", run_experiment, soft_cancel=True),
     "pipeline": JobKind("pipeline", "pipeline", run_pipeline),
+    # Ray Tune (app/jobs/sweep.py) and batches fanned out on Ray (app/jobs/batch.py); see docs/ray.md
     "sweep": JobKind("sweep", None, run_sweep),
-    "experiment_batch": JobKind(
-        "experiment_batch", None, run_experiment_batch
-    ),  # fans out on Ray  # Ray Tune; see app/jobs/sweep.py and docs/ray.md
+    "experiment_batch": JobKind("experiment_batch", None, run_experiment_batch),
 }

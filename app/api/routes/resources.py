@@ -106,7 +106,7 @@ def _preset_sizes(body: DatasetCreate) -> tuple[int, float]:
             raise ApiError(
                 422, "dataset presets are not available in this build", field="body.preset"
             ) from None
-        p_runs, p_duration = DATASET_PRESETS[body.preset][body.plant]
+        p_runs, p_duration = DATASET_PRESETS[body.preset]["rig" if body.plant == "hardware" else body.plant]
         runs = runs if runs is not None else int(p_runs)
         duration = duration if duration is not None else float(p_duration)
     assert runs is not None and duration is not None
@@ -134,6 +134,7 @@ def build_routers() -> list[APIRouter]:
             "preset": body.preset,
             "signal": _validate_signal(body.signal, duration),
             "rig": _overrides(body.rig),
+            "hardware": body.hardware.model_dump(mode="json") if body.hardware is not None else None,
         }
         return _create(db, sup, response, "dataset", body, params, body.seed, plant=body.plant, runs=runs,
                        duration_s=duration)  # fmt: skip

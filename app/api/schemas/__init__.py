@@ -14,6 +14,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstra
 
 from core.control.config import NEMPCConfig
 from core.experiments.references import RandomStepsSpec, ReferenceSpec
+from core.hardware.plant import HardwareConfig
 from core.plants.rig import RigConfig
 
 
@@ -53,22 +54,36 @@ class RecordPatch(Strict):
 
 
 # ----------------------------------------------------------------------------------------------- creates
-class DatasetCreate(RecordMeta):
-    """A dataset of open-loop runs on the analytical model or the virtual rig.
+def _check_hardware(plant: str, hardware: HardwareConfig | None) -> None:
+    if plant == "hardware" and hardware is None:
+        raise ValueError("hardware: required for plant = hardware (the robot's transport and safety)")
+    if plant != "hardware" and hardware is not None:
+        raise ValueError("hardware: only with plant = hardware")
 
-    ``runs`` and ``duration_s`` may be left out when ``preset`` gives them (core.data.presets).
+
+class DatasetCreate(RecordMeta):
+    """A dataset of open-loop runs on the analytical model, the virtual rig or a real robot (``hardware``: the
+    paper's bounded random square-wave commands sent over UDP or ROS 2 through the safety layer, recorded with the
+    robot's own timestamps and resampled to the 1 ms grid).
+
+    ``runs`` and ``duration_s`` may be left out when ``preset`` gives them (core.data.presets; a robot takes the
+    rig's sizes).
     """
 
-    plant: Literal["analytical", "rig"]
+    plant: Literal["analytical", "rig", "hardware"]
     runs: int | None = Field(None, ge=1, le=1000)
     duration_s: float | None = Field(None, gt=0, le=3600, description="Length of each run (s)")
     seed: Seed = 0
     preset: Preset | None = None
     signal: Overrides | None = Field(None, description="Excitation signal spec (core.signals)")
     rig: RigConfig | None = Field(None, description="RigConfig overrides (plant = rig)")
+    hardware: HardwareConfig | None = Field(
+        None, description="The robot's link and safety (plant = hardware)"
+    )
 
     @model_validator(mode="after")
     def _sizes(self) -> DatasetCreate:
+        _check_hardware(self.plant, self.hardware)
         if self.preset is None:
             if self.runs is None:
                 raise ValueError("runs: required unless preset is given")
@@ -105,8 +120,11 @@ class ModelCreate(RecordMeta):
 class ExperimentCreate(RecordMeta):
     """A closed-loop run: NEMPC with a model (a recorded bundle, or the analytical model) on a plant."""
 
-    plant: Literal["analytical", "rig"] = "rig"
+    plant: Literal["analytical", "rig", "hardware"] = "rig"
     rig: RigConfig | None = Field(None, description="RigConfig overrides (plant = rig)")
+    hardware: HardwareConfig | None = Field(
+        None, description="The robot's link and safety (plant = hardware; the run is then in real time)"
+    )
     model_id: RecordId | None = Field(None, description="Model record for the controller; None: analytical")
     nempc: NEMPCConfig = Field(default_factory=NEMPCConfig)
     reference: ReferenceSpec = Field(default_factory=RandomStepsSpec)
@@ -115,6 +133,7 @@ class ExperimentCreate(RecordMeta):
 
     @model_validator(mode="after")
     def _rig(self) -> ExperimentCreate:
+        _check_hardware(self.plant, self.hardware)
         if self.rig is not None and self.plant != "rig":
             raise ValueError("rig: only with plant = rig")
         return self

@@ -8,13 +8,20 @@ let form;
 export function init() {
   form = document.getElementById("new-form");
   if (!form) return;
+  // Optional groups ("Set rig") and variant choices (a transport's kind) both decide which inputs are sent; a
+  // variant inside an unset group stays off, so both are applied together, groups first.
+  const variantSyncs = [];
+  const syncVariants = () => variantSyncs.forEach((f) => f());
   for (const box of form.querySelectorAll("[data-enable]")) {
     const group = document.getElementById(box.id.replace(/-on$/, ""));
     const sync = () => {
       group.classList.toggle("off", !box.checked);
       for (const input of group.querySelectorAll(".group-body [data-path]")) input.disabled = !box.checked;
     };
-    box.addEventListener("change", sync);
+    box.addEventListener("change", () => {
+      sync();
+      syncVariants();
+    });
     sync();
   }
   for (const sel of form.querySelectorAll("[data-variant]")) {
@@ -22,13 +29,14 @@ export function init() {
       for (const body of form.querySelectorAll(`[data-variant-of="${CSS.escape(sel.dataset.variant)}"]`)) {
         const on = body.dataset.variantValue === sel.value;
         body.hidden = !on;
-        for (const input of body.querySelectorAll("[data-path]")) input.disabled = !on;
+        for (const input of body.querySelectorAll("[data-path]")) input.disabled = !on || input.closest(".off") !== null;
       }
     };
+    variantSyncs.push(sync);
     sel.addEventListener("change", sync);
     form.addEventListener("reset", () => setTimeout(sync, 0));
-    sync();
   }
+  syncVariants();
   recordPickers();
   prefill();
   for (const input of form.querySelectorAll("[data-path]")) {
@@ -183,6 +191,7 @@ function collect() {
     node[parts.at(-1)] = value;
   }
   for (const sel of form.querySelectorAll("[data-variant]")) {
+    if (sel.closest(".off")) continue; // the variant's group is not set: it is not sent at all
     let node = bodyObj;
     const parts = sel.dataset.variant.split(".");
     for (const p of parts) node = node[p] ||= {};
