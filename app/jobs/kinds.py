@@ -184,7 +184,43 @@ def run_model(ctx: JobContext) -> KindResult:
     _history_to_metrics(ctx, result.history)
     ctx.progress(ProgressEvent(0.95, "saving bundle"))
     save_bundle(result.model, ctx.artifact_dir, result.metadata)
-    return {"metrics": _json_safe(result.metrics)}
+    from core.physics.model import AnalyticalStepModel
+
+    models: dict[str, Any] = {"analytical": AnalyticalStepModel()}
+    if p["kind"] == "error":
+        models["N_sim (base)"] = base
+    models[{"surrogate": "N_sim", "error": "N_sim + N_err", "hybrid": "analytical + N_err"}[p["kind"]]] = (
+        result.model
+    )
+    metrics = dict(result.metrics)
+    metrics.update(_evaluation_figures(ctx, models, result.val_runs))
+    return {"metrics": _json_safe(metrics)}
+
+
+def _evaluation_figures(ctx: JobContext, models: dict[str, Any], val_runs: list[Any]) -> dict[str, float]:
+    """Section 2.5 on the held-out runs: open-loop error against horizon and an example rollout of every model
+    (``evaluation/*.png``, ``evaluation/summary.json``). Returns the summary's 2 s angle MAE per model."""
+    from core.learning.evaluate import evaluate_models
+
+    runs = [r.at_rate(0.02) for r in val_runs]
+    n_steps = min([100, *(len(r.t) - 1 for r in runs)]) if runs else 0
+    if n_steps < 5:
+        ctx.log.info("no evaluation figures: the held-out runs are shorter than 5 model steps")
+        return {}
+    ctx.progress(ProgressEvent(0.97, "evaluation figures on the held-out runs"))
+    truth = all(r.x_true is not None for r in runs)  # a robot's runs have no ground truth: score measured
+    summary = evaluate_models(
+        models,
+        {"validation": runs},
+        ctx.artifact_dir / "evaluation",
+        truth=truth,
+        n_steps=n_steps,
+        example_s=4.0,
+    )
+    return {
+        f"eval.{name}.angle_mae_{n_steps * 0.02:g}s": float(v["angle_mae_2s"])
+        for name, v in summary["validation"].items()
+    }
 
 
 def run_experiment(ctx: JobContext) -> KindResult:

@@ -44,13 +44,15 @@ from core.version import __version__, code_revision
 @dataclass
 class TrainResult:
     """model: the trained StepModel (eval mode); metrics: final figures; history: one dict per epoch;
-    metadata: what :func:`core.learning.bundle.save_bundle` records (config, seed, dataset, split, versions)."""
+    metadata: what :func:`core.learning.bundle.save_bundle` records (config, seed, dataset, split, versions);
+    val_runs: the held-out runs (or blocks) the validation metrics were computed on, for evaluation figures."""
 
     model: StepModel
     metrics: dict[str, Any]
     history: list[dict[str, Any]]
     config: TrainConfig
     metadata: dict[str, Any] = field(default_factory=dict)
+    val_runs: list[Run] = field(default_factory=list)
 
 
 def rollout_loss(
@@ -323,7 +325,7 @@ def train_surrogate(
         "versions": _versions(),
         "device": str(dev),
     }
-    return TrainResult(model, metrics, history, cfg, meta)
+    return TrainResult(model, metrics, history, cfg, meta, list(sp.val))
 
 
 def train_error(
@@ -408,7 +410,7 @@ def train_error(
         "versions": _versions(),
         "device": str(dev),
     }
-    return TrainResult(model, metrics, history, cfg, meta)
+    return TrainResult(model, metrics, history, cfg, meta, list(sp.val))
 
 
 def _analytical_params(analytical: Any) -> dict[str, Any] | None:

@@ -319,7 +319,14 @@ def test_model_then_experiment_then_compare(api: httpx.Client, dataset: dict) ->
     assert model["metrics"]["n_params"] > 0
     series = {s["name"]: s for s in api.get(f"/models/{model['id']}/metrics").json()["series"]}
     assert "val_loss" in series and len(series["val_loss"]["step"]) >= 2
-    assert any(f["name"].endswith(".json") for f in api.get(f"/models/{model['id']}/artifacts").json())
+    names = {f["name"] for f in api.get(f"/models/{model['id']}/artifacts").json()}
+    assert "metadata.json" in names
+    # section 2.5's figures on the held-out runs, with the analytical model beside the network
+    assert {"evaluation/horizon_validation.png", "evaluation/trajectory_validation.png"} <= names
+    evals = {k: v for k, v in model["metrics"].items() if k.startswith("eval.")}
+    assert any(k.startswith("eval.N_sim.") for k in evals) and any(
+        k.startswith("eval.analytical.") for k in evals
+    )
 
     body = {"plant": "rig", "model_id": model["id"], "nempc": {"population": 32, "horizon": 3},
             "reference": {"kind": "steps", "targets": [[0.3, -0.2]], "hold_s": 0.3}, "name": "tiny"}  # fmt: skip

@@ -134,8 +134,9 @@ def build_routers() -> list[APIRouter]:
             "preset": body.preset,
             "signal": _validate_signal(body.signal, duration),
             "rig": _overrides(body.rig),
-            "hardware": body.hardware.model_dump(mode="json") if body.hardware is not None else None,
         }
+        if body.hardware is not None:
+            params["hardware"] = body.hardware.model_dump(mode="json")
         return _create(db, sup, response, "dataset", body, params, body.seed, plant=body.plant, runs=runs,
                        duration_s=duration)  # fmt: skip
 
