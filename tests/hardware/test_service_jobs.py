@@ -95,3 +95,27 @@ def test_plant_hardware_needs_its_config_and_the_rig_does_not_take_it(service: A
     assert r.status_code == 422 and "hardware" in r.json()["detail"]
     r = httpx.post(f"{base}/api/v1/experiments", json={"plant": "rig", "hardware": {"name": "x"}}, timeout=10)
     assert r.status_code == 422 and "hardware" in r.json()["detail"]
+
+
+def test_a_pipeline_takes_the_robot_in_the_rigs_place(service: Any, registry: Path) -> None:
+    """reproduce over the API with a robot: the record says so, as reproduce's rig spec (then it is cancelled)."""
+    _app, base = service
+    transport = {
+        "kind": "udp",
+        "host": "127.0.0.1",
+        "port": 9,
+    }  # nothing answers: the job is cancelled at once
+    hw = {"transport": transport, "registry_dir": str(registry)}
+    r = httpx.post(f"{base}/api/v1/pipelines", json={"preset": "smoke", "hardware": hw}, timeout=10)
+    assert r.status_code == 202, r.text
+    rec = r.json()
+    assert rec["params"]["rig"]["plant"] == "hardware"
+    assert rec["params"]["rig"]["transport"]["port"] == 9 and "hardware" not in rec["params"]
+    httpx.post(f"{base}/api/v1/jobs/{rec['job_id']}/cancel", timeout=10)
+    assert _wait(base, f"/api/v1/jobs/{rec['job_id']}")["status"] in TERMINAL
+    r = httpx.post(
+        f"{base}/api/v1/pipelines",
+        json={"preset": "smoke", "hardware": hw, "rig": {"instance_seed": 2}},
+        timeout=10,
+    )
+    assert r.status_code == 422 and "hardware" in r.json()["detail"]

@@ -175,8 +175,11 @@ def build_routers() -> list[APIRouter]:
     def create_pipeline(
         body: PipelineCreate, db: DbDep, sup: SupervisorDep, response: Response
     ) -> dict[str, Any]:
-        params = body.model_dump(mode="json", exclude={"name", "tags", "notes"})
+        params = body.model_dump(mode="json", exclude={"name", "tags", "notes", "hardware"})
         params["rig"] = _overrides(body.rig)
+        if body.hardware is not None:
+            # reproduce takes the robot in the rig's place (core.experiments.reproduce.rig_spec)
+            params["rig"] = {"plant": "hardware", **body.hardware.model_dump(mode="json")}
         return _create(db, sup, response, "pipeline", body, params, body.seed, preset=body.preset)
 
     return [datasets, models, experiments, pipelines]

@@ -145,6 +145,16 @@ class PipelineCreate(RecordMeta):
     preset: Preset = "smoke"
     seed: Seed = 0
     rig: RigConfig | None = Field(None, description="RigConfig overrides (a rig, never a server path)")
+    hardware: HardwareConfig | None = Field(
+        None,
+        description="Run the rig's part on this robot instead: data collected from it, experiments in real time",
+    )
+
+    @model_validator(mode="after")
+    def _one_rig(self) -> PipelineCreate:
+        if self.rig is not None and self.hardware is not None:
+            raise ValueError("hardware: give either rig overrides or a robot, not both")
+        return self
 
 
 class SleepJobCreate(Strict):
