@@ -51,6 +51,19 @@ def _load_dataset(path: Path) -> Any:
     return ds
 
 
+def _common_options(
+    preset: str, overrides: str | None, device: str, threads: int | None
+) -> tuple[dict[str, Any] | None, str]:
+    """Validate the options both train commands share; returns (--set overrides, device)."""
+    _check_preset(preset)
+    ov = parse_json("--set", overrides)
+    if ov is not None and not isinstance(ov, dict):
+        fail("--set: expected a JSON object")
+    dev = _device(device)
+    _threads(threads)
+    return ov, dev
+
+
 def _check_preset(preset: str) -> None:
     if preset not in PRESETS:
         fail(f"--preset: {preset!r} is not one of {', '.join(PRESETS)}")
@@ -152,12 +165,7 @@ def train_surrogate_cmd(
     """Train the surrogate N_sim on simulated runs (Algorithm 1), write a bundle and record it."""
     from core.learning.train import train_surrogate
 
-    _check_preset(preset)
-    ov = parse_json("--set", overrides)
-    if ov is not None and not isinstance(ov, dict):
-        fail("--set: expected a JSON object")
-    dev = _device(device)
-    _threads(threads)
+    ov, dev = _common_options(preset, overrides, device, threads)
     ds = _load_dataset(dataset)
     params = {"kind": "surrogate", "dataset": str(dataset), "preset": preset, "seed": seed, "device": dev,
               "overrides": ov}  # fmt: skip
@@ -195,12 +203,7 @@ def train_error_cmd(
     from core.learning.networks import StepModel
     from core.learning.train import train_error
 
-    _check_preset(preset)
-    ov = parse_json("--set", overrides)
-    if ov is not None and not isinstance(ov, dict):
-        fail("--set: expected a JSON object")
-    dev = _device(device)
-    _threads(threads)
+    ov, dev = _common_options(preset, overrides, device, threads)
     base_model: Any
     if base == "analytical":
         from core.physics.model import AnalyticalStepModel
