@@ -76,7 +76,11 @@ async def scenario(app: FastAPI, base: str) -> dict[str, Any]:
         def moving() -> bool:
             return len({tuple(np.round(p, 6)) for p in out["tips"]}) >= 4
 
-        await pump(120, moving)
+        def listed_running() -> bool:
+            # The selector is rebuilt on the view's render ticks: wait for the tick that lists the stream.
+            return any(k.startswith(f"live: {rid} ") and k.endswith("(running)") for k in view.choices())
+
+        await pump(120, lambda: moving() and listed_running())
         out["choices_running"] = view.choices()
         stream = view.receiver.get(rid)
         out["stream_job"] = stream.job_id if stream else None
