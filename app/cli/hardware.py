@@ -15,6 +15,10 @@ from pydantic import ValidationError
 from app.cli.common import fail, parse_json
 
 
+class SafetyStopped(RuntimeError):
+    """The safety layer stopped a collection (the record fails with this as its error; the data stays)."""
+
+
 def _transport(
     transport: str, host: str, port: int, domain_id: int, namespace: str, interface: str | None
 ) -> Any:
@@ -207,9 +211,14 @@ def register(cli: typer.Typer) -> None:
             None, "--signal", help="JSON signal spec (default: the rig's bounded random square waves)"
         ),
         safety: str | None = typer.Option(None, "--safety", help="JSON SafetyConfig overrides"),
+        data_dir: Path | None = typer.Option(
+            None, "--data-dir", help="records database and artifacts [env SOFTMPC_DATA_DIR, default ./var]"
+        ),
     ) -> None:
         """Hardware data collection: square-wave commands to the robot, states resampled to 1 ms, saved as a
-        dataset (usable for error-model training like rig data). Exit 1 if the safety layer stopped it."""
+        dataset (usable for error-model training like rig data) and recorded in the database like every
+        dataset (a safety stop keeps the data and marks the record failed). Exit 1 if the safety layer
+        stopped it."""
         from core.data.format import save_dataset
         from core.hardware.collect import collect_dataset
         from core.hardware.plant import HardwareConfig, HardwareError, HardwarePlant
@@ -234,18 +243,43 @@ def register(cli: typer.Typer) -> None:
         def progress(ev: ProgressEvent) -> None:
             typer.echo(f"{ev.fraction * 100:5.1f} %  {ev.message}", err=True)
 
+        from app.db.recording import record
+
+        params = {
+            "plant": "hardware",
+            "runs": runs,
+            "duration_s": duration,
+            "seed": seed,
+            "signal": sig,
+            "hardware": {"transport": tcfg.model_dump(mode="json"), "safety": overrides},
+        }
+        summary: dict[str, Any] = {}
         try:
-            ds = collect_dataset(plant, runs, duration, seed, signal=sig, progress=progress)
-        except HardwareError as exc:
-            typer.echo(f"error: {exc}", err=True)
+            with record("dataset", params=params, seed=seed, data_dir=data_dir, artifact_dir=out,
+                        name=f"hardware-{transport}-seed{seed}", tags=["hardware"]) as rec:  # fmt: skip
+                try:
+                    ds = collect_dataset(plant, runs, duration, seed, signal=sig, progress=progress)
+                except HardwareError as exc:
+                    typer.echo(f"error: {exc}", err=True)
+                    raise typer.Exit(code=1) from None
+                finally:
+                    plant.close()
+                path = save_dataset(ds, rec.artifact_dir)
+                stop = ds.metadata.get("safety_stop")
+                rec.set(plant="hardware", runs=len(ds.runs), duration_s=duration)
+                rec.set_metrics({"samples": ds.n_samples, "safety_stop": stop is not None})
+                summary = {
+                    "dataset": str(path),
+                    "record_id": rec.id,
+                    "runs": len(ds.runs),
+                    "safety_stop": stop,
+                }
+                if stop is not None:  # the data stays; the record says the run did not finish as asked
+                    raise SafetyStopped(json.dumps(stop, default=str))
+        except SafetyStopped:
+            typer.echo(json.dumps(summary, default=str))
             raise typer.Exit(code=1) from None
-        finally:
-            plant.close()
-        path = save_dataset(ds, out)
-        stop = ds.metadata.get("safety_stop")
-        typer.echo(json.dumps({"dataset": str(path), "runs": len(ds.runs), "safety_stop": stop}, default=str))
-        if stop is not None:
-            raise typer.Exit(code=1)
+        typer.echo(json.dumps(summary, default=str))
 
     @cli.command("robot-estop")
     def robot_estop(

@@ -65,8 +65,18 @@ def test_robot_check_then_robot_collect_against_the_emulator_which_reports_on_si
             "--duration",
             "0.5",
         ]
-        res = runner.invoke(cli, [*args, "--safety", '{"watchdog_s": 2.0, "hold_limit_s": 5.0}'])
+        res = runner.invoke(
+            cli,
+            [
+                *args,
+                "--safety",
+                '{"watchdog_s": 2.0, "hold_limit_s": 5.0}',
+                "--data-dir",
+                str(tmp_path / "var"),
+            ],
+        )
         assert res.exit_code == 0, res.output
+        summary = json.loads(res.stdout.strip().splitlines()[-1])
     finally:
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=10)
@@ -78,6 +88,20 @@ def test_robot_check_then_robot_collect_against_the_emulator_which_reports_on_si
     ds = load_dataset(tmp_path / "ds")
     assert len(ds.runs) == 1 and len(ds.runs[0].t) == 501
     assert ds.metadata["plant"]["kind"] == "hardware"
+    # recorded in the database like every dataset: the API lists it with its parameters and artifact directory
+    from app.db.engine import Database
+    from app.db.models import Dataset
+
+    db = Database(f"sqlite:///{tmp_path / 'var' / 'softmpc.db'}")
+    try:
+        with db.read() as s:
+            rec = s.get(Dataset, summary["record_id"])
+            assert rec is not None and rec.status == "succeeded" and rec.origin == "cli"
+            assert rec.plant == "hardware" and rec.runs == 1 and "hardware" in rec.tags
+            assert rec.params["hardware"]["transport"]["port"] == int(port)
+            assert str(rec.artifact_dir).rstrip("/").endswith("ds")
+    finally:
+        db.dispose()
 
 
 def test_robot_check_fails_when_nothing_answers() -> None:

@@ -179,6 +179,34 @@ def test_huge_body_is_413(api: httpx.Client) -> None:
     _problem(api.post("/datasets", content=big, headers={"content-type": "application/json"}), 413)
 
 
+def test_records_sort_by_a_metric_over_all_pages_and_jobs_sort(server: Server, api: httpx.Client) -> None:
+    """``sort=metrics.<name>`` orders the whole result set in SQL (not one page); records without it come last."""
+    itaes = [3.0, None, 1.0, 2.5, 0.5]
+    ids = []
+    for i, itae in enumerate(itaes):
+        with record("experiment", params={"plant": "rig", "i": i}, seed=i, data_dir=server.data_dir,
+                    tags=["metric-sort"]) as rec:  # fmt: skip
+            rec.set_metrics({"itae": itae} if itae is not None else {"mean_error": 0.1})
+        ids.append(rec.id)
+    by = dict(zip(ids, itaes, strict=True))
+    seen = []
+    for offset in (0, 2, 4):
+        page = api.get("/experiments", params={"tag": "metric-sort", "sort": "metrics.itae", "limit": 2,
+                                              "offset": offset}).json()  # fmt: skip
+        seen += [e["id"] for e in page["items"]]
+    assert [by[i] for i in seen] == [0.5, 1.0, 2.5, 3.0, None]
+    desc = api.get("/experiments", params={"tag": "metric-sort", "sort": "-metrics.itae"}).json()["items"]
+    assert [by[e["id"]] for e in desc] == [3.0, 2.5, 1.0, 0.5, None]
+    for bad in ("metrics.", "metrics.a-b", "metrics.x;drop", "-metrics"):
+        _problem(api.get("/experiments", params={"sort": bad}), 422, "sort")
+
+    asc = api.get("/jobs", params={"sort": "id", "limit": 500}).json()["items"]
+    assert [j["id"] for j in asc] == sorted(j["id"] for j in asc)
+    kinds = [j["kind"] for j in api.get("/jobs", params={"sort": "kind", "limit": 500}).json()["items"]]
+    assert kinds == sorted(kinds)
+    _problem(api.get("/jobs", params={"sort": "password"}), 422, "sort")
+
+
 @pytest.mark.parametrize(
     ("query", "field"),
     [({"limit": 0}, "limit"), ({"limit": 10**9}, "limit"), ({"status": "weird"}, "status"),

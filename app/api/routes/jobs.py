@@ -52,6 +52,10 @@ def list_jobs(
     session: ReadSessionDep,
     status: Annotated[Status | None, Query()] = None,
     kind: Annotated[Literal["dataset", "model", "experiment", "pipeline", "sleep"] | None, Query()] = None,
+    sort: Annotated[
+        Literal["id", "-id", "created_at", "-created_at", "kind", "-kind", "status", "-status"],
+        Query(description="Field, '-' for descending (default: newest first)"),
+    ] = "-id",
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
     offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
 ) -> dict[str, Any]:
@@ -61,7 +65,9 @@ def list_jobs(
     if kind is not None:
         q = q.where(Job.kind == kind)
     total = session.scalar(select(func.count()).select_from(q.subquery())) or 0
-    jobs = session.scalars(q.order_by(Job.id.desc()).limit(limit).offset(offset)).all()
+    col = getattr(Job, sort.lstrip("-"))
+    order = [col.desc() if sort.startswith("-") else col.asc(), Job.id.desc()]
+    jobs = session.scalars(q.order_by(*order).limit(limit).offset(offset)).all()
     return {"items": [job_public(j) for j in jobs], "total": total, "limit": limit, "offset": offset}
 
 

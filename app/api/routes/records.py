@@ -13,7 +13,7 @@ import shutil
 import tarfile
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Response
 from fastapi.responses import FileResponse, StreamingResponse
@@ -54,7 +54,25 @@ EXTRA_FIELDS = {
     "experiment": ("plant", "model_id"),
     "pipeline": ("preset",),
 }
-Sort = Literal["created_at", "-created_at", "id", "-id", "name", "-name", "status", "-status"]
+#: ``field`` or ``-field`` (descending); ``metrics.<name>`` sorts by a summary metric over all pages, records
+#: without that metric last in either direction.
+SORT_PATTERN = r"^-?(created_at|id|name|status|metrics\.[A-Za-z][A-Za-z0-9_]{0,63})$"
+SORT_HELP = "created_at, id, name, status or metrics.<name> (e.g. metrics.itae); '-' first for descending"
+
+
+def sort_clauses(cls: Any, sort: str) -> list[Any]:
+    """ORDER BY clauses for ``sort`` (validated by :data:`SORT_PATTERN`), the newest id breaking ties."""
+    desc = sort.startswith("-")
+    field = sort.lstrip("-")
+    if field.startswith("metrics."):
+        col: Any = func.json_extract(cls.metrics, f"$.{field.removeprefix('metrics.')}")
+        clauses = [col.is_(None), col.desc() if desc else col.asc()]
+    else:
+        col = getattr(cls, field)
+        clauses = [col.desc() if desc else col.asc()]
+    return [*clauses, cls.id.desc()]
+
+
 MAX_ARTIFACTS = 2000
 
 
@@ -177,7 +195,9 @@ def make_record_router(record_type: str) -> APIRouter:
         session: ReadSessionDep,
         status: Annotated[Status | None, Query(description="Only records with this status")] = None,
         tag: Annotated[Tag | None, Query(description="Only records carrying this tag")] = None,
-        sort: Annotated[Sort, Query(description="Field, '-' for descending")] = "-created_at",
+        sort: Annotated[
+            str, Query(pattern=SORT_PATTERN, max_length=80, description=SORT_HELP)
+        ] = "-created_at",
         limit: Annotated[int, Query(ge=1, le=500)] = 50,
         offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
     ) -> dict[str, Any]:
@@ -189,8 +209,7 @@ def make_record_router(record_type: str) -> APIRouter:
                 text(f"EXISTS (SELECT 1 FROM json_each({cls.__tablename__}.tags) AS t WHERE t.value = :tag)")
             ).params(tag=tag)
         total = session.scalar(select(func.count()).select_from(q.subquery())) or 0
-        col = getattr(cls, sort.lstrip("-"))
-        q = q.order_by(col.desc() if sort.startswith("-") else col.asc(), cls.id.desc())
+        q = q.order_by(*sort_clauses(cls, sort))
         items = session.scalars(q.limit(limit).offset(offset)).all()
         return {
             "items": [to_public(r, session) for r in items],

@@ -56,7 +56,7 @@ export function init() {
     const q = new URLSearchParams();
     for (const name of ["status", "tag", "sort"]) {
       const v = form.elements[name]?.value;
-      if (v && !(name === "sort" && v === "-created_at")) q.set(name, v);
+      if (v && !(name === "sort" && (v === "-created_at" || v === "-id"))) q.set(name, v);
     }
     history.replaceState(null, "", `${location.pathname}${q.toString() ? `?${q}` : ""}`);
     load();
@@ -74,11 +74,10 @@ async function load() {
   const status = form.elements.status?.value;
   const tag = form.elements.tag?.value?.trim();
   const sortSel = form.elements.sort;
-  const sortOpt = sortSel?.selectedOptions?.[0];
-  const clientSort = sortOpt && sortOpt.hasAttribute("data-client") ? sortSel.value : null;
   if (status) q.set("status", status);
   if (tag) q.set("tag", tag);
-  if (sortSel && !clientSort) q.set("sort", sortSel.value);
+  // Sorting is the server's, over all pages (metrics.<name> included), never a reordering of one page.
+  if (sortSel?.value) q.set("sort", sortSel.value);
   let resp;
   try {
     resp = await api(`${collection}?${q}`);
@@ -86,11 +85,7 @@ async function load() {
     clear(list, el("p", { class: "error-box", role: "alert" }, `Cannot list: ${err.message}`));
     return;
   }
-  let rows = items(resp);
-  if (clientSort) {
-    const v = (r) => Number(r.metrics?.[clientSort] ?? Number.POSITIVE_INFINITY);
-    rows = [...rows].sort((a, b) => v(a) - v(b));
-  }
+  const rows = items(resp);
   if (!rows.length) {
     clear(list, muted(status || tag ? "Nothing matches these filters." : "None yet."));
   } else {
