@@ -7,6 +7,7 @@ import os
 import socket
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -51,17 +52,15 @@ def test_viser_port_read_back_and_receiver_address_published(service: tuple[Fast
     assert httpx.get(f"{base}/readyz").json()["checks"]["live"] == "ok"
 
 
-async def _collect_tips(base: str, until: threading.Event, timeout_s: float) -> list[tuple[float, ...]]:
+async def _collect_tips(
+    base: str, finished: Callable[[list[tuple[float, ...]]], bool], timeout_s: float
+) -> list[tuple[float, ...]]:
+    """Tips drawn on a raw viser client until ``finished(tips)`` holds (the view has drawn the end), or timeout."""
     tips: list[tuple[float, ...]] = []
     async with websockets.connect(ws_url(base), subprotocols=[PROTOCOL], max_size=None) as ws:
         assert ws.subprotocol == PROTOCOL
         deadline = time.monotonic() + timeout_s
-        quiet_after: float | None = None
-        while time.monotonic() < deadline:
-            if until.is_set() and quiet_after is None:
-                quiet_after = time.monotonic() + 2.0  # the view draws the last frame within a tick or two
-            if quiet_after is not None and time.monotonic() > quiet_after:
-                break
+        while time.monotonic() < deadline and not finished(tips):
             try:
                 data = await asyncio.wait_for(ws.recv(), 0.5)
             except TimeoutError:
@@ -86,9 +85,16 @@ def test_websocket_relay_streams_pose_updates_of_a_running_experiment(service: t
             pub.close()
             done.set()
 
+    def finished(tips: list[tuple[float, ...]]) -> bool:
+        # Done once the experiment ended and the view drew its last measured pose (however busy the machine).
+        if not done.is_set() or "r" not in result or not tips:
+            return False
+        want = kin.tip_position(result["r"].x_meas[-1, 6:8], 0.21)
+        return bool(np.allclose(tips[-1], want, atol=1e-6))
+
     worker = threading.Thread(target=experiment)
     worker.start()
-    tips = asyncio.run(_collect_tips(base, done, timeout_s=60))
+    tips = asyncio.run(_collect_tips(base, finished, timeout_s=90))
     worker.join()
     r = result["r"]
     distinct = {tuple(np.round(p, 6)) for p in tips}
@@ -96,6 +102,9 @@ def test_websocket_relay_streams_pose_updates_of_a_running_experiment(service: t
     # The last pose drawn is the PCC tip of the last measured state.
     q = r.x_meas[-1, 6:8]
     np.testing.assert_allclose(tips[-1], kin.tip_position(q, 0.21), atol=1e-6)
+    deadline = time.monotonic() + 20  # the selector is rebuilt on the view's render ticks
+    while "live: relay-run relay test (finished)" not in view.choices() and time.monotonic() < deadline:
+        time.sleep(0.1)
     assert "live: relay-run relay test (finished)" in view.choices()
 
 
