@@ -154,6 +154,30 @@ def test_a_crashed_job_shows_as_failed_with_its_error_and_log(service: Service, 
     assert page.problems() == []
 
 
+def test_sorting_by_a_metric_orders_every_page_not_just_the_first(service: Service, page: Watched) -> None:
+    """30 experiments (more than a page of 25), the lowest ITAE created first: sorting by ITAE puts it on page 1."""
+    from app.db.recording import record
+
+    # created in ascending ITAE: newest-first shows the worst first
+    itaes = [0.01 * (i + 1) for i in range(30)]
+    for i, itae in enumerate(itaes):
+        with record("experiment", params={"plant": "rig"}, seed=i, data_dir=service.data_dir,
+                    name=f"sorted-{i:02d}", tags=["sorting"]) as rec:  # fmt: skip
+            rec.set_metrics({"itae": itae, "mean_error": 0.1})
+    pg = page.page
+    pg.goto("/experiments?tag=sorting")
+    pg.locator("#list table").wait_for()
+    names = pg.locator("#list tbody tr td:nth-child(2)")
+    assert names.first.inner_text().strip() == "sorted-29"  # newest first by default
+    pg.select_option("#filter-sort", value="metrics.itae")
+    pg.locator('#filters button[type="submit"]').click()
+    pg.locator("#list tbody tr", has_text="sorted-00").first.wait_for(timeout=30_000)
+    shown = [t.strip() for t in names.all_inner_texts()]
+    assert shown[:3] == ["sorted-00", "sorted-01", "sorted-02"] and len(shown) == 25
+    assert "sort=metrics.itae" in pg.url
+    assert page.problems() == []
+
+
 def test_the_forms_take_the_typed_configs_defaults_and_bounds(service: Service, page: Watched) -> None:
     """Defaults and bounds in the form are the API schema's (OpenAPI), not restated by the dashboard."""
     openapi = service.api("GET", "/openapi.json").json()
