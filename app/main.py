@@ -8,7 +8,7 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 
 from app.api import register as register_api
-from app.api.routes import health, safety
+from app.api.routes import health, safety, scale
 from app.live.service import register as register_live
 from app.settings import Settings, get_settings
 from app.web import register as register_web
@@ -45,4 +45,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     register_web(app)  # the dashboard's pages and static files (app/web)
     register_live(app)  # the live 3D view: viser server, /viser relay (app/live)
     app.include_router(safety.router)  # POST /api/v1/estop (app/api/routes/safety.py, core/hardware)
+    app.include_router(scale.router)  # /api/v1/sweeps, /api/v1/experiment-batches (app/api/routes/scale.py)
     return app

@@ -43,6 +43,24 @@ def _first_error(exc: ValidationError) -> str:
     return f"{loc}: {err['msg']}"
 
 
+def _int_list(option: str, text: str, *, allow_default: bool) -> list[int | None]:
+    """``"0,3"`` → [0, 3]; with ``allow_default``, ``default`` stands for None (the default robot)."""
+    out: list[int | None] = []
+    for part in text.split(","):
+        part = part.strip()
+        if allow_default and part in ("default", "none"):
+            out.append(None)
+            continue
+        try:
+            value = int(part)
+        except ValueError:
+            fail(f"{option}: {part!r} is not an integer (give e.g. 0,1)")
+        if not 0 <= value <= 2**31 - 1:
+            fail(f"{option}: {value} is not in 0..2147483647")
+        out.append(value)
+    return out
+
+
 def load_model(spec: str, device: str, dlmpc_dir: Path) -> Any:
     """A controller model from ``spec``: ``dlmpc:surrogate`` | ``dlmpc:combined`` (the paper's networks),
     ``analytical`` (the batched analytical model) or a bundle directory."""
@@ -172,11 +190,28 @@ def register(cli: typer.Typer) -> None:
         data_dir: Path | None = typer.Option(
             None, "--data-dir", help="records database and artifacts [env SOFTMPC_DATA_DIR, default ./var]"
         ),
+        seeds: str | None = typer.Option(
+            None, help="Fan out: comma-separated seeds, e.g. 0,1 (one reproduce each; see --instances)."
+        ),
+        instances: str | None = typer.Option(
+            None, help="Fan out: comma-separated rig instance seeds, e.g. 0,3 ('default': the default robot)."
+        ),
+        executor: str | None = typer.Option(
+            None,
+            help="Fan-out engine: local (one after another) | ray (default: env SOFTMPC_EXECUTOR, else local).",
+        ),
     ) -> None:
         """Data → N_sim → N_err → closed-loop experiments → results.json, table2.md, figures (Table 2).
 
-        The run is recorded as a pipeline in the database (its summary metrics; the files stay in --out)."""
+        The run is recorded as a pipeline in the database (its summary metrics; the files stay in --out).
+        With --seeds and/or --instances: one reproduce per (seed, instance) into OUT/seed-S_instance-I/, and
+        OUT/aggregate.json + aggregate.md with n, mean, std and 95 % CI per experiment and statistic."""
         from core.experiments.reproduce import EXPERIMENT_PRESETS, reproduce
+
+        if seeds is not None or instances is not None:
+            _reproduce_fanout(preset, out, seed, device, rig, threads, figures, hybrid, only, data_dir, seeds,
+                              instances, executor)  # fmt: skip
+            return
 
         if preset not in EXPERIMENT_PRESETS:
             fail(f"--preset: {preset!r} is not one of {', '.join(EXPERIMENT_PRESETS)}")
@@ -227,6 +262,90 @@ def register(cli: typer.Typer) -> None:
             )
         )
 
+    def _reproduce_fanout(
+        preset: str,
+        out: Path,
+        seed: int,
+        device: str,
+        rig: str | None,
+        threads: int | None,
+        figures: bool,
+        hybrid: bool | None,
+        only: str | None,
+        data_dir: Path | None,
+        seeds: str | None,
+        instances: str | None,
+        executor: str | None,
+    ) -> None:
+        """``reproduce --seeds/--instances``: core.experiments.fanout over the combinations, locally or on Ray."""
+        import os
+
+        from core.experiments.fanout import fanout_reproduce
+        from core.experiments.reproduce import EXPERIMENT_PRESETS
+
+        if preset not in EXPERIMENT_PRESETS:
+            fail(f"--preset: {preset!r} is not one of {', '.join(EXPERIMENT_PRESETS)}")
+        if device not in ("cpu", "cuda") and not device.startswith("cuda:"):
+            fail(f"--device: {device!r} is not cpu or cuda")
+        seed_list: list[int] = (
+            [seed]
+            if seeds is None
+            else [v for v in _int_list("--seeds", seeds, allow_default=False) if v is not None]
+        )
+        inst_list = [None] if instances is None else _int_list("--instances", instances, allow_default=True)
+        if len(set(seed_list)) != len(seed_list):
+            fail("--seeds: must not repeat a value")
+        if len(set(inst_list)) != len(inst_list):
+            fail("--instances: must not repeat a value")
+        engine = executor or os.environ.get("SOFTMPC_EXECUTOR", "local")
+        if engine not in ("local", "ray"):
+            fail(f"--executor: {engine!r} is not local or ray")
+        rig_over = parse_json("--rig", rig, None)
+        if rig_over is not None and not isinstance(rig_over, dict):
+            fail("--rig: must be a JSON object")
+        if rig_over and rig_over.get("plant", "rig") != "rig" and inst_list != [None]:
+            fail("--instances: rig instances need the rig, not plant " + repr(rig_over["plant"]))
+        options: dict[str, Any] = {"device": device, "rig": rig_over, "threads": threads, "figures": figures,
+                                   "hybrid": hybrid, "experiments": tuple(only.split(",")) if only else None}  # fmt: skip
+        from app.db.recording import record
+
+        params = {"preset": preset, "seeds": seed_list, "instances": inst_list, "executor": engine,
+                  **{k: v for k, v in options.items() if k != "experiments"}, "only": only}  # fmt: skip
+        name = f"reproduce-{preset}-fanout-{len(seed_list) * len(inst_list)}"
+        with record("pipeline", params=params, seed=seed_list[0], data_dir=data_dir, artifact_dir=out,
+                    name=name) as rec:  # fmt: skip
+            with _progress_bar(f"reproduce {preset} × {len(seed_list) * len(inst_list)}") as cb:
+                map_items = None
+                label = "local (one after another)"
+                if engine == "ray":
+                    from app.jobs.ray_executor import connect, ray_map
+
+                    address = connect(os.environ.get("SOFTMPC_RAY_ADDRESS") or None)
+                    label = f"ray ({address})"
+
+                    def on_done(done: int, total: int) -> None:
+                        cb(ProgressEvent(done / total, f"{done}/{total} combination(s) done"))
+
+                    def map_items(fn: Any, xs: list[Any]) -> list[Any]:
+                        return ray_map(fn, xs, kind="experiment_batch", on_done=on_done)
+
+                try:
+                    result = fanout_reproduce(preset, out, seed_list, inst_list, map_items=map_items,
+                                              engine=label, progress=cb, **options)  # fmt: skip
+                except ValidationError as exc:
+                    fail(f"--rig: {_first_error(exc)}")
+            rec.set(preset=preset)
+            rec.set_metrics(
+                {"combinations": result["n"], "wall_s": result["wall_s"],
+                 **{f"improvement_{k}_mean": v["mean"] for k, v in result["improvement"].items()}}
+            )  # fmt: skip
+        typer.echo(
+            json.dumps(
+                {"out": str(out), "n": result["n"], "engine": label, "improvement": result["improvement"],
+                 "experiments": result["experiments"], "meaningless": result["meaningless"]}
+            )
+        )  # fmt: skip
+
     @bench.command("nempc")
     def bench_nempc_cmd(
         population: int = typer.Option(1500, help="Population size."),
@@ -237,6 +356,7 @@ def register(cli: typer.Typer) -> None:
         threads: int | None = typer.Option(None, help="torch CPU threads (default: torch's)."),
         repeats: int = typer.Option(20, help="Timed generations."),
         dlmpc_dir: Path = typer.Option(DEFAULT_DLMPC, help="The paper's networks."),
+        fuse: bool = typer.Option(True, help="Fused inference path (and the unfused one as baseline)."),
         as_json: bool = typer.Option(False, "--json", help="Print one JSON line."),
     ) -> None:
         """Time one NEMPC generation; compare with a GEMM of the same dtype in the same run."""
@@ -261,6 +381,7 @@ def register(cli: typer.Typer) -> None:
             threads=threads,
             repeats=repeats,
             dlmpc_dir=dlmpc_dir,
+            fuse=fuse,
         )
         if as_json:
             typer.echo(json.dumps(r))

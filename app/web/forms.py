@@ -24,6 +24,8 @@ FORMS: dict[str, tuple[str, str, str]] = {
     "model": ("/api/v1/models", "Train a model", "/models/{id}"),
     "experiment": ("/api/v1/experiments", "New experiment", "/experiments/{id}"),
     "reproduce": ("/api/v1/pipelines", "Reproduce the paper", "/pipelines/{id}"),
+    "sweep": ("/api/v1/sweeps", "New sweep", "/sweeps/{id}"),
+    "batch": ("/api/v1/experiment-batches", "New experiment batch", "/batches/{id}"),
 }
 #: The request model of each form in ``app.api.schemas``: only used for defaults made by a ``default_factory``,
 #: which a JSON schema cannot carry (e.g. an experiment's ``nempc`` and ``reference``).
@@ -32,6 +34,8 @@ BODY_MODELS = {
     "model": "ModelCreate",
     "experiment": "ExperimentCreate",
     "reproduce": "PipelineCreate",
+    "sweep": "SweepCreate",
+    "batch": "BatchCreate",
 }
 #: Labels every record has; shown last, after the parameters of the work itself.
 LABEL_FIELDS = ("name", "tags", "notes")

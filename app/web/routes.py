@@ -42,6 +42,8 @@ NAV: list[tuple[str, str]] = [
     ("/experiments", "Experiments"),
     ("/pipelines", "Pipelines"),
     ("/compare", "Compare"),
+    ("/sweeps", "Sweeps"),
+    ("/batches", "Batches"),
     ("/new/reproduce", "Reproduce the paper"),
 ]
 
@@ -172,6 +174,65 @@ def _new_form_for(kind: str) -> tuple[str, str] | None:
         "experiments": ("/new/experiment", "New experiment"),
         "pipelines": ("/new/reproduce", "Reproduce the paper"),
     }.get(kind)
+
+
+# ------------------------------------------------------------------------ sweeps and experiment batches
+# Server-rendered from the same detail the REST API gives (app/api/routes/scale.py); plots are inline SVG.
+
+
+def _scale_page(
+    request: Request, template: str, kind: str, job_id: int | None, sort: str = "objective", **context: Any
+) -> Response:
+    if not logged_in(request):
+        return _render(request, template)
+    from app.api.routes import scale
+
+    db = getattr(request.app.state, "db", None)
+    if db is None:
+        raise HTTPException(503, "the database is not open yet")
+    settings = request.app.state.settings
+    with db.read() as session:
+        if job_id is None:
+            items = scale.list_scale_jobs(session, settings, kind, None, 200, 0)["items"]
+            return _render(request, template, items=items, **context)
+        job = session.get(scale.Job, job_id) if 1 <= job_id <= 2**53 else None
+        if job is None or job.kind != kind:
+            raise HTTPException(404, f"no {kind.replace('_', ' ')} job {job_id}")
+        if kind == "sweep":
+            detail = scale.sweep_detail(session, settings, job)
+            context.update(
+                trials=scale.sort_trials(detail["trials"], sort),
+                plots=scale.sweep_plots(detail),
+                parallel=scale.parallel_coordinates(detail),
+                sort=sort if sort in scale.TRIAL_SORTS else "objective",
+            )
+        else:
+            detail = scale.batch_detail(settings, job)
+    return _render(request, template, detail=detail, job_id=job_id, **context)
+
+
+@router.get("/sweeps", response_class=HTMLResponse)
+def sweeps_list(request: Request) -> Response:
+    return _scale_page(request, "sweeps_list.html", "sweep", None, page="sweeps", title="Sweeps")
+
+
+@router.get("/sweeps/{job_id}", response_class=HTMLResponse)
+def sweeps_detail(request: Request, job_id: int, sort: str = "objective") -> Response:
+    return _scale_page(request, "sweeps_detail.html", "sweep", job_id, sort, page="sweeps",
+                       title=f"Sweep {job_id}")  # fmt: skip
+
+
+@router.get("/batches", response_class=HTMLResponse)
+def batches_list(request: Request) -> Response:
+    return _scale_page(
+        request, "batches_list.html", "experiment_batch", None, page="batches", title="Batches"
+    )
+
+
+@router.get("/batches/{job_id}", response_class=HTMLResponse)
+def batches_detail(request: Request, job_id: int) -> Response:
+    return _scale_page(request, "batches_detail.html", "experiment_batch", job_id, page="batches",
+                       title=f"Batch {job_id}")  # fmt: skip
 
 
 # ---------------------------------------------------------------------------------------------- login

@@ -51,6 +51,11 @@ class NEMPCConfig(BaseModel):
     precision: Literal["float32", "bfloat16"] = Field(
         "float32", description="Model arithmetic; bfloat16 runs the model under autocast, state in float32."
     )
+    fuse: bool = Field(
+        True,
+        description="Roll out pairs of the public architecture's nets (N_sim + N_err) through one fused, padded "
+        "inference path (same result up to float rounding; faster).",
+    )
     seed: int = Field(0, ge=0, description="Seed of every random draw of the genetic algorithm.")
 
     @model_validator(mode="after")

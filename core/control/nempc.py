@@ -72,6 +72,13 @@ class NEMPC:
     ) -> None:
         self.model = model
         self.config = cfg = config or NEMPCConfig()
+        #: What the rollouts call: the fused inference path where it applies (``config.fuse``, see
+        #: :mod:`core.learning.fused`: exact up to float rounding), else the model itself.
+        self.rollout_model: StepModel = model
+        if cfg.fuse:
+            from core.learning.fused import fuse_for_inference
+
+            self.rollout_model = fuse_for_inference(model) or model
         model_dt = getattr(model, "dt", None)
         if model_dt is not None and abs(float(model_dt) - cfg.dt) > 1e-9:
             raise ValueError(f"dt: config {cfg.dt} s differs from the model's {model_dt} s")
@@ -214,7 +221,7 @@ class NEMPC:
         use_bf16 = self.config.precision == "bfloat16"
         with torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=use_bf16):
             for t in range(horizon):
-                xs.append(self.model.step(xs[-1], u_seq[:, t]).float())
+                xs.append(self.rollout_model.step(xs[-1], u_seq[:, t]).float())
         return torch.stack(xs, dim=1)
 
     def _breed(self, elites: torch.Tensor, u_hold: torch.Tensor) -> torch.Tensor:

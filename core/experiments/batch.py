@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -113,14 +113,20 @@ def aggregate(
         out: dict[str, Any] = dict(zip(by, key, strict=True))
         out["runs"] = len(members)
         for m in metrics:
-            vals = [float(r[m]) for r in members if isinstance(r.get(m), int | float) and math.isfinite(r[m])]
-            n = len(vals)
-            mean = sum(vals) / n if n else math.nan
-            std = math.sqrt(sum((v - mean) ** 2 for v in vals) / (n - 1)) if n > 1 else math.nan
-            half = t95(n - 1) * std / math.sqrt(n) if n > 1 else math.nan
-            out[m] = {"n": n, "mean": mean, "std": std, "ci95": [mean - half, mean + half]}
+            out[m] = summarize(r.get(m) for r in members)
         table.append(out)
     return table
+
+
+def summarize(values: Iterable[Any]) -> dict[str, Any]:
+    """n, mean, std (ddof 1) and ci95 = [mean ∓ t·std/√n] of the finite numbers among ``values`` (others are
+    left out; n counts the ones used). n = 1: std and interval NaN; n = 0: all NaN."""
+    vals = [float(v) for v in values if isinstance(v, int | float) and math.isfinite(v)]
+    n = len(vals)
+    mean = sum(vals) / n if n else math.nan
+    std = math.sqrt(sum((v - mean) ** 2 for v in vals) / (n - 1)) if n > 1 else math.nan
+    half = t95(n - 1) * std / math.sqrt(n) if n > 1 else math.nan
+    return {"n": n, "mean": mean, "std": std, "ci95": [mean - half, mean + half]}
 
 
 MapItems = Callable[[Callable[[BatchItem], dict[str, Any]], list[BatchItem]], list[dict[str, Any]]]

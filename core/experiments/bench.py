@@ -69,32 +69,47 @@ def bench_nempc(
     repeats: int = 20,
     threads: int | None = None,
     dlmpc_dir: Path | None = None,
+    fuse: bool = True,
 ) -> dict[str, Any]:
-    """Median time of one generation and the figures around it (one JSON-able dict)."""
+    """Median time of one generation and the figures around it (one JSON-able dict).
+
+    With ``fuse`` (the controller's default) and a model the fused inference path applies to
+    (:mod:`core.learning.fused`), the unfused controller is timed too, interleaved with the fused one in the same
+    run, as the baseline: ``unfused_generation_ms`` and ``fused_speedup``. FLOP are always counted on the model
+    as it is (the fused path's padding is not counted as useful work).
+    """
     if threads is not None:
         torch.set_num_threads(threads)
     dev = torch.device(device)
     net = bench_model(model, dev, dlmpc_dir)
-    cfg = NEMPCConfig(population=population, horizon=horizon, knots=min(knots, horizon), precision=dtype)
+    cfg = NEMPCConfig(
+        population=population, horizon=horizon, knots=min(knots, horizon), precision=dtype, fuse=fuse
+    )
     ctrl = NEMPC(net, cfg, dev)
+    fused = ctrl.rollout_model is not net
+    ctrls = {"main": ctrl}
+    if fused:
+        ctrls["unfused"] = NEMPC(net, cfg.model_copy(update={"fuse": False}), dev)
     rng = np.random.default_rng(0)
     x0 = default_x0()
     x0[:4] = 200.0
-    ctrl.reset(x0)
     goal = np.zeros(8)
     goal[6:] = (0.4, -0.3)
-    for _ in range(3):
-        ctrl.step(x0, goal)
-    times = []
+    for c in ctrls.values():
+        c.reset(x0)
+        for _ in range(3):
+            c.step(x0, goal)
+    times: dict[str, list[float]] = {k: [] for k in ctrls}
     for _ in range(repeats):
         x = x0.copy()
         x[6:] += rng.normal(0, 0.05, 2)
-        _sync(dev)
-        t0 = time.perf_counter()
-        ctrl.step(x, goal)
-        _sync(dev)
-        times.append(time.perf_counter() - t0)
-    gen_s = statistics.median(times)
+        for k, c in ctrls.items():  # interleaved: both see the same machine load
+            _sync(dev)
+            t0 = time.perf_counter()
+            c.step(x, goal)
+            _sync(dev)
+            times[k].append(time.perf_counter() - t0)
+    gen_s = statistics.median(times["main"])
     flop = ctrl.generation_flops()
     tdtype = torch.bfloat16 if dtype == "bfloat16" else torch.float32
     gemm = gemm_gflops(dev, tdtype)
@@ -106,7 +121,10 @@ def bench_nempc(
         "dtype": dtype,
         "threads": torch.get_num_threads(),
         "generation_ms": gen_s * 1e3,
-        "generation_ms_p90": float(np.percentile(times, 90)) * 1e3,
+        "generation_ms_p90": float(np.percentile(times["main"], 90)) * 1e3,
+        "fused": fused,
+        "unfused_generation_ms": statistics.median(times["unfused"]) * 1e3 if fused else None,
+        "fused_speedup": statistics.median(times["unfused"]) / gen_s if fused else None,
         "model_gflop_per_generation": None if flop is None else flop / 1e9,
         "gemm_gflops": gemm,
         "roofline_ratio": None if flop is None else gen_s / (flop / (gemm * 1e9)),

@@ -65,6 +65,9 @@ def test_bench_nempc_prints_one_json_line(dlmpc_dir: Path) -> None:
         2 * (12 * 505 + 505 * 505 + 505 * 8) * 32 * 2 / 1e9
     )
     assert r["rollouts_per_s"] == pytest.approx(32 / (r["generation_ms"] / 1e3))
+    # the paper's nets take the fused path; the unfused controller is the baseline timed in the same run
+    assert r["fused"] is True and r["unfused_generation_ms"] > 0
+    assert r["fused_speedup"] == pytest.approx(r["unfused_generation_ms"] / r["generation_ms"])
 
 
 def test_experiment_runs_and_writes_its_time_series(dlmpc_dir: Path, tmp_path: Path) -> None:

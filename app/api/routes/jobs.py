@@ -51,7 +51,10 @@ def _get(session: Any, job_id: int) -> Job:
 def list_jobs(
     session: ReadSessionDep,
     status: Annotated[Status | None, Query()] = None,
-    kind: Annotated[Literal["dataset", "model", "experiment", "pipeline", "sleep"] | None, Query()] = None,
+    kind: Annotated[
+        Literal["dataset", "model", "experiment", "pipeline", "sweep", "experiment_batch", "sleep"] | None,
+        Query(),
+    ] = None,
     sort: Annotated[
         Literal["id", "-id", "created_at", "-created_at", "kind", "-kind", "status", "-status"],
         Query(description="Field, '-' for descending (default: newest first)"),

@@ -10,7 +10,15 @@ from datetime import UTC, datetime
 from typing import Annotated, Any, Generic, Literal, TypeVar
 
 from fastapi import Path as PathParam
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstraints, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    StringConstraints,
+    field_validator,
+    model_validator,
+)
 
 from core.control.config import NEMPCConfig
 from core.experiments.references import RandomStepsSpec, ReferenceSpec
@@ -283,3 +291,108 @@ class CompareRow(BaseModel):
 class Compare(BaseModel):
     columns: list[str]
     rows: list[CompareRow]
+
+
+# ------------------------------------------------------------------------------- scale-out (docs/ray.md)
+#: A controller setting's label in an experiment batch (a table key).
+BatchLabel = Annotated[str, StringConstraints(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.:+-]+$")]
+
+
+def _default_robot() -> list[int | None]:
+    return [None]
+
+
+class SweepCreate(Strict):
+    """A hyper-parameter search of the surrogate N_sim on Ray Tune (Optuna search, ASHA scheduler): every trial
+    trains from the ``base`` preset and scores its validation rollout error (rad), subject to the measured NEMPC
+    generation time at ``population`` not exceeding ``max_generation_ms``. Every trial becomes a child model
+    record; the best one is tagged ``best``. Needs Ray (``pip install -e '.[ray]'``). The device is the
+    service's (``SOFTMPC_DEVICE``)."""
+
+    dataset_id: RecordId = Field(description="A succeeded dataset: the trials' training and validation runs")
+    trials: int = Field(8, ge=1, le=256, description="Number of trials (Optuna samples)")
+    concurrency: int = Field(2, ge=1, le=64, description="Trials running at the same time")
+    seed: Seed = 0
+    base: Preset = Field("smoke", description="The training preset every trial starts from")
+    population: int = Field(1500, ge=8, le=200_000, description="NEMPC population the speed is measured at")
+    max_generation_ms: float = Field(
+        10.0, gt=0, le=60_000, description="Largest NEMPC generation time a trial may need (ms)"
+    )
+
+
+class BatchCreate(Strict):
+    """Closed-loop NEMPC experiments over plant seeds × rig instances × controller settings, aggregated into
+    one table (n, mean, std, 95 % CI of ITAE and mean error per setting and rig instance). With
+    ``SOFTMPC_EXECUTOR=ray`` every experiment is a Ray task; else they run one after another."""
+
+    seeds: list[Seed] = Field(default_factory=lambda: [0], min_length=1, max_length=100)
+    instance_seeds: list[Seed | None] = Field(
+        default_factory=_default_robot,
+        min_length=1,
+        max_length=100,
+        description="Rig instances (RigConfig.instance_seed); null: the default robot",
+    )
+    controllers: dict[BatchLabel, NEMPCConfig] | None = Field(
+        None,
+        max_length=16,
+        description="Named NEMPC settings, {label: NEMPCConfig fields}; null: the default",
+    )
+    plant: Literal["rig", "analytical"] = "rig"
+    model_id: RecordId | None = Field(None, description="Model record for the controller; None: analytical")
+    reference: ReferenceSpec = Field(default_factory=RandomStepsSpec)
+    duration_s: float | None = Field(None, gt=0, le=600, description="Default: the reference's length")
+
+    @field_validator("seeds", "instance_seeds")
+    @classmethod
+    def _unique(cls, v: list[Any]) -> list[Any]:
+        if len(set(v)) != len(v):
+            raise ValueError("must not repeat a value")
+        return v
+
+    @model_validator(mode="after")
+    def _grid(self) -> BatchCreate:
+        if self.plant != "rig" and self.instance_seeds != [None]:
+            raise ValueError("instance_seeds: only with plant = rig")
+        n = len(self.seeds) * len(self.instance_seeds) * len(self.controllers or {"default": None})
+        if n > 1000:
+            raise ValueError(f"seeds: the grid has {n} experiments, at most 1000")
+        return self
+
+
+class ScaleJob(BaseModel):
+    """A sweep or an experiment batch: its job (``id`` is the job's id) and its summary when done."""
+
+    id: int = Field(description="The job's id")
+    job: JobPublic
+    summary: dict[str, Any] = Field(
+        default_factory=dict, description="sweep.json's / batch.json's summary (empty until the job is done)"
+    )
+    links: dict[str, str] = Field(default_factory=dict)
+
+
+class SweepTrial(BaseModel):
+    """One trial: its child model record."""
+
+    model_id: int
+    name: str
+    status: Status
+    best: bool = Field(description="The trial registered as the sweep's best (tag 'best')")
+    objective: float | None = Field(None, description="Validation rollout error (rad; +1000 if too slow)")
+    params: dict[str, Any] = Field(description="Its hyper-parameters")
+    metrics: dict[str, Any]
+    error: str | None
+    links: dict[str, str] = Field(default_factory=dict)
+
+
+class SweepPublic(ScaleJob):
+    best_model_id: int | None = None
+    hyper_parameters: list[str] = Field(default_factory=list, description="The searched parameters")
+    trials: list[SweepTrial] = Field(default_factory=list, description="Sorted by objective, best first")
+
+
+class BatchPublic(ScaleJob):
+    rows: list[dict[str, Any]] = Field(default_factory=list, description="One per experiment")
+    table: list[dict[str, Any]] = Field(
+        default_factory=list,
+        description="Per (label, instance_seed): runs and {n, mean, std, ci95} per metric",
+    )

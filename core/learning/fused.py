@@ -1,0 +1,187 @@
+"""A fused inference path for the controller: N_sim and N_err of the public architecture in one pass.
+
+The combined model x̂' = x + N_sim(x, u) + N_err(x, u) of two single-path 12 → H → H → 8 networks
+(:class:`~core.learning.dlmpc.PublicNet`, the paper's published architecture) costs six small matrix products, four
+normalisations and two de-normalisations per step when evaluated net by net. :class:`FusedPublicStep` folds each
+net's input standardisation into its first layer and its output scaling into its last, stacks the two nets' layers
+and evaluates them as three batched products (``baddbmm``) with in-place activations:
+
+    h1 = act(z W1ᵀ + b1)  (N, B, H)    z = [u, x] raw (B, 12), N nets stacked
+    h2 = act(h1 W2ᵀ + b2) (N, B, H)
+    Δx = Σ_n h2_n W3_nᵀ + b3            (B, 8)
+
+It is exact up to float rounding (the algebra is the same; tested against the unfused model) and only ever used
+for inference (``step``, no gradient). :func:`fuse_for_inference` returns it for the models it applies to — a
+:class:`~core.learning.dlmpc.DlmpcModel`, or a :class:`~core.learning.networks.StepModel` whose base and error nets
+are PublicNets of one hidden size and that takes no state history — and ``None`` for every other model, which the
+controller then calls as it is.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from core.state import ANGLES, N_INPUT, N_STATE, PRESSURES
+
+
+def _folded(net: Any) -> tuple[torch.Tensor, ...]:
+    """(W1 (12, H)ᵀ-folded, b1 (H,), W2ᵀ (H, H), b2 (H,), W3ᵀ (H, 8) scaled, b3 (8,) scaled) of one PublicNet."""
+    w1 = net.linear[0].weight.detach().double()  # (H, 12) on z̃ = [ũ, x̃]
+    b1 = net.linear[0].bias.detach().double()
+    mean = torch.cat([net.action_mean, net.state_mean]).detach().double()
+    std = torch.cat([net.action_std, net.state_std]).detach().double()
+    w1f = w1 / std  # z̃ = (z − m)/s  ⇒  W z̃ = (W/s) z − (W/s) m
+    b1f = b1 - w1f @ mean
+    lin2 = net.hidden[0][1]
+    w2, b2 = lin2.weight.detach().double(), lin2.bias.detach().double()
+    w3, b3 = net.out.weight.detach().double(), net.out.bias.detach().double()  # (8, H)
+    out_std = net.output_std.detach().double()
+    out_mean = net.output_mean.detach().double()
+    w3f = w3 * out_std[:, None]
+    b3f = b3 * out_std + out_mean
+    return w1f.T, b1f, w2.T, b2, w3f.T, b3f
+
+
+class FusedPublicStep(nn.Module):
+    """N stacked PublicNets as one batched one-step model: ``step(x: (B, 8), u: (B, 4) kPa) -> (B, 8)``.
+
+    ``nets``: the PublicNets whose outputs are summed (N_sim, and N_err when present); ``negative_slope``: their
+    LeakyReLU's; ``guards``: an optional :class:`~core.learning.config.GuardConfig` applied to the next state as
+    :meth:`core.learning.networks.StepModel.step` does. Weights are folded in float64, then stored in the first
+    net's dtype and device.
+    """
+
+    dt: float
+    w1: torch.Tensor
+    b1: torch.Tensor
+    w2: torch.Tensor
+    b2: torch.Tensor
+    w3: torch.Tensor
+    b3: torch.Tensor
+
+    def __init__(
+        self,
+        nets: Sequence[Any],
+        *,
+        dt: float,
+        negative_slope: float = 0.01,
+        guards: Any | None = None,
+        pad_to: int = 64,
+        chunk_rows: int = 512,
+    ) -> None:
+        super().__init__()
+        if not nets:
+            raise ValueError("nets: at least one network")
+        ref = nets[0].linear[0].weight
+        parts = [_folded(n) for n in nets]
+        stack = [torch.stack([p[i] for p in parts]) for i in range(6)]
+        w1, b1, w2, b2, w3, b3 = stack
+        # Zero-pad the hidden width to a multiple of ``pad_to``: padded units are 0 after the activation
+        # (act(0) = 0) and meet zero weights, so the result is unchanged while the GEMM kernels run on aligned
+        # shapes (505 → 512: ~3 % more arithmetic, 10–20 % faster products on these CPUs; `softmpc bench nempc`).
+        h = w2.shape[-1]
+        extra = (-h) % pad_to if pad_to > 1 else 0
+        if extra:
+            w1 = F.pad(w1, (0, extra))
+            b1 = F.pad(b1, (0, extra))
+            w2 = F.pad(w2, (0, extra, 0, extra))
+            b2 = F.pad(b2, (0, extra))
+            w3 = F.pad(w3, (0, 0, 0, extra))
+        w1, b1, w2, b2, w3, b3 = (t.to(ref.device, ref.dtype) for t in (w1, b1, w2, b2, w3, b3))
+        self.hidden = h + extra
+        self.chunk_rows = int(chunk_rows)
+        self.register_buffer("w1", w1.contiguous())  # (N, 12, H)
+        self.register_buffer("b1", b1[:, None, :].contiguous())  # (N, 1, H)
+        self.register_buffer("w2", w2.contiguous())  # (N, H, H)
+        self.register_buffer("b2", b2[:, None, :].contiguous())  # (N, 1, H)
+        self.register_buffer("w3", w3.contiguous())  # (N, H, 8)
+        self.register_buffer("b3", b3.sum(0).contiguous())  # (8,)
+        self.n_nets = len(nets)
+        self.dt = float(dt)
+        self.negative_slope = float(negative_slope)
+        self.guards = guards if guards is not None and getattr(guards, "enabled", False) else None
+
+    def delta(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """Summed change of state (B, 8) over dt from x: (B, 8) and u: (B, 4) kPa.
+
+        On the CPU the batch goes through in blocks of ``chunk_rows`` rows, so that a block's hidden activations
+        stay in cache between the layers (1500 rows × 2 nets × 512 floats would not); on a GPU in one pass.
+        """
+        n = x.shape[0]
+        if x.device.type != "cpu" or n <= self.chunk_rows or self.chunk_rows <= 0:
+            return self._delta(x, u)
+        out = torch.empty(n, N_STATE, device=x.device, dtype=self.w1.dtype)
+        for i in range(0, n, self.chunk_rows):  # a handful of row blocks, never a loop over members
+            out[i : i + self.chunk_rows] = self._delta(x[i : i + self.chunk_rows], u[i : i + self.chunk_rows])
+        return out
+
+    def _delta(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        z = torch.cat([u, x], -1).to(self.w1.dtype)  # (B, 12): the public nets' input order [u, x]
+        zs = z.unsqueeze(0).expand(self.n_nets, -1, -1)
+        h = torch.baddbmm(self.b1, zs, self.w1)  # (N, B, H)
+        F.leaky_relu(h, self.negative_slope, inplace=True)
+        h = torch.baddbmm(self.b2, h, self.w2)
+        F.leaky_relu(h, self.negative_slope, inplace=True)
+        if self.n_nets == 1:
+            return torch.addmm(self.b3, h[0], self.w3[0])
+        return torch.bmm(h, self.w3).sum(0).add_(self.b3)
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return self.delta(x, u)
+
+    @torch.no_grad()
+    def step(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """Next state (B, 8) after dt; guarded like the model it was fused from."""
+        nxt = self.delta(x, u).to(x.dtype).add_(x)
+        if self.guards is not None:
+            g = self.guards
+            nxt[..., PRESSURES].clamp_(g.pressure_min, g.pressure_max)
+            nxt[..., ANGLES].clamp_(-g.angle_limit, g.angle_limit)
+        return nxt
+
+
+def _first_layer(net: Any) -> torch.Tensor:
+    w = net.linear[0].weight
+    assert isinstance(w, torch.Tensor)
+    return w
+
+
+def _is_public(net: Any) -> bool:
+    from core.learning.dlmpc import PublicNet
+
+    return isinstance(net, PublicNet) and not net.training
+
+
+def fuse_for_inference(model: Any) -> FusedPublicStep | None:
+    """The fused equivalent of ``model`` for inference, or ``None`` where fusion does not apply.
+
+    Applies to a :class:`~core.learning.dlmpc.DlmpcModel` and to a surrogate or combined
+    :class:`~core.learning.networks.StepModel` built from PublicNets of one hidden size with no state history;
+    the nets must be in eval mode (dropout off).
+    """
+    from core.learning.dlmpc import DlmpcModel
+    from core.learning.networks import StepModel
+
+    nets: list[Any]
+    if isinstance(model, DlmpcModel):
+        nets, guards = [model.sim] + ([model.err] if model.err is not None else []), None
+    elif isinstance(model, StepModel) and model.sim is not None:
+        if int(getattr(model, "history", 1)) != 1:
+            return None
+        nets, guards = [model.sim] + ([model.err] if model.err is not None else []), model.guards
+    else:
+        return None
+    if not all(_is_public(n) for n in nets):
+        return None
+    shapes = {tuple(_first_layer(n).shape) for n in nets}
+    if len(shapes) != 1 or next(iter(shapes))[1] != N_STATE + N_INPUT:
+        return None
+    slopes = {float(getattr(n.act, "negative_slope", 0.01)) for n in nets}
+    if len(slopes) != 1:
+        return None
+    return FusedPublicStep(nets, dt=float(model.dt), negative_slope=slopes.pop(), guards=guards)

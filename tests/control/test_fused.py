@@ -1,0 +1,124 @@
+"""The fused inference path (core.learning.fused) computes what the models it replaces compute."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from core.control import NEMPC, NEMPCConfig
+from core.learning.config import GuardConfig, PaperNetConfig
+from core.learning.dlmpc import DlmpcModel, PublicNet, load_dlmpc
+from core.learning.fused import FusedPublicStep, fuse_for_inference
+from core.learning.networks import PaperNet, StepModel
+from core.physics.model import AnalyticalStepModel
+from core.state import default_x0
+
+
+def _random_public(seed: int, hidden: int = 37) -> PublicNet:
+    torch.manual_seed(seed)
+    net = PublicNet(hidden=hidden)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.normal_(0, 0.3)
+        net.state_mean.normal_(0, 50)
+        net.state_std.uniform_(0.5, 80)
+        net.action_mean.uniform_(100, 300)
+        net.action_std.uniform_(20, 120)
+        net.output_mean.normal_(0, 0.1)
+        net.output_std.uniform_(0.01, 3)
+    return net.eval()
+
+
+def _batch(n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(n, 8, generator=g) * 0.5
+    x[:, :4] = 8 + 392 * torch.rand(n, 4, generator=g)
+    u = 8 + 392 * torch.rand(n, 4, generator=g)
+    return x, u
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    rows=st.integers(1, 1300),
+    hidden=st.integers(3, 70),
+    pad_to=st.sampled_from([1, 8, 64]),
+    chunk=st.sampled_from([0, 1, 97, 512]),
+    with_err=st.booleans(),
+)
+def test_fused_equals_the_nets_it_replaces(
+    seed: int, rows: int, hidden: int, pad_to: int, chunk: int, with_err: bool
+) -> None:
+    sim = _random_public(seed, hidden)
+    err = _random_public(seed + 1, hidden) if with_err else None
+    model = DlmpcModel(sim, err).eval()
+    fused = FusedPublicStep([sim] + ([err] if err else []), dt=0.02, pad_to=pad_to, chunk_rows=chunk)
+    x, u = _batch(rows, seed)
+    want = model.step(x, u)
+    got = fused.step(x, u)
+    assert got.shape == (rows, 8)
+    torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-3)
+    if pad_to > 1:
+        assert fused.hidden % pad_to == 0 and fused.hidden >= hidden
+
+
+def test_the_paper_networks_fused_match_within_float_rounding(dlmpc_dir: Path) -> None:
+    model = load_dlmpc(dlmpc_dir, with_error=True)
+    fused = fuse_for_inference(model)
+    assert isinstance(fused, FusedPublicStep) and fused.n_nets == 2 and fused.hidden == 512
+    x, u = _batch(1500, 0)
+    # float64 reference: the fused fp32 path is no further from it than the unfused fp32 path, up to 2x
+    ref = load_dlmpc(dlmpc_dir, with_error=True, dtype=torch.float64).step(x.double(), u.double())
+    e_fused = (fused.step(x, u).double() - ref).abs().max().item()
+    e_plain = (model.step(x, u).double() - ref).abs().max().item()
+    assert e_fused <= 2 * e_plain + 1e-6
+
+
+def test_guards_are_applied_like_the_step_model() -> None:
+    sim, err = _random_public(1), _random_public(2)
+    guards = GuardConfig(enabled=True, pressure_min=0.0, pressure_max=500.0, angle_limit=0.3)
+    model = StepModel(sim, err, guards=guards).eval()
+    fused = fuse_for_inference(model)
+    assert fused is not None and fused.guards is not None
+    x, u = _batch(300, 3)
+    want, got = model.step(x, u), fused.step(x, u)
+    torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-3)
+    assert got[:, 6:].abs().max() <= 0.3 + 1e-6
+
+
+def test_fusion_applies_only_where_it_is_exact() -> None:
+    sim = _random_public(0)
+    assert fuse_for_inference(AnalyticalStepModel()) is None
+    assert fuse_for_inference(StepModel(analytical=AnalyticalStepModel(), err=_random_public(1))) is None
+    assert fuse_for_inference(StepModel(PaperNet(PaperNetConfig())).eval()) is None
+    assert fuse_for_inference(DlmpcModel(sim, _random_public(1, hidden=12)).eval()) is None  # two widths
+    training = DlmpcModel(_random_public(3), None)
+    training.sim.train()  # dropout on: not the inference function
+    assert fuse_for_inference(training) is None
+    assert fuse_for_inference(DlmpcModel(sim, None).eval()) is not None
+
+
+def test_nempc_rolls_out_fused_by_default_and_costs_agree(dlmpc_dir: Path) -> None:
+    model = load_dlmpc(dlmpc_dir, with_error=True)
+    cfg = NEMPCConfig(population=256, horizon=5, seed=4)
+    on, off = NEMPC(model, cfg), NEMPC(model, cfg.model_copy(update={"fuse": False}))
+    assert isinstance(on.rollout_model, FusedPublicStep) and off.rollout_model is model
+    x0 = default_x0()
+    x0[:4] = 150.0
+    on.reset(x0)
+    off.reset(x0)
+    assert torch.equal(on.population, off.population)  # the same seeded draws
+    u_seq = torch.einsum("tk,nkc->ntc", on.w_interp, on.population)
+    x_on = on._rollout(torch.as_tensor(x0, dtype=torch.float32), u_seq)
+    x_off = off._rollout(torch.as_tensor(x0, dtype=torch.float32), u_seq)
+    torch.testing.assert_close(x_on, x_off, rtol=1e-4, atol=1e-3)
+    # FLOP are counted on the model itself, not the padded fused path
+    assert on.generation_flops() == off.generation_flops()
+    goal = np.zeros(8)
+    goal[6:] = (0.3, -0.2)
+    u_on, u_off = on.step(x0, goal), off.step(x0, goal)
+    assert np.all((u_on >= 8) & (u_on <= 400)) and np.all((u_off >= 8) & (u_off <= 400))
