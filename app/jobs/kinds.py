@@ -245,6 +245,8 @@ def run_pipeline(ctx: JobContext) -> KindResult:
     from core.experiments.reproduce import reproduce
 
     p = ctx.params
+    if p.get("seeds") or p.get("instance_seeds"):
+        return _run_pipeline_fanout(ctx)
     results = reproduce(
         p.get("preset", "smoke"),
         ctx.artifact_dir,
@@ -256,6 +258,55 @@ def run_pipeline(ctx: JobContext) -> KindResult:
     ctx.progress(ProgressEvent(1.0, "recording the pipeline's datasets, models and experiments"))
     link_pipeline_children(ctx, results)
     return {"metrics": pipeline_metrics(results)}
+
+
+def _run_pipeline_fanout(ctx: JobContext) -> KindResult:
+    """The pipeline over seeds × rig instances (core.experiments.fanout): one reproduce per combination in
+    ``<artifacts>/seed-S_instance-I/``, ``aggregate.json`` / ``aggregate.md`` with means and 95 % CIs; on Ray
+    when the service's executor is ``ray``, else one after another in this process. Every combination's
+    datasets, models and experiments become child records (tagged with the combination's name)."""
+    from core.experiments.fanout import fanout_reproduce
+
+    p = ctx.params
+    seeds = [int(s) for s in (p.get("seeds") or [p.get("seed", 0)])]
+    instances = list(p.get("instance_seeds") or [None])
+    map_items: Any = None
+    engine = "local (one after another)"
+    if ctx.executor == "ray":
+        from app.jobs.ray_executor import connect, ray_map
+
+        address = connect(ctx.ray_address)
+        engine = f"ray ({address})"
+
+        def on_done(done: int, total: int) -> None:
+            ctx.progress(ProgressEvent(0.95 * done / total, f"{done}/{total} combination(s) done"))
+
+        def map_items(fn: Any, xs: list[Any]) -> list[Any]:
+            return ray_map(fn, xs, kind="experiment_batch", on_done=on_done)
+
+    ctx.log.info("pipeline fan-out: seeds %s × instances %s, %s", seeds, instances, engine)
+    result = fanout_reproduce(
+        p.get("preset", "smoke"),
+        ctx.artifact_dir,
+        seeds,
+        instances,
+        map_items=map_items,
+        engine=engine,
+        progress=ctx.progress,
+        device=ctx.device,
+        rig=p.get("rig"),
+    )
+    ctx.progress(ProgressEvent(0.97, "recording every combination's datasets, models and experiments"))
+    for row in result["combinations"]:
+        sub = ctx.artifact_dir / str(row["dir"])
+        results = json.loads((sub / "results.json").read_text())
+        link_pipeline_children(ctx, results, out=sub, tag=str(row["dir"]))
+    metrics: dict[str, Any] = {"combinations": result["n"], "wall_s": result["wall_s"]}
+    for stat, agg in (result.get("improvement") or {}).items():
+        if isinstance(agg, dict):
+            metrics[f"improvement.{stat}"] = agg.get("mean")
+            metrics[f"improvement.{stat}.ci95"] = agg.get("ci95")
+    return {"metrics": _json_safe(metrics)}
 
 
 def pipeline_metrics(results: dict[str, Any]) -> dict[str, Any]:
@@ -283,8 +334,11 @@ def _experiment_model(name: str) -> str | None:
     return None
 
 
-def link_pipeline_children(ctx: JobContext, results: dict[str, Any]) -> dict[str, list[int]]:
-    """Child records (``pipeline_id``) for the datasets, models and experiments a reproduce run wrote."""
+def link_pipeline_children(
+    ctx: JobContext, results: dict[str, Any], *, out: Path | None = None, tag: str | None = None
+) -> dict[str, list[int]]:
+    """Child records (``pipeline_id``) for the datasets, models and experiments a reproduce run wrote into
+    ``out`` (default: the job's artifact directory); ``tag`` is added to their tags (a fan-out's combination)."""
     import shutil
 
     import pyarrow.csv as pacsv
@@ -295,7 +349,7 @@ def link_pipeline_children(ctx: JobContext, results: dict[str, Any]) -> dict[str
     from app.jobs import store
     from core.version import __version__, code_revision
 
-    out = ctx.artifact_dir
+    out = ctx.artifact_dir if out is None else out
     common = {
         "status": "succeeded",
         "origin": "api",
@@ -305,8 +359,8 @@ def link_pipeline_children(ctx: JobContext, results: dict[str, Any]) -> dict[str
         "job_id": ctx.job_id,
         "created_at": utcnow(),
         "finished_at": utcnow(),
-        "seed": int(ctx.params.get("seed", 0)),
-        "tags": ["pipeline"],
+        "seed": int(results.get("seed", ctx.params.get("seed", 0))),
+        "tags": ["pipeline"] + ([tag] if tag else []),
     }
     children: dict[str, list[int]] = {"datasets": [], "models": [], "experiments": []}
     with ctx.db.write() as s:

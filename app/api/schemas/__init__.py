@@ -157,11 +157,32 @@ class PipelineCreate(RecordMeta):
         None,
         description="Run the rig's part on this robot instead: data collected from it, experiments in real time",
     )
+    seeds: list[Seed] | None = Field(
+        None,
+        min_length=1,
+        max_length=32,
+        description="Fan out: one reproduce per seed (× instance_seeds), aggregated with means and 95 % CIs; "
+        "on Ray when the service's executor is ray",
+    )
+    instance_seeds: list[Seed | None] | None = Field(
+        None,
+        min_length=1,
+        max_length=32,
+        description="Fan out over rig instances (null = the default robot), × seeds",
+    )
 
     @model_validator(mode="after")
     def _one_rig(self) -> PipelineCreate:
         if self.rig is not None and self.hardware is not None:
             raise ValueError("hardware: give either rig overrides or a robot, not both")
+        for name in ("seeds", "instance_seeds"):
+            values = getattr(self, name)
+            if values is not None and len(set(values)) != len(values):
+                raise ValueError(f"{name}: must not repeat a value")
+        if self.hardware is not None and (self.seeds or self.instance_seeds):
+            raise ValueError("seeds: a fan-out runs on the rig, not on one robot (hardware)")
+        if self.rig is not None and self.rig.instance_seed is not None and self.instance_seeds:
+            raise ValueError("instance_seeds: give the instances here or rig.instance_seed, not both")
         return self
 
 
