@@ -185,6 +185,12 @@ def register(cli: typer.Typer) -> None:
             "--hybrid/--no-hybrid",
             help="Train and run analytical + N_err (default: the preset's choice).",
         ),
+        error_history: int | None = typer.Option(
+            None,
+            "--error-history",
+            help="k > 1: also train N_err on the last k states and run it (rig_history); 1: off "
+            "(default: the preset's choice).",
+        ),
         surrogate: Path | None = typer.Option(None, help="Reuse this N_sim bundle instead of training one."),
         only: str | None = typer.Option(None, help="Comma-separated experiment names to run (default: all)."),
         data_dir: Path | None = typer.Option(
@@ -208,9 +214,11 @@ def register(cli: typer.Typer) -> None:
         OUT/aggregate.json + aggregate.md with n, mean, std and 95 % CI per experiment and statistic."""
         from core.experiments.reproduce import EXPERIMENT_PRESETS, reproduce
 
+        if error_history is not None and not 1 <= error_history <= 10:
+            fail("--error-history: must be in 1..10")
         if seeds is not None or instances is not None:
             _reproduce_fanout(preset, out, seed, device, rig, threads, figures, hybrid, only, data_dir, seeds,
-                              instances, executor)  # fmt: skip
+                              instances, executor, error_history)  # fmt: skip
             return
 
         if preset not in EXPERIMENT_PRESETS:
@@ -224,7 +232,8 @@ def register(cli: typer.Typer) -> None:
         from app.jobs.kinds import pipeline_metrics
 
         params = {"preset": preset, "seed": seed, "device": device, "rig": rig_over, "hybrid": hybrid,
-                  "surrogate": str(surrogate) if surrogate else None, "only": only}  # fmt: skip
+                  "error_history": error_history, "surrogate": str(surrogate) if surrogate else None,
+                  "only": only}  # fmt: skip
         with record("pipeline", params=params, seed=seed, data_dir=data_dir, artifact_dir=out,
                     name=f"reproduce-{preset}-seed{seed}") as rec:  # fmt: skip
             with _progress_bar(f"reproduce {preset}") as cb:
@@ -239,6 +248,7 @@ def register(cli: typer.Typer) -> None:
                         threads=threads,
                         figures=figures,
                         hybrid=hybrid,
+                        error_history=error_history,
                         surrogate_bundle=surrogate,
                         experiments=tuple(only.split(",")) if only else None,
                     )
@@ -276,6 +286,7 @@ def register(cli: typer.Typer) -> None:
         seeds: str | None,
         instances: str | None,
         executor: str | None,
+        error_history: int | None = None,
     ) -> None:
         """``reproduce --seeds/--instances``: core.experiments.fanout over the combinations, locally or on Ray."""
         import os
@@ -306,7 +317,8 @@ def register(cli: typer.Typer) -> None:
         if rig_over and rig_over.get("plant", "rig") != "rig" and inst_list != [None]:
             fail("--instances: rig instances need the rig, not plant " + repr(rig_over["plant"]))
         options: dict[str, Any] = {"device": device, "rig": rig_over, "threads": threads, "figures": figures,
-                                   "hybrid": hybrid, "experiments": tuple(only.split(",")) if only else None}  # fmt: skip
+                                   "hybrid": hybrid, "error_history": error_history,
+                                   "experiments": tuple(only.split(",")) if only else None}  # fmt: skip
         from app.db.recording import record
 
         params = {"preset": preset, "seeds": seed_list, "instances": inst_list, "executor": engine,

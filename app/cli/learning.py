@@ -97,6 +97,18 @@ def _report(out: Path, metrics: dict[str, Any]) -> None:
     typer.echo(json.dumps({"bundle": str(out), **{k: metrics[k] for k in keys}}, indent=2))
 
 
+HISTORY_OPTION = typer.Option(
+    None,
+    "--history",
+    help="State-history input: the net takes the last K states (1 = the paper; default: the preset's).",
+)
+
+
+def _check_history(history: int | None) -> None:
+    if history is not None and not 1 <= history <= 10:
+        fail("--history: must be in 1..10")
+
+
 DATA_DIR_OPTION = typer.Option(
     None, "--data-dir", help="records database and artifacts [env SOFTMPC_DATA_DIR, default ./var]"
 )
@@ -160,18 +172,22 @@ def train_surrogate_cmd(
         None, "--set", help="JSON object of TrainConfig fields to override."
     ),
     threads: int | None = typer.Option(None, "--threads", help="torch CPU threads."),
+    history: int | None = HISTORY_OPTION,
     data_dir: Path | None = DATA_DIR_OPTION,
 ) -> None:
     """Train the surrogate N_sim on simulated runs (Algorithm 1), write a bundle and record it."""
     from core.learning.train import train_surrogate
 
     ov, dev = _common_options(preset, overrides, device, threads)
+    _check_history(history)
     ds = _load_dataset(dataset)
     params = {"kind": "surrogate", "dataset": str(dataset), "preset": preset, "seed": seed, "device": dev,
-              "overrides": ov}  # fmt: skip
+              "overrides": ov, "history": history}  # fmt: skip
     _train_and_save(
         "surrogate",
-        lambda bar: train_surrogate(ds, preset=preset, seed=seed, device=dev, progress=bar, overrides=ov),
+        lambda bar: train_surrogate(
+            ds, preset=preset, seed=seed, device=dev, progress=bar, overrides=ov, state_history=history
+        ),
         out=out,
         params=params,
         seed=seed,
@@ -194,6 +210,7 @@ def train_error_cmd(
     ),
     params: str | None = typer.Option(None, "--params", help="JSON JointParams for --base analytical."),
     threads: int | None = typer.Option(None, "--threads", help="torch CPU threads."),
+    history: int | None = HISTORY_OPTION,
     data_dir: Path | None = DATA_DIR_OPTION,
 ) -> None:
     """Train the error network N_err on rig runs on top of a frozen base (Algorithm 2), write and record a bundle."""
@@ -204,6 +221,7 @@ def train_error_cmd(
     from core.learning.train import train_error
 
     ov, dev = _common_options(preset, overrides, device, threads)
+    _check_history(history)
     base_model: Any
     if base == "analytical":
         from core.physics.model import AnalyticalStepModel
@@ -224,11 +242,19 @@ def train_error_cmd(
     ds = _load_dataset(dataset)
     is_surrogate_base = isinstance(base_model, StepModel) and base_model.kind == "surrogate"
     record_params = {"kind": "error", "dataset": str(dataset), "base": base, "preset": preset, "seed": seed,
-              "device": dev, "overrides": ov, "params": parse_json("--params", params)}  # fmt: skip
+              "device": dev, "overrides": ov, "params": parse_json("--params", params),
+              "history": history}  # fmt: skip
     _train_and_save(
         "error",
         lambda bar: train_error(
-            ds, base_model, preset=preset, seed=seed, device=dev, progress=bar, overrides=ov
+            ds,
+            base_model,
+            preset=preset,
+            seed=seed,
+            device=dev,
+            progress=bar,
+            overrides=ov,
+            state_history=history,
         ),
         out=out,
         params=record_params,

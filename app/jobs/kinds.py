@@ -324,10 +324,17 @@ def pipeline_metrics(results: dict[str, Any]) -> dict[str, Any]:
 
 
 #: Model directories of a reproduce output and their record kind.
-PIPELINE_MODELS = {"surrogate": "surrogate", "combined": "error", "hybrid": "hybrid"}
+PIPELINE_MODELS = {
+    "surrogate": "surrogate",
+    "combined": "error",
+    "hybrid": "hybrid",
+    "combined_history": "error",
+}
 
 
 def _experiment_model(name: str) -> str | None:
+    if name.endswith("_history"):
+        return "combined_history"
     for key in ("combined", "hybrid", "surrogate"):
         if key in name:
             return key

@@ -11,6 +11,11 @@ Per :meth:`NEMPC.step`:
 4. breed the next population: elites (best by cost), children by uniform crossover of two distinct elites
    (per gene), each child mutated with probability ``p_mutate`` by U(−σ, σ) per gene, fresh uniform strangers,
    and one member holding the applied input; all clipped to the input bounds.
+
+A state-history model (``model.history`` = k > 1, beyond the paper) also takes the k − 1 states before the
+current one at the model's dt, oldest first: NEMPC keeps the last (k − 1)·(dt / control_dt) + 1 measured states
+(the measurements every (dt / control_dt)-th apart; right after :meth:`NEMPC.reset` the first measurement stands
+for the missing ones) and passes that window to every member's rollout, shifting the predictions into it.
 """
 
 from __future__ import annotations
@@ -25,6 +30,9 @@ from core.control.config import NEMPCConfig
 from core.control.cost import trajectory_cost
 from core.control.knots import interp_matrix, knot_positions
 from core.state import ANGLES, N_INPUT, N_STATE, PRESSURES, VELOCITIES
+
+#: How many next-best members' predicted paths a step keeps for :meth:`NEMPC.elite_angles` (for the live view).
+MAX_ELITE_PATHS = 8
 
 
 class StepModel(Protocol):
@@ -85,6 +93,14 @@ class NEMPC:
         self.device = (
             torch.device(device) if device is not None else (_model_device(model) or torch.device("cpu"))
         )
+        #: k of a state-history model (1: the paper's models); its past measurements are every stride-th.
+        self.history = int(getattr(model, "history", 1))
+        self._hist_stride = max(1, round(cfg.dt / cfg.control_dt))
+        if self.history > 1 and abs(self._hist_stride * cfg.control_dt - cfg.dt) > 1e-9:
+            raise ValueError(
+                f"control_dt: a state-history model needs dt ({cfg.dt} s) to be a whole multiple of it"
+            )
+        self._meas: torch.Tensor | None = None
         dev, f32 = self.device, torch.float32
         self.n_elite, self.n_child, self.n_stranger = cfg.counts()
         steps = torch.arange(cfg.horizon, dtype=torch.float64)
@@ -112,6 +128,7 @@ class NEMPC:
         self._plan_u: torch.Tensor | None = None
         self._plan_cost: torch.Tensor | None = None
         self._last_costs: torch.Tensor | None = None
+        self._elites_q: torch.Tensor | None = None
         self.reset()
 
     # ------------------------------------------------------------------ public API
@@ -128,6 +145,8 @@ class NEMPC:
         self.population[-1] = self.u_prev
         self.generation = 0
         self._plan_x = self._plan_u = self._plan_cost = None
+        self._elites_q = None
+        self._meas = None
 
     @torch.no_grad()
     def step(self, x_meas: np.ndarray | torch.Tensor, x_goal: np.ndarray | torch.Tensor) -> np.ndarray:
@@ -147,7 +166,7 @@ class NEMPC:
         if self.generation > 0:
             self.population = torch.einsum("jk,nkc->njc", self.w_shift, self.population)
         u_seq = torch.einsum("tk,nkc->ntc", self.w_interp, self.population)  # (P, T, 4)
-        x = self._rollout(x0, u_seq)
+        x = self._rollout(x0, u_seq, self._past(x0) if self.history > 1 else None)
         cost = trajectory_cost(
             x,
             u_seq,
@@ -166,6 +185,7 @@ class NEMPC:
         finite = torch.isfinite(best_cost)
         u_now = torch.where(finite, u_seq[best, 0], self.u_prev)
         self._plan_x, self._plan_u, self._plan_cost = x[best], u_seq[best], best_cost
+        self._elites_q = x[order[1 : 1 + MAX_ELITE_PATHS], :, ANGLES]  # stays on the device until asked for
         self.population = self._breed(self.population[order[: self.n_elite]], u_now)
         self.u_prev = u_now
         self.generation += 1
@@ -181,6 +201,13 @@ class NEMPC:
     def last_cost(self) -> float:
         """The best member's cost at the last step (nan before the first)."""
         return float("nan") if self._plan_cost is None else float(self._plan_cost)
+
+    def elite_angles(self, k: int = 4) -> np.ndarray | None:
+        """The predicted (u, v) paths (k, T+1, 2) of the k next-best members at the last step, best first
+        (None before the first step; at most :data:`MAX_ELITE_PATHS`). One small host copy, on request only."""
+        if self._elites_q is None:
+            return None
+        return self._elites_q[: max(0, k)].float().cpu().numpy().astype(np.float64)
 
     @property
     def last_plan(self) -> Plan | None:
@@ -214,14 +241,34 @@ class NEMPC:
         r = torch.rand(n, cfg.knots, N_INPUT, generator=self.generator, device=self.device)
         return cfg.u_min + (cfg.u_max - cfg.u_min) * r
 
-    def _rollout(self, x0: torch.Tensor, u_seq: torch.Tensor) -> torch.Tensor:
-        """States (P, T+1, 8) from x0 under u_seq (P, T, 4); model arithmetic per ``precision``."""
+    def _past(self, x0: torch.Tensor) -> torch.Tensor:
+        """Push the measurement x0 (8,) into the buffer; the k − 1 measured states at t − j·dt (j = k−1 … 1),
+        oldest first (k − 1, 8)."""
+        m = (self.history - 1) * self._hist_stride + 1
+        if self._meas is None:
+            self._meas = x0.expand(m, N_STATE).clone()
+        else:
+            self._meas = torch.cat([self._meas[1:], x0[None]])
+        return self._meas[: m - 1 : self._hist_stride]
+
+    def _rollout(
+        self, x0: torch.Tensor, u_seq: torch.Tensor, past: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """States (P, T+1, 8) from x0 under u_seq (P, T, 4); model arithmetic per ``precision``; ``past``
+        (k−1, 8) the window of a state-history model, shared by every member and shifted along the rollout."""
         n, horizon, _ = u_seq.shape
         xs = [x0.expand(n, N_STATE)]
         use_bf16 = self.config.precision == "bfloat16"
         with torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=use_bf16):
-            for t in range(horizon):
-                xs.append(self.rollout_model.step(xs[-1], u_seq[:, t]).float())
+            if past is None:
+                for t in range(horizon):
+                    xs.append(self.rollout_model.step(xs[-1], u_seq[:, t]).float())
+            else:
+                window = past.expand(n, *past.shape)
+                for t in range(horizon):
+                    if t > 0:
+                        window = torch.cat([window[:, 1:], xs[-2][:, None]], 1)
+                    xs.append(self.model.step(xs[-1], u_seq[:, t], window).float())  # type: ignore[call-arg]
         return torch.stack(xs, dim=1)
 
     def _breed(self, elites: torch.Tensor, u_hold: torch.Tensor) -> torch.Tensor:

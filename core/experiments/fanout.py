@@ -69,6 +69,7 @@ def run_combination(
     threads: int | None = 1,
     figures: bool = False,
     hybrid: bool | None = None,
+    error_history: int | None = None,
     experiments: tuple[str, ...] | None = None,
     progress: ProgressCallback | None = None,
 ) -> dict[str, Any]:
@@ -91,6 +92,7 @@ def run_combination(
         threads=threads,
         figures=figures,
         hybrid=hybrid,
+        error_history=error_history,
         experiments=experiments,
     )
     return {
@@ -145,7 +147,7 @@ def fanout_reproduce(
 ) -> dict[str, Any]:
     """Reproduce for every (seed, instance) combination and aggregate (module docstring); returns the content of
     ``out/aggregate.json`` (also written, with ``aggregate.md``). ``options`` go to :func:`run_combination`
-    (device, rig, threads, figures, hybrid, experiments). Without ``map_items`` the combinations run one after
+    (device, rig, threads, figures, hybrid, error_history, experiments). Without ``map_items`` the combinations run one after
     another here, with ``progress`` per combination."""
     combos = combinations(seeds, instances)
     out = Path(out)

@@ -3,12 +3,17 @@
 Stages (progress fractions in brackets):
 1. datasets [0–0.15]: analytical runs (for N_sim) and rig runs (for N_err), plus held-out evaluation runs;
 2. N_sim [0.15–0.40] on the analytical runs; N_err [0.40–0.55] on the rig runs on top of N_sim (the combined
-   model, Eq. 9); analytical + N_err [0.55–0.62] (the hybrid, beyond the paper);
-3. open-loop model checks (2 s angle MAE against the analytical model and the rig);
+   model, Eq. 9); analytical + N_err [0.55–0.62] (the hybrid, beyond the paper); with ``error_history`` k > 1,
+   also N_err with the last k states as input (beyond the paper, its proposed remedy for hysteresis);
+3. open-loop model checks (2 s angle MAE against the analytical model and the rig); ``variants``: the paper's
+   combined model against each beyond-the-paper variant (guards off, hybrid, state history) on the held-out
+   rig runs (angle and pressure MAE over the horizon);
 4. closed loop [0.62–1.0], one NEMPC setting for every model:
    ``sim_surrogate`` (analytical plant, N_sim: Figure 8); ``rig_surrogate`` / ``rig_combined`` (the same step
    reference: Table 2, Figures 11–12); ``rig_combined_sine`` / ``rig_combined_ramp`` (Figure 13) and their
-   ``_preview`` twins (reference previewed along the horizon, beyond the paper); ``rig_hybrid``;
+   ``_preview`` twins (reference previewed along the horizon, beyond the paper); ``rig_hybrid`` and
+   ``rig_history`` (the hybrid and the state-history N_err, when trained; ``improvement_variants`` compares
+   each with ``rig_combined``);
 5. ``results.json``, ``timeseries/<experiment>.csv``, ``table2.md``, ``figures/*.png``, bundles and datasets.
 
 ``rig`` overrides go to every use of the rig (data and experiments); ``{"plant": "learned", "dlmpc_dir": DIR}``
@@ -67,6 +72,13 @@ class ExperimentPreset(BaseModel):
     hybrid_dt_sim: float = Field(
         0.005, gt=0, le=0.02, description="RK4 step (s) of the analytical base inside the hybrid model."
     )
+    error_history: int = Field(
+        1,
+        ge=1,
+        le=10,
+        description="k > 1: also train N_err on the last k states (beyond the paper) and compare it open loop "
+        "with the paper's N_err (k = 1) in results.json's variants.",
+    )
     meaningless: bool = False
 
 
@@ -80,13 +92,21 @@ EXPERIMENT_PRESETS: dict[str, ExperimentPreset] = {
         eval_runs=0,
         eval_s=3.0,
         hybrid=False,
+        error_history=3,
         meaningless=True,
     ),
     "quick": ExperimentPreset(
-        population=400, control_dt=0.02, n_steps=8, hold_s=4.0, wave_s=20.0, eval_s=30.0, hybrid=False
+        population=400,
+        control_dt=0.02,
+        n_steps=8,
+        hold_s=4.0,
+        wave_s=20.0,
+        eval_s=30.0,
+        hybrid=False,
+        error_history=5,
     ),
     "paper": ExperimentPreset(
-        population=1500, control_dt=0.01, n_steps=12, hold_s=4.0, wave_s=40.0, eval_s=60.0
+        population=1500, control_dt=0.01, n_steps=12, hold_s=4.0, wave_s=40.0, eval_s=60.0, error_history=3
     ),
 }
 
@@ -263,7 +283,12 @@ def run_experiments(
     """
     refs = references(p, seed)
     steps, sine, ramp = refs["steps"], refs["sine"], refs["ramp"]
-    sur, comb, hyb = models["surrogate"], models["combined"], models.get("hybrid")
+    sur, comb, hyb, hist = (
+        models["surrogate"],
+        models["combined"],
+        models.get("hybrid"),
+        models.get("history"),
+    )
     spec_analytical: dict[str, Any] = {"plant": "analytical"}
     plan: list[tuple[str, dict[str, Any], Any, Reference, bool]] = [
         ("sim_surrogate", spec_analytical, sur, steps, False),
@@ -276,6 +301,8 @@ def run_experiments(
     ]
     if hyb is not None:
         plan.append(("rig_hybrid", spec_rig, hyb, steps, False))
+    if hist is not None:
+        plan.append(("rig_history", spec_rig, hist, steps, False))
     if only is not None:
         plan = [e for e in plan if e[0] in only]
     weights = np.array([ref.duration for *_, ref, _ in plan] or [1.0])
@@ -317,6 +344,7 @@ def reproduce(
     hybrid: bool | None = None,
     surrogate_bundle: str | Path | None = None,
     experiments: tuple[str, ...] | None = None,
+    error_history: int | None = None,
 ) -> dict[str, Any]:
     """Run the pipeline (module docstring) and return the content of ``out/results.json``.
 
@@ -325,6 +353,7 @@ def reproduce(
     the analytical + N_err model (None: the preset's choice; its training is the slowest stage on a CPU).
     surrogate_bundle: reuse this N_sim bundle (skips the analytical training data and N_sim's training);
     experiments: run only these closed-loop experiments (names as in the module docstring).
+    error_history: k > 1 also trains the state-history N_err variant (None: the preset's choice; 1: off).
     """
     from core.data.format import save_dataset
     from core.data.presets import DATASET_PRESETS
@@ -344,6 +373,8 @@ def reproduce(
     p = EXPERIMENT_PRESETS[preset]
     if hybrid is not None:
         p = p.model_copy(update={"hybrid": hybrid})
+    if error_history is not None:
+        p = ExperimentPreset.model_validate({**p.model_dump(), "error_history": error_history})
     spec_rig = rig_spec(rig)
     spec_analytical: dict[str, Any] = {"plant": "analytical"}
     wall: dict[str, float] = {}
@@ -416,11 +447,30 @@ def reproduce(
                 preset=preset,
                 seed=seed,
                 device=device,
-                progress=sub_callback(progress, 0.55, 0.62),
+                progress=sub_callback(progress, 0.55, 0.60 if p.error_history > 1 else 0.62),
             )
             hybrid_model = tr_h.model.to(device).eval()
             save_bundle(tr_h.model, out / "models" / "hybrid", {**tr_h.metadata, "metrics": tr_h.metrics})
             wall["train_hybrid_s"] = time.perf_counter() - t0
+        history_model = None
+        if p.error_history > 1:
+            t0 = time.perf_counter()
+            lo = 0.60 if p.hybrid else 0.55
+            _stage(progress, lo, f"training N_err with the last {p.error_history} states (variant)")
+            tr_k = train_error(
+                ds_r,
+                sim_model,
+                preset=preset,
+                seed=seed,
+                device=device,
+                progress=sub_callback(progress, lo, 0.62),
+                state_history=p.error_history,
+            )
+            history_model = tr_k.model.to(device).eval()
+            save_bundle(
+                tr_k.model, out / "models" / "combined_history", {**tr_k.metadata, "metrics": tr_k.metrics}
+            )
+            wall["train_error_history_s"] = time.perf_counter() - t0
 
         # 3. open-loop checks -------------------------------------------------------------------------
         t0 = time.perf_counter()
@@ -441,10 +491,21 @@ def reproduce(
             models_metrics["hybrid_vs_rig_angle_mae_2s"] = rollout_angle_mae(
                 hybrid_model, ev_r.runs, horizon_s
             )
+        variant_models: dict[str, Any] = {"paper": combined, "no_guards": combined.with_guards(False)}
+        if hybrid_model is not None:
+            variant_models["hybrid"] = hybrid_model
+        if history_model is not None:
+            variant_models[f"history_{p.error_history}"] = history_model
+        variants = _variants(variant_models, ev_r.runs, horizon_s)
         wall["model_checks_s"] = time.perf_counter() - t0
 
         # 4. closed loop ------------------------------------------------------------------------------
-        models = {"surrogate": surrogate, "combined": combined, "hybrid": hybrid_model}
+        models = {
+            "surrogate": surrogate,
+            "combined": combined,
+            "hybrid": hybrid_model,
+            "history": history_model,
+        }
         ran, results, refs = run_experiments(
             models, spec_rig, p, seed, device, out, progress, span=(0.62, 0.99), only=experiments
         )
@@ -480,11 +541,18 @@ def reproduce(
             "references": {k: r.describe() for k, r in refs.items()},
             "experiments": ran,
             "improvement": improvement("rig_surrogate", "rig_combined"),
+            # beyond the paper, closed loop on the same step reference: each variant against the paper's N_err
+            "improvement_variants": {
+                name: improvement("rig_combined", f"rig_{name}")
+                for name in ("hybrid", "history")
+                if f"rig_{name}" in ran
+            },
             "improvement_preview": {
                 "sine": improvement("rig_combined_sine", "rig_combined_sine_preview"),
                 "ramp": improvement("rig_combined_ramp", "rig_combined_ramp_preview"),
             },
             "models": models_metrics,
+            "variants": variants,
             "timing": timing,
             "paper_table2": PAPER_TABLE2,
             "code_revision": code_revision(),
@@ -502,6 +570,28 @@ def reproduce(
         return result
     finally:
         torch.set_num_threads(old_threads)
+
+
+def _variants(models: dict[str, Any], runs: list[Run], horizon_s: float) -> dict[str, Any]:
+    """The paper's combined model (``paper``) and each beyond-the-paper variant, open loop on held-out rig runs
+    from their true states: angle MAE (rad) and pressure MAE (kPa) over the horizon, and the ratio to ``paper``."""
+    from core.learning.evaluate import horizon_errors
+    from core.state import ANGLES, PRESSURES
+
+    n = max(1, round(horizon_s / 0.02))
+    out: dict[str, Any] = {"horizon_s": horizon_s}
+    for name, model in models.items():
+        err = horizon_errors(model, runs, n)
+        out[name] = {
+            "angle_mae": float(err[:, ANGLES].mean()),
+            "pressure_mae": float(err[:, PRESSURES].mean()),
+            "state_history": int(getattr(model, "history", 1)),
+            "guards": bool(getattr(getattr(model, "guards", None), "enabled", False)),
+        }
+    base = out["paper"]["angle_mae"]
+    for name in models:
+        out[name]["angle_mae_ratio_to_paper"] = out[name]["angle_mae"] / base if base > 0 else float("nan")
+    return out
 
 
 def _json_default(o: object) -> object:

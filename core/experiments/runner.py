@@ -9,7 +9,8 @@ Modes:
   step), then the new one; a step whose compute time exceeds the control period is a deadline miss and the next
   measurement is taken at the next control tick after it. The loop is paced to the wall clock.
 
-``on_frame`` receives plain dicts ``{"t", "x_meas", "x_true", "ref", "u", "plan": [[u, v], ...], "metrics"}`` on
+``on_frame`` receives plain dicts ``{"t", "x_meas", "x_true", "ref", "u", "plan": [[u, v], ...], "metrics"}``
+(plus ``"elites"``: the next-best members' predicted (u, v) paths, when the controller has ``elite_angles(k)``) on
 a background thread through a one-slot mailbox (the newest frame replaces an undelivered one): a slow or failing
 consumer never blocks or breaks the loop.
 """
@@ -37,6 +38,9 @@ from core.state import ANGLES, INPUT_NAMES, STATE_NAMES
 from core.version import code_revision
 
 log = logging.getLogger(__name__)
+
+#: How many elite paths (after the best) a live frame carries (the live view draws up to 4).
+FRAME_ELITES = 4
 
 
 class Controller(Protocol):
@@ -232,21 +236,26 @@ def run_closed_loop(
             q_now = (truth if truth is not None else x_meas)[ANGLES]
             err_sum += float(np.linalg.norm(ref_q - q_now))
             if mailbox is not None and k % frame_every == 0:
-                mailbox.put(
-                    {
-                        "t": t,
-                        "x_meas": x_meas.tolist(),
-                        "x_true": None if truth is None else np.asarray(truth).tolist(),
-                        "ref": ref_q.tolist(),
-                        "u": u.tolist(),
-                        "plan": plan_q.tolist(),
-                        "metrics": {
-                            "mean_error": err_sum / (k + 1),
-                            "step_time_ms": compute * 1e3,
-                            "step": k,
-                        },
-                    }
-                )
+                frame: dict[str, Any] = {
+                    "t": t,
+                    "x_meas": x_meas.tolist(),
+                    "x_true": None if truth is None else np.asarray(truth).tolist(),
+                    "ref": ref_q.tolist(),
+                    "u": u.tolist(),
+                    "plan": plan_q.tolist(),
+                    "metrics": {
+                        "mean_error": err_sum / (k + 1),
+                        "step_time_ms": compute * 1e3,
+                        "step": k,
+                    },
+                }
+                # The next-best members' predicted (u, v) paths, only for frames (one small host copy then).
+                elite_angles = getattr(controller, "elite_angles", None)
+                if callable(elite_angles):
+                    elites = elite_angles(FRAME_ELITES)
+                    if elites is not None and len(elites):
+                        frame["elites"] = np.asarray(elites).tolist()
+                mailbox.put(frame)
             if mode == "simulated":
                 plant.step(u, control_dt)
             else:

@@ -1,7 +1,8 @@
 """Model bundles: a directory with the weights and a metadata JSON, loadable without the training code's config.
 
     DIR/metadata.json   schema_version, kind (surrogate | combined | hybrid), id, dt, state/input names and
-                        units, architecture (net configs), guards, normalisation statistics, training config,
+                        units, architecture (net configs, each with its ``history`` k), state_history (the
+                        model's k: the last k states it takes, oldest first), guards, normalisation statistics, training config,
                         seed, dataset (id, hash, plant), split, metrics, history, versions, base (for a
                         combined or hybrid bundle: the base surrogate's id/path, or the analytical parameters)
     DIR/weights.pt      the StepModel's state dict (``sim.*`` and/or ``err.*``; normalisation buffers inside)
@@ -95,6 +96,7 @@ def save_bundle(model: StepModel, out: str | Path, metadata: dict[str, Any] | No
             "input_names": list(INPUT_NAMES),
             "input_units": list(INPUT_UNITS),
             "architecture": arch,
+            "state_history": model.history,
             "guards": model.guards.model_dump(mode="json"),
             "normalisation": norm,
         }

@@ -22,7 +22,9 @@ class PaperNetConfig(_Strict):
 
     N_x: 8 → ``x_layers`` hidden layers of ``x_hidden`` → ``x_hidden`` (o_x); N_u likewise for the input;
     N_out: concat(o_x, o_u) → ``out_layers`` hidden layers of ``out_hidden`` → 8. Dropout after every hidden
-    activation. ``history`` > 1 feeds the last k states to N_x (beyond the paper; 1 = the paper).
+    activation. ``history`` = k > 1 feeds the last k states to N_x (beyond the paper, its proposed remedy for
+    hysteresis; 1 = the paper): N_x's input is the 8·k standardised states ``[x_{t−k+1}, …, x_{t−1}, x_t]``,
+    oldest first, spaced at the model's dt (0.02 s), each slot standardised with the same (8,) statistics.
     """
 
     arch: Literal["paper"] = "paper"
@@ -35,7 +37,7 @@ class PaperNetConfig(_Strict):
     activation: Literal["leaky_relu", "relu", "tanh", "elu", "silu"] = "leaky_relu"
     negative_slope: float = 0.01
     dropout: float = Field(0.0, ge=0.0, lt=1.0)
-    history: int = Field(1, ge=1, le=1)
+    history: int = Field(1, ge=1, le=10)
 
 
 class PublicNetConfig(_Strict):
@@ -205,16 +207,39 @@ ERROR_PRESETS: dict[str, TrainConfig] = {
 PresetName = Literal["smoke", "quick", "paper"]
 
 
+def with_history(cfg: TrainConfig, history: int) -> TrainConfig:
+    """``cfg`` with the net's state-history input set to ``history`` = k (the last k states; 1 = the paper).
+
+    Only the paper's architecture takes a history: a PublicNet config with k > 1 is refused (``net.history``).
+    """
+    if isinstance(cfg.net, PublicNetConfig):
+        if history != 1:
+            raise ValueError("net.history: the public 12 → 505 → 505 → 8 network takes one state (history 1)")
+        return cfg
+    net = PaperNetConfig.model_validate({**cfg.net.model_dump(), "history": history})
+    return cfg.model_copy(update={"net": net})
+
+
 def resolve_config(
     preset: str | TrainConfig, presets: dict[str, TrainConfig], overrides: dict | None = None
 ) -> TrainConfig:
-    """A preset name or a config, with ``overrides`` (field → value, validated) applied."""
+    """A preset name or a config, with ``overrides`` (field → value, validated) applied.
+
+    The extra override key ``history`` (an int k) sets the net's state-history input (:func:`with_history`)
+    after the other overrides, so ``{"history": 3}`` keeps the preset's net sizes.
+    """
     if isinstance(preset, TrainConfig):
         cfg = preset
     elif preset in presets:
         cfg = presets[preset]
     else:
         raise ValueError(f"preset: {preset!r} is not one of {sorted(presets)}")
+    overrides = dict(overrides or {})
+    history = overrides.pop("history", None)
     if overrides:
         cfg = TrainConfig.model_validate({**cfg.model_dump(), **overrides})
+    if history is not None:
+        if isinstance(history, bool) or not isinstance(history, int):
+            raise ValueError(f"history: expected an integer k >= 1, got {history!r}")
+        cfg = with_history(cfg, history)
     return cfg

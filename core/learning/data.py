@@ -110,7 +110,10 @@ def model_rate_views(run: Run, phases: int, dt: float = DT_MODEL) -> list[Run]:
 class WindowSet:
     """Concatenated 50 Hz series and the valid window starts for horizon ``n``.
 
-    batch(idx, n) -> x: (B, n+1, 8), u: (B, n, 4) as float32 tensors (u_i is the command held over step i).
+    batch(idx, n) -> x: (B, n+1, 8), u: (B, n, 4) as float32 tensors (u_i is the command held over step i);
+    past(idx, k) -> (B, k−1, 8): the k − 1 recorded states before each start, oldest first (state-history
+    models). With ``starts(n, stride, history=k)`` every start has those k − 1 states inside its own series
+    (one run, one split piece, one phase), so no history crosses a split boundary or a run's start.
     """
 
     def __init__(self, runs: list[Run], source: Literal["measured", "true"] = "measured") -> None:
@@ -127,16 +130,30 @@ class WindowSet:
         self._starts = np.asarray(starts, dtype=np.int64)
         self._lens = np.asarray(lens, dtype=np.int64)
 
-    def starts(self, n: int, stride: int = 1) -> np.ndarray:
-        """Global indices of every window start with n+1 states inside one series, every ``stride`` samples."""
+    def starts(self, n: int, stride: int = 1, history: int = 1) -> np.ndarray:
+        """Global indices of every window start with n+1 states inside one series, every ``stride`` samples;
+        with ``history`` = k, also the k − 1 states before the start lie inside the same series."""
+        h = history - 1
         out = [
-            s + np.arange(0, ln - n, stride) for s, ln in zip(self._starts, self._lens, strict=True) if ln > n
+            s + np.arange(h, ln - n, stride)
+            for s, ln in zip(self._starts, self._lens, strict=True)
+            if ln > n + h
         ]
         return np.concatenate(out) if out else np.zeros(0, dtype=np.int64)
 
     def batch(self, idx: np.ndarray, n: int) -> tuple[torch.Tensor, torch.Tensor]:
         ii = torch.as_tensor(idx, dtype=torch.long)[:, None] + torch.arange(n + 1)
         return self.x[ii], self.u[ii[:, :n]]
+
+    def past(self, idx: np.ndarray, history: int) -> torch.Tensor:
+        """The k − 1 states before each start (B, k−1, 8), oldest first; the starts must come from
+        ``starts(..., history=k)`` (checked: no slot may fall outside its start's series)."""
+        idx = np.asarray(idx, dtype=np.int64)
+        series = np.searchsorted(self._starts, idx, side="right") - 1
+        if history > 1 and np.any(idx - (history - 1) < self._starts[series]):
+            raise ValueError("history: a window's past states would cross the start of its series")
+        ii = torch.as_tensor(idx, dtype=torch.long)[:, None] + torch.arange(1 - history, 0)
+        return self.x[ii]
 
 
 def standin_runs(

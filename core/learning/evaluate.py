@@ -18,7 +18,7 @@ import torch
 
 from core.data.format import Run
 from core.learning.networks import rollout_step
-from core.state import ANGLES, DT_MODEL, PRESSURES, STATE_NAMES, STATE_UNITS
+from core.state import ANGLES, DT_MODEL, N_STATE, PRESSURES, STATE_NAMES, STATE_UNITS
 
 
 def _view(run: Run) -> Run:
@@ -37,8 +37,19 @@ def windows(
     Returns x0 (W, 8), u (W, n, 4) and the reference states x_1..x_n (W, n, 8); windows start every ``stride``
     steps (default n // 2, at least 1) and lie inside one run.
     """
+    x0, u, ref, _ = windows_with_past(runs, n_steps, 1, truth=truth, stride=stride)
+    return x0, u, ref
+
+
+def windows_with_past(
+    runs: list[Run], n_steps: int, history: int, *, truth: bool = True, stride: int | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`windows` plus each window's k − 1 previous states ``past`` (W, k−1, 8), oldest first, from the
+    same run and series (true or measured, as the window). The windows are the same for every k, so models of
+    different history are scored on the same starts; where a window starts less than k − 1 steps into its run,
+    the run's first state fills the missing slots (a robot at rest before the run)."""
     stride = stride or max(1, n_steps // 2)
-    x0s, us, refs = [], [], []
+    x0s, us, refs, pasts = [], [], [], []
     for r in map(_view, runs):
         xs = _series(r, truth)
         starts = np.arange(0, len(r.t) - n_steps, stride)
@@ -48,13 +59,16 @@ def windows(
         x0s.append(xs[starts])
         us.append(r.u[ii[:, :n_steps]])
         refs.append(xs[ii[:, 1:]])
+        pasts.append(xs[np.maximum(starts[:, None] + np.arange(1 - history, 0), 0)])
     if not x0s:
         raise ValueError(f"runs: no run is longer than {n_steps} steps of {DT_MODEL} s")
     f32 = torch.float32
+    x0 = torch.as_tensor(np.concatenate(x0s), dtype=f32)
     return (
-        torch.as_tensor(np.concatenate(x0s), dtype=f32),
+        x0,
         torch.as_tensor(np.concatenate(us), dtype=f32),
         torch.as_tensor(np.concatenate(refs), dtype=f32),
+        torch.as_tensor(np.concatenate(pasts), dtype=f32).reshape(len(x0), history - 1, N_STATE),
     )
 
 
@@ -68,12 +82,17 @@ def _model_device_dtype(model: Any) -> tuple[torch.device, torch.dtype]:
 def horizon_errors(
     model: Any, runs: list[Run], n_steps: int = 100, *, truth: bool = True, stride: int | None = None
 ) -> np.ndarray:
-    """Mean absolute error of each state (raw units) against the horizon: (n_steps, 8), row i = step i+1."""
-    x0, u, ref = windows(runs, n_steps, truth=truth, stride=stride)
+    """Mean absolute error of each state (raw units) against the horizon: (n_steps, 8), row i = step i+1.
+
+    A state-history model (``model.history`` = k > 1) starts each window with the run's k − 1 states before it
+    (:func:`windows_with_past`); the others see the very same windows."""
+    k = int(getattr(model, "history", 1))
+    x0, u, ref, past = windows_with_past(runs, n_steps, k, truth=truth, stride=stride)
     dev, dt = _model_device_dtype(model)
     if isinstance(model, torch.nn.Module):
         model.eval()
-    pred = rollout_step(model, x0.to(dev, dt), u.to(dev, dt)).to("cpu", torch.float32)
+    past0 = past.to(dev, dt) if k > 1 else None
+    pred = rollout_step(model, x0.to(dev, dt), u.to(dev, dt), past0).to("cpu", torch.float32)
     return (pred - ref).abs().mean(0).double().numpy()
 
 

@@ -5,6 +5,12 @@ normalisation statistics are buffers inside it (state and input standardised, th
 and not shifted). A :class:`StepModel` combines a base (a surrogate net N_sim, or the batched analytical model)
 with an optional error net N_err and the output guards, and is what the controller calls:
 ``step(x: (B, 8), u: (B, 4)) -> (B, 8)``.
+
+State-history input (beyond the paper): a PaperNet with ``cfg.history`` = k > 1 also takes the k − 1 previous
+states at the model's dt, ``past: (..., k−1, 8)`` **oldest first** (``past[..., -1, :]`` is x_{t−1}); its N_x
+sees ``[x_{t−k+1}, …, x_{t−1}, x_t]``. ``past=None`` stands for a robot at rest: the current state repeated.
+A StepModel's ``history`` is the largest k of its nets; each net gets the last k − 1 slots it needs.
+:func:`shift_past` moves a state into the window; :func:`rollout` / :func:`rollout_step` do so along the rollout.
 """
 
 from __future__ import annotations
@@ -67,8 +73,21 @@ class PaperNet(nn.Module):
                 self.register_buffer(f"{name}_mean", torch.zeros(n))
             self.register_buffer(f"{name}_std", torch.ones(n))
 
-    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        ox = self.n_x((x - self.state_mean) / self.state_std)
+    @property
+    def history(self) -> int:
+        """k: how many states (the current one and the k − 1 before it) N_x takes."""
+        return self.cfg.history
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor, past: torch.Tensor | None = None) -> torch.Tensor:
+        """x: (..., 8), u: (..., 4) kPa, past: (..., ≥ k−1, 8) previous states, oldest first (the last k − 1
+        slots are used; None: x repeated); ignored when k = 1. Returns Δx (..., 8)."""
+        k = self.cfg.history
+        if k == 1:
+            z = (x - self.state_mean) / self.state_std
+        else:
+            window = torch.cat([history_window(x, past, k), x.unsqueeze(-2)], -2)  # (..., k, 8)
+            z = ((window - self.state_mean) / self.state_std).flatten(-2)
+        ox = self.n_x(z)
         ou = self.n_u((u - self.action_mean) / self.action_std)
         return self.n_out(torch.cat([ox, ou], -1)) * self.output_std
 
@@ -77,6 +96,28 @@ class PaperNet(nn.Module):
         layer = self.n_out[-1]
         assert isinstance(layer, nn.Linear)
         return layer
+
+
+def history_window(x: torch.Tensor, past: torch.Tensor | None, k: int) -> torch.Tensor:
+    """The k − 1 states before x that a history-k net takes, (..., k−1, 8) oldest first: the last k − 1 slots
+    of ``past`` (..., m, 8), with its oldest slot repeated where m < k − 1; x repeated when ``past`` is None."""
+    if past is None or past.shape[-2] == 0:
+        return x.unsqueeze(-2).expand(*x.shape[:-1], k - 1, x.shape[-1])
+    m = past.shape[-2]
+    if m >= k - 1:
+        return past[..., m - (k - 1) :, :]
+    pad = past[..., :1, :].expand(*past.shape[:-2], k - 1 - m, past.shape[-1])
+    return torch.cat([pad, past], -2)
+
+
+def net_history(net: nn.Module | None) -> int:
+    """k of a net (1 for a PublicNet, an analytical model or None)."""
+    return net.history if isinstance(net, PaperNet) else 1
+
+
+def shift_past(past: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """The window one step later: ``past`` (B, k−1, 8) without its oldest slot, then x (B, 8) as the newest."""
+    return torch.cat([past[:, 1:], x.unsqueeze(1)], 1)
 
 
 def build_net(cfg: NetConfig) -> nn.Module:
@@ -172,10 +213,15 @@ class StepModel(nn.Module):
             self.sim.eval()
         return self
 
-    def raw_delta(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        """Unguarded change of state (B, 8) over dt."""
+    @property
+    def history(self) -> int:
+        """k: the largest state-history input of its nets (1: the paper's models, the analytical base)."""
+        return max(net_history(self.sim), net_history(self.err))
+
+    def raw_delta(self, x: torch.Tensor, u: torch.Tensor, past: torch.Tensor | None = None) -> torch.Tensor:
+        """Unguarded change of state (B, 8) over dt; ``past`` (B, k−1, 8) oldest first (see the module)."""
         if self.sim is not None:
-            dx = self.sim(x, u)
+            dx = self.sim(x, u, past) if net_history(self.sim) > 1 else self.sim(x, u)
         elif isinstance(self.analytical, nn.Module):
             dx = self.analytical(
                 x, u
@@ -183,19 +229,20 @@ class StepModel(nn.Module):
         else:
             dx = self.analytical.step(x, u) - x  # type: ignore[attr-defined]
         if self.err is not None:
-            dx = dx + self.err(x, u)
+            dx = dx + (self.err(x, u, past) if net_history(self.err) > 1 else self.err(x, u))
         return dx
 
-    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        dx = self.raw_delta(x, u)
+    def forward(self, x: torch.Tensor, u: torch.Tensor, past: torch.Tensor | None = None) -> torch.Tensor:
+        dx = self.raw_delta(x, u, past)
         if self.guards.enabled:
             dx = guard_state(x + dx, self.guards) - x
         return dx
 
     @torch.no_grad()
-    def step(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        """Next state (B, 8) after dt from x: (B, 8) and command u: (B, 4) kPa."""
-        nxt = x + self.raw_delta(x, u)
+    def step(self, x: torch.Tensor, u: torch.Tensor, past: torch.Tensor | None = None) -> torch.Tensor:
+        """Next state (B, 8) after dt from x: (B, 8) and command u: (B, 4) kPa; ``past`` (B, k−1, 8) the
+        previous states at dt, oldest first (None: x repeated; ignored when ``history`` is 1)."""
+        nxt = x + self.raw_delta(x, u, past)
         if self.guards.enabled:  # in place on the fresh tensor: no extra allocation in the controller's loop
             g = self.guards
             nxt[..., PRESSURES].clamp_(g.pressure_min, g.pressure_max)
@@ -224,22 +271,53 @@ class StepModel(nn.Module):
         return out_std
 
 
-def rollout(model: nn.Module, x0: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-    """Open-loop rollout (differentiable): x0 (B, 8), u (B, n, 4) -> predicted states x̂_1..x̂_n (B, n, 8)."""
+def _history_of(model: Any) -> int:
+    return int(getattr(model, "history", 1))
+
+
+def rollout(
+    model: nn.Module, x0: torch.Tensor, u: torch.Tensor, past0: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Open-loop rollout (differentiable): x0 (B, 8), u (B, n, 4) -> predicted states x̂_1..x̂_n (B, n, 8).
+
+    For a history-k model, ``past0`` (B, k−1, 8) holds the states before x0, oldest first (None: x0
+    repeated); each predicted state is shifted into the window, as at inference.
+    """
     xs = []
     x = x0
+    k = _history_of(model)
+    if k == 1:
+        for i in range(u.shape[1]):
+            x = x + model(x, u[:, i])
+            xs.append(x)
+        return torch.stack(xs, 1)
+    past = history_window(x0, past0, k)
     for i in range(u.shape[1]):
-        x = x + model(x, u[:, i])
+        nxt = x + model(x, u[:, i], past)
+        past = shift_past(past, x)
+        x = nxt
         xs.append(x)
     return torch.stack(xs, 1)
 
 
 @torch.no_grad()
-def rollout_step(model: Any, x0: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-    """Rollout with ``model.step`` (no grad): x0 (B, 8), u (B, n, 4) -> (B, n, 8)."""
+def rollout_step(
+    model: Any, x0: torch.Tensor, u: torch.Tensor, past0: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Rollout with ``model.step`` (no grad): x0 (B, 8), u (B, n, 4) -> (B, n, 8); ``past0`` as in
+    :func:`rollout` (used only by a model whose ``history`` > 1)."""
     xs = []
     x = x0
+    k = _history_of(model)
+    if k == 1:
+        for i in range(u.shape[1]):
+            x = model.step(x, u[:, i])
+            xs.append(x)
+        return torch.stack(xs, 1)
+    past = history_window(x0, past0, k)
     for i in range(u.shape[1]):
-        x = model.step(x, u[:, i])
+        nxt = model.step(x, u[:, i], past)
+        past = shift_past(past, x)
+        x = nxt
         xs.append(x)
     return torch.stack(xs, 1)

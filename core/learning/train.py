@@ -127,14 +127,21 @@ def fit(
     synthetic: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> tuple[list[dict[str, Any]], dict[str, float]]:
     """The training loop (see the module docstring); trains ``params`` of ``model`` in place and leaves the best
-    checkpoint of the last stage in it. ``synthetic``: (x (P, n+1, 8), u (P, n, 4)) windows mixed into every
-    batch at ``cfg.augment.fraction``. Returns the per-epoch history and the training speed."""
+    checkpoint of the last stage in it. ``synthetic``: (x (P, h+n+1, 8), u (P, h+n, 4)) windows mixed into
+    every batch at ``cfg.augment.fraction``, their first h = k − 1 states the past of a history-k model.
+    Returns the per-epoch history and the training speed.
+
+    A history-k model (``model.history`` > 1) gets each window's k − 1 recorded states before x_0 (from the
+    same series: :meth:`WindowSet.starts` with ``history=k``); along the rollout its own predictions are
+    shifted into the window (:func:`core.learning.networks.rollout`), as at inference."""
     opt = torch.optim.Adam(params, lr=cfg.lr)
+    k = int(getattr(model, "history", 1))
+    h = k - 1
     frac = cfg.augment.fraction if (synthetic is not None and cfg.augment is not None) else 0.0
     scale = model.loss_scale.detach()
     plan = []
     for st in cfg.stages:
-        n_tr = len(train_ws.starts(st.horizon, cfg.window_stride))
+        n_tr = len(train_ws.starts(st.horizon, cfg.window_stride, k))
         if n_tr == 0:
             raise ValueError(f"stages: no training window of {st.horizon + 1} samples")
         per_epoch = min(n_tr, cfg.windows_per_epoch or n_tr)
@@ -147,13 +154,14 @@ def fit(
     epoch_global = 0
     for si, st in enumerate(cfg.stages):
         n = st.horizon
-        starts = train_ws.starts(n, cfg.window_stride)
-        vstarts = val_ws.starts(n, max(1, n // 2))
+        starts = train_ws.starts(n, cfg.window_stride, k)
+        vstarts = val_ws.starts(n, max(1, n // 2), k)
         if len(vstarts) == 0:
             raise ValueError(f"stages: no validation window of {n + 1} samples")
         vsel = np.sort(rng.choice(vstarts, size=min(cfg.val_windows, len(vstarts)), replace=False))
         vx, vu = val_ws.batch(vsel, n)
         vx, vu = vx.to(device), vu.to(device)
+        vpast = val_ws.past(vsel, k).to(device) if h else None
         best = math.inf
         best_state = copy.deepcopy(model.state_dict())
         bad = 0
@@ -164,14 +172,19 @@ def fit(
             perm = rng.permutation(starts)[: cfg.windows_per_epoch or len(starts)]
             losses = []
             for b in range(0, len(perm), cfg.batch_size):
-                x, u = train_ws.batch(perm[b : b + cfg.batch_size], n)
+                sel = perm[b : b + cfg.batch_size]
+                x, u = train_ws.batch(sel, n)
+                past = train_ws.past(sel, k) if h else None
                 if synthetic is not None and frac > 0:
-                    k = max(1, round(x.shape[0] * frac / (1 - frac)))
-                    j = torch.as_tensor(rng.integers(0, synthetic[0].shape[0], k))
-                    x = torch.cat([x, synthetic[0][j, : n + 1]])
-                    u = torch.cat([u, synthetic[1][j, :n]])
+                    m = max(1, round(x.shape[0] * frac / (1 - frac)))
+                    j = torch.as_tensor(rng.integers(0, synthetic[0].shape[0], m))
+                    x = torch.cat([x, synthetic[0][j, h : h + n + 1]])
+                    u = torch.cat([u, synthetic[1][j, h : h + n]])
+                    if past is not None:
+                        past = torch.cat([past, synthetic[0][j, :h]])
                 x, u = x.to(device), u.to(device)
-                loss = rollout_loss(rollout(model, x[:, 0], u), x, scale, cfg.cosine_weight)
+                past = past.to(device) if past is not None else None
+                loss = rollout_loss(rollout(model, x[:, 0], u, past), x, scale, cfg.cosine_weight)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 if cfg.grad_clip is not None:
@@ -190,7 +203,7 @@ def fit(
             t_train += time.perf_counter() - t0
             model.eval()
             with torch.no_grad():
-                val = float(rollout_loss(rollout(model, vx[:, 0], vu), vx, scale, cfg.cosine_weight))
+                val = float(rollout_loss(rollout(model, vx[:, 0], vu, vpast), vx, scale, cfg.cosine_weight))
             epoch_global += 1
             rec = {
                 "epoch": epoch_global,
@@ -277,8 +290,12 @@ def train_surrogate(
     progress: ProgressCallback | None = None,
     overrides: dict[str, Any] | None = None,
     analytical: Any | None = None,
+    state_history: int | None = None,
 ) -> TrainResult:
     """Train N_sim on simulated runs (any grid; taken at 50 Hz) — Algorithm 1.
+
+    ``state_history`` = k sets the net's state-history input (the last k states; 1 = the paper; None: the preset's),
+    as the override key ``history`` does.
 
     With ``augment`` in the config, ``analytical`` (a batched ``.step`` model; default: the
     ``AnalyticalStepModel`` of the dataset's recorded plant parameters) simulates the synthetic windows.
@@ -286,7 +303,7 @@ def train_surrogate(
     Returns a surrogate :class:`StepModel` (CPU or ``device``), its metrics (validation angle MAE over 0.5 / 2 s
     against the validation runs' true states, training speed) and the per-epoch history.
     """
-    cfg = resolve_config(preset, SURROGATE_PRESETS, overrides)
+    cfg = resolve_config(preset, SURROGATE_PRESETS, _with_history_override(overrides, state_history))
     dev = torch.device(device)
     runs, ds_info = _runs_of(dataset, cfg)
     torch.manual_seed(seed)
@@ -302,7 +319,8 @@ def train_surrogate(
     aug_meta: dict[str, Any] | None = None
     if cfg.augment is not None:
         physics = analytical if analytical is not None else _analytical_for(dataset)
-        synthetic = synthetic_windows(physics, cfg.augment, cfg.max_horizon, seed + 1)
+        h = model.history - 1  # a history-k surrogate's synthetic windows start k − 1 steps earlier
+        synthetic = synthetic_windows(physics, cfg.augment, cfg.max_horizon + h, seed + 1)
         aug_meta = {"model_params": _analytical_params(physics), "seconds": time.perf_counter() - t0}
     history, speed = fit(model, list(net.parameters()), train_ws, val_ws, cfg, rng, dev, progress, synthetic)
     wall = time.perf_counter() - t0
@@ -321,6 +339,7 @@ def train_surrogate(
             "val_spans": sp.val_spans,
         },
         "normalisation": {"sim": normalisation_of(net)},
+        "state_history": model.history,
         "augment": aug_meta,
         "versions": _versions(),
         "device": str(dev),
@@ -337,14 +356,19 @@ def train_error(
     device: str | torch.device = "cpu",
     progress: ProgressCallback | None = None,
     overrides: dict[str, Any] | None = None,
+    state_history: int | None = None,
 ) -> TrainResult:
     """Train N_err on rig runs on top of a frozen base — Algorithm 2.
+
+    ``state_history`` = k > 1 gives N_err the last k states (beyond the paper, its proposed remedy for hysteresis;
+    1 = the paper; None: the preset's): the intended use is a k = 1 N_sim (it learns the hysteresis-free
+    analytical model) and a history-k N_err that learns the rig's hysteresis from the recent past.
 
     ``base_model``: a surrogate :class:`StepModel` (→ the combined model N_sim + N_err; the surrogate is copied,
     frozen and kept in eval mode, gradients flow through it along the rollout) or any batched analytical model
     with ``.step(x, u)`` (→ the hybrid analytical + N_err, beyond the paper). Returns the combined model.
     """
-    cfg = resolve_config(preset, ERROR_PRESETS, overrides)
+    cfg = resolve_config(preset, ERROR_PRESETS, _with_history_override(overrides, state_history))
     if cfg.augment is not None:
         raise ValueError("augment: synthetic windows are for the surrogate only (the rig has no simulator)")
     dev = torch.device(device)
@@ -407,10 +431,17 @@ def train_error(
         },
         "base": base_meta,
         "normalisation": norm,
+        "state_history": model.history,
         "versions": _versions(),
         "device": str(dev),
     }
     return TrainResult(model, metrics, history, cfg, meta, list(sp.val))
+
+
+def _with_history_override(overrides: dict[str, Any] | None, history: int | None) -> dict[str, Any] | None:
+    if history is None:
+        return overrides
+    return {**(overrides or {}), "history": history}
 
 
 def _analytical_params(analytical: Any) -> dict[str, Any] | None:

@@ -4,6 +4,9 @@ Any module with ``.dt`` and batched ``.step(x: (B, 8), u: (B, 4)) -> (B, 8)`` se
 (``core.learning.bundle.load_bundle``) and the paper's published networks (``core.learning.dlmpc.load_dlmpc``;
 N_sim + N_err is the best public model of the paper's real robot). The state is projected after every step
 (pressures to 0–450 kPa, angles to ±2 rad), because free-running networks can leave the data's range.
+
+A state-history model (``model.history`` = k > 1) gets the plant's own k − 1 previous (projected) states at the
+model's dt, oldest first; after :meth:`LearnedPlant.reset` they are the start state repeated (at rest).
 """
 
 from __future__ import annotations
@@ -48,6 +51,8 @@ class LearnedPlant(Plant):
         self._dtype = param.dtype if param is not None else torch.float32
         self._device = param.device if param is not None else torch.device("cpu")
         self.seed = int(seed)
+        #: k of a state-history model (1: one state); the plant keeps the k − 1 states before the current one.
+        self.history = int(getattr(model, "history", 1))
         self.reset()
 
     @classmethod
@@ -85,6 +90,7 @@ class LearnedPlant(Plant):
         if x.shape != (N_STATE,) or not np.all(np.isfinite(x)):
             raise ValueError(f"x0: expected 8 finite numbers, got shape {x.shape}")
         self._x = x
+        self._past = np.repeat(x[None], self.history - 1, axis=0)  # (k−1, 8), oldest first
         self._u = clamp_pressure(x[:4].copy())
         self._n = 0
         self._last = self._sense()
@@ -106,9 +112,18 @@ class LearnedPlant(Plant):
         n = max(0, round(duration / self.dt))
         xt = torch.as_tensor(self._x[None], dtype=self._dtype, device=self._device)
         ut = torch.as_tensor(u[None], dtype=self._dtype, device=self._device)
+        past = None
+        if self.history > 1:
+            past = torch.as_tensor(self._past[None], dtype=self._dtype, device=self._device)
         with torch.no_grad():
             for _ in range(n):
-                xt = self.model.step(xt, ut)
+                if past is None:
+                    xt = self.model.step(xt, ut)
+                else:
+                    nxt = self.model.step(xt, ut, past)
+                    past = torch.cat([past[:, 1:], xt[:, None]], 1)
+                    self._past = past[0].double().cpu().numpy()
+                    xt = nxt
                 xt[:, 0:4] = xt[:, 0:4].clamp(*P_PROJECT)
                 xt[:, 6:8] = xt[:, 6:8].clamp(-Q_PROJECT, Q_PROJECT)
                 self._n += 1

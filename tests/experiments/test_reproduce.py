@@ -22,6 +22,7 @@ EXPERIMENTS = (
     "rig_combined_sine_preview",
     "rig_combined_ramp_preview",
     "rig_hybrid",
+    "rig_history",
 )
 
 
@@ -61,6 +62,13 @@ def test_results_json_has_the_contracted_content(smoke: tuple[Path, dict]) -> No
     ):
         assert saved["models"][key] > 0
     assert saved["timing"]["total_s"] > 0 and saved["code_revision"]
+    # beyond the paper: each variant against the paper's combined model, open loop and closed loop
+    k = saved["experiment_preset"]["error_history"]
+    assert k > 1 and {"paper", "no_guards", "hybrid", f"history_{k}"} <= set(saved["variants"])
+    for name in ("hybrid", "history"):
+        got = saved["improvement_variants"][name]["itae"]
+        assert got == pytest.approx(1 - ex[f"rig_{name}"]["itae"] / ex["rig_combined"]["itae"])
+    assert (out / "models" / "combined_history").is_dir()
 
 
 def test_rig_overrides_reach_the_data_and_every_rig_experiment(smoke: tuple[Path, dict]) -> None:

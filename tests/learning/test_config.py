@@ -50,7 +50,7 @@ def test_overrides_are_validated_and_recorded() -> None:
     with pytest.raises(ValidationError):
         TrainConfig(unknown_field=1)  # type: ignore[call-arg]
     with pytest.raises(ValidationError):
-        PaperNetConfig(history=3)  # not implemented yet: refused rather than silently ignored
+        PaperNetConfig(history=11)  # the state-history input takes at most the last 10 states
     with pytest.raises(ValueError, match="preset"):
         resolve_config("huge", SURROGATE_PRESETS)
 
