@@ -3,12 +3,17 @@
 The combined model x̂' = x + N_sim(x, u) + N_err(x, u) of two single-path 12 → H → H → 8 networks
 (:class:`~core.learning.dlmpc.PublicNet`, the paper's published architecture) costs six small matrix products, four
 normalisations and two de-normalisations per step when evaluated net by net. :class:`FusedPublicStep` folds each
-net's input standardisation into its first layer and its output scaling into its last, stacks the two nets' layers
-and evaluates them as three batched products (``baddbmm``) with in-place activations:
+net's input standardisation into its first layer and its output scaling into its last, evaluates both nets' first
+layers as one product, and sums the last layers into one accumulator, with in-place activations:
 
-    h1 = act(z W1ᵀ + b1)  (N, B, H)    z = [u, x] raw (B, 12), N nets stacked
-    h2 = act(h1 W2ᵀ + b2) (N, B, H)
-    Δx = Σ_n h2_n W3_nᵀ + b3            (B, 8)
+    h1 = act(z W1)                   (B, N·H')   z = [u, x, 1] raw (B, 13), N nets side by side
+    h2_n = act(h1[:, n-th block] W2_n)  (B, H')
+    Δx = Σ_n h2_n W3_n                 (B, 8)
+
+The biases ride inside the products (a constant-1 input and a constant-1 hidden unit per layer), the width
+H + 1 is zero-padded to a multiple of 64 (505 + 1 → H' = 512) and, on the CPU, the batch goes through in blocks of
+rows that keep the activations in cache. What this buys is measured by ``softmpc bench nempc``, which times
+the unfused controller beside it in the same run (docs/control.md).
 
 It is exact up to float rounding (the algebra is the same; tested against the unfused model) and only ever used
 for inference (``step``, no gradient). :func:`fuse_for_inference` returns it for the models it applies to — a
@@ -58,11 +63,8 @@ class FusedPublicStep(nn.Module):
 
     dt: float
     w1: torch.Tensor
-    b1: torch.Tensor
     w2: torch.Tensor
-    b2: torch.Tensor
     w3: torch.Tensor
-    b3: torch.Tensor
 
     def __init__(
         self,
@@ -72,36 +74,42 @@ class FusedPublicStep(nn.Module):
         negative_slope: float = 0.01,
         guards: Any | None = None,
         pad_to: int = 64,
-        chunk_rows: int = 512,
+        chunk_rows: int = 768,
     ) -> None:
         super().__init__()
         if not nets:
             raise ValueError("nets: at least one network")
         ref = nets[0].linear[0].weight
         parts = [_folded(n) for n in nets]
-        stack = [torch.stack([p[i] for p in parts]) for i in range(6)]
-        w1, b1, w2, b2, w3, b3 = stack
-        # Zero-pad the hidden width to a multiple of ``pad_to``: padded units are 0 after the activation
-        # (act(0) = 0) and meet zero weights, so the result is unchanged while the GEMM kernels run on aligned
-        # shapes (505 → 512: ~3 % more arithmetic, 10–20 % faster products on these CPUs; `softmpc bench nempc`).
-        h = w2.shape[-1]
-        extra = (-h) % pad_to if pad_to > 1 else 0
-        if extra:
-            w1 = F.pad(w1, (0, extra))
-            b1 = F.pad(b1, (0, extra))
-            w2 = F.pad(w2, (0, extra, 0, extra))
-            b2 = F.pad(b2, (0, extra))
-            w3 = F.pad(w3, (0, 0, 0, extra))
-        w1, b1, w2, b2, w3, b3 = (t.to(ref.device, ref.dtype) for t in (w1, b1, w2, b2, w3, b3))
-        self.hidden = h + extra
+        n = len(nets)
+        h = parts[0][2].shape[0]
+        # Every layer's bias rides in its product: the input gets a constant-1 column and each hidden layer a
+        # constant-1 unit (weight 1 from the previous one; act(1) = 1), whose outgoing row holds the next layer's
+        # bias. No broadcast-and-copy of a bias per product. The width H + 1 is zero-padded to a multiple of
+        # ``pad_to`` (505 + 1 → 512): padded units are 0 after the activation and meet zero weights, so nothing
+        # changes but the kernels run on aligned shapes (``softmpc bench nempc`` measures it).
+        hp = h + 1 + ((-(h + 1)) % pad_to if pad_to > 1 else 0)
+        one = hp - 1  # the constant-1 unit of each hidden layer
+        n_in = N_STATE + N_INPUT
+        w1 = torch.zeros(n_in + 1, n * hp, dtype=torch.float64)
+        w2 = torch.zeros(n, hp, hp, dtype=torch.float64)
+        w3 = torch.zeros(n, hp, N_STATE, dtype=torch.float64)
+        for i, (w1f, b1f, w2t, b2, w3f, b3f) in enumerate(parts):
+            c = i * hp
+            w1[:n_in, c : c + h] = w1f
+            w1[n_in, c : c + h] = b1f
+            w1[n_in, c + one] = 1.0
+            w2[i, :h, :h] = w2t
+            w2[i, one, :h] = b2
+            w2[i, one, one] = 1.0
+            w3[i, :h] = w3f
+            w3[i, one] = b3f
+        self.hidden = hp
         self.chunk_rows = int(chunk_rows)
-        self.register_buffer("w1", w1.contiguous())  # (N, 12, H)
-        self.register_buffer("b1", b1[:, None, :].contiguous())  # (N, 1, H)
-        self.register_buffer("w2", w2.contiguous())  # (N, H, H)
-        self.register_buffer("b2", b2[:, None, :].contiguous())  # (N, 1, H)
-        self.register_buffer("w3", w3.contiguous())  # (N, H, 8)
-        self.register_buffer("b3", b3.sum(0).contiguous())  # (8,)
-        self.n_nets = len(nets)
+        self.register_buffer("w1", w1.to(ref.device, ref.dtype).contiguous())  # (13, N·hp) on [u, x, 1]
+        self.register_buffer("w2", w2.to(ref.device, ref.dtype).contiguous())  # (N, hp, hp)
+        self.register_buffer("w3", w3.to(ref.device, ref.dtype).contiguous())  # (N, hp, 8)
+        self.n_nets = n
         self.dt = float(dt)
         self.negative_slope = float(negative_slope)
         self.guards = guards if guards is not None and getattr(guards, "enabled", False) else None
@@ -121,15 +129,20 @@ class FusedPublicStep(nn.Module):
         return out
 
     def _delta(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        z = torch.cat([u, x], -1).to(self.w1.dtype)  # (B, 12): the public nets' input order [u, x]
-        zs = z.unsqueeze(0).expand(self.n_nets, -1, -1)
-        h = torch.baddbmm(self.b1, zs, self.w1)  # (N, B, H)
-        F.leaky_relu(h, self.negative_slope, inplace=True)
-        h = torch.baddbmm(self.b2, h, self.w2)
-        F.leaky_relu(h, self.negative_slope, inplace=True)
-        if self.n_nets == 1:
-            return torch.addmm(self.b3, h[0], self.w3[0])
-        return torch.bmm(h, self.w3).sum(0).add_(self.b3)
+        ones = torch.ones(x.shape[0], 1, device=x.device, dtype=self.w1.dtype)
+        z = torch.cat(
+            [u.to(self.w1.dtype), x.to(self.w1.dtype), ones], -1
+        )  # (B, 13): [u, x] (the nets' order), 1
+        h1 = torch.mm(z, self.w1)  # (B, N·hp): every net's first layer in one product
+        F.leaky_relu(h1, self.negative_slope, inplace=True)
+        hp = self.hidden
+        out: torch.Tensor | None = None
+        for i in range(self.n_nets):  # N = 1 or 2 nets (never a loop over members)
+            h2 = torch.mm(h1[:, i * hp : (i + 1) * hp], self.w2[i])  # (B, hp)
+            F.leaky_relu(h2, self.negative_slope, inplace=True)
+            out = torch.mm(h2, self.w3[i]) if out is None else out.addmm_(h2, self.w3[i])
+        assert out is not None
+        return out
 
     def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         return self.delta(x, u)
