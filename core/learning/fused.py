@@ -140,7 +140,8 @@ class FusedPublicStep(nn.Module):
         for i in range(self.n_nets):  # N = 1 or 2 nets (never a loop over members)
             h2 = torch.mm(h1[:, i * hp : (i + 1) * hp], self.w2[i])  # (B, hp)
             F.leaky_relu(h2, self.negative_slope, inplace=True)
-            out = torch.mm(h2, self.w3[i]) if out is None else out.addmm_(h2, self.w3[i])
+            # out of place: autocast (bfloat16) casts addmm's operands, not an in-place addmm_'s
+            out = torch.mm(h2, self.w3[i]) if out is None else torch.addmm(out, h2, self.w3[i])
         assert out is not None
         return out
 

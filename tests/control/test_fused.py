@@ -122,3 +122,23 @@ def test_nempc_rolls_out_fused_by_default_and_costs_agree(dlmpc_dir: Path) -> No
     goal[6:] = (0.3, -0.2)
     u_on, u_off = on.step(x0, goal), off.step(x0, goal)
     assert np.all((u_on >= 8) & (u_on <= 400)) and np.all((u_off >= 8) & (u_off <= 400))
+
+
+def test_the_fused_path_runs_under_bfloat16_autocast(dlmpc_dir: Path) -> None:
+    """NEMPC's precision="bfloat16" runs the rollout model under autocast: the fused path must follow it."""
+    model = load_dlmpc(dlmpc_dir, with_error=True)
+    fused = fuse_for_inference(model)
+    assert fused is not None
+    x, u = _batch(1000, 5)
+    with torch.autocast(device_type="cpu", dtype=torch.bfloat16):
+        got = fused.step(x, u)
+        want = model.step(x, u)
+    assert got.dtype == torch.float32 and torch.isfinite(got).all()
+    # bfloat16 products: a few parts in a thousand of the state's scale (pressures up to 400 kPa)
+    assert float((got - want.float()).abs().max()) < 0.02 * float(want.abs().max())
+    ctrl = NEMPC(model, NEMPCConfig(population=128, precision="bfloat16"))
+    assert isinstance(ctrl.rollout_model, FusedPublicStep)
+    x0 = default_x0()
+    goal = np.zeros(8)
+    goal[6:] = (0.2, 0.1)
+    assert np.all(np.isfinite(ctrl.step(x0, goal)))
