@@ -110,6 +110,8 @@ class FusedPublicStep(nn.Module):
         self.register_buffer("w2", w2.to(ref.device, ref.dtype).contiguous())  # (N, hp, hp)
         self.register_buffer("w3", w3.to(ref.device, ref.dtype).contiguous())  # (N, hp, 8)
         self.n_nets = n
+        #: the weights cast to an autocast dtype, made on first use (bfloat16 rollouts)
+        self._cast: dict[torch.dtype, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
         self.dt = float(dt)
         self.negative_slope = float(negative_slope)
         self.guards = guards if guards is not None and getattr(guards, "enabled", False) else None
@@ -128,20 +130,29 @@ class FusedPublicStep(nn.Module):
             out[i : i + self.chunk_rows] = self._delta(x[i : i + self.chunk_rows], u[i : i + self.chunk_rows])
         return out
 
+    def _weights(self, device_type: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(w1, w2, w3) in the autocast dtype when autocast is on (cast once and kept, not on every product)."""
+        if not torch.is_autocast_enabled(device_type):
+            return self.w1, self.w2, self.w3
+        dtype = torch.get_autocast_dtype(device_type)
+        cached = self._cast.get(dtype)
+        if cached is None or cached[0].device != self.w1.device:
+            cached = self._cast[dtype] = (self.w1.to(dtype), self.w2.to(dtype), self.w3.to(dtype))
+        return cached
+
     def _delta(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        ones = torch.ones(x.shape[0], 1, device=x.device, dtype=self.w1.dtype)
-        z = torch.cat(
-            [u.to(self.w1.dtype), x.to(self.w1.dtype), ones], -1
-        )  # (B, 13): [u, x] (the nets' order), 1
-        h1 = torch.mm(z, self.w1)  # (B, N·hp): every net's first layer in one product
+        w1, w2, w3 = self._weights(x.device.type)
+        ones = torch.ones(x.shape[0], 1, device=x.device, dtype=w1.dtype)
+        z = torch.cat([u.to(w1.dtype), x.to(w1.dtype), ones], -1)  # (B, 13): [u, x] (the nets' order), 1
+        h1 = torch.mm(z, w1)  # (B, N·hp): every net's first layer in one product
         F.leaky_relu(h1, self.negative_slope, inplace=True)
         hp = self.hidden
         out: torch.Tensor | None = None
         for i in range(self.n_nets):  # N = 1 or 2 nets (never a loop over members)
-            h2 = torch.mm(h1[:, i * hp : (i + 1) * hp], self.w2[i])  # (B, hp)
+            h2 = torch.mm(h1[:, i * hp : (i + 1) * hp], w2[i])  # (B, hp)
             F.leaky_relu(h2, self.negative_slope, inplace=True)
             # out of place: autocast (bfloat16) casts addmm's operands, not an in-place addmm_'s
-            out = torch.mm(h2, self.w3[i]) if out is None else torch.addmm(out, h2, self.w3[i])
+            out = torch.mm(h2, w3[i]) if out is None else torch.addmm(out, h2, w3[i])
         assert out is not None
         return out
 
