@@ -111,6 +111,12 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
     _stop(svc.process)
 
 
+def wait_ready(page: Any, timeout_ms: float = 60_000) -> None:
+    """Wait until the page's module has run its ``init`` (main.js sets ``<body data-ready="true">``): before
+    that, a form's own checks and a list's handlers are not attached yet."""
+    page.locator('body[data-ready="true"]').wait_for(state="attached", timeout=timeout_ms)
+
+
 def new_context(browser: Any, svc: Service, *, logged_in: bool = True) -> Any:
     """A browser context on ``svc``; ``logged_in``: with the session cookie that /login sets."""
     from app.web.auth import SESSION_COOKIE

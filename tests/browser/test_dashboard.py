@@ -12,7 +12,7 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.browser.conftest import Service, Watched, _start, _stop, new_context
+from tests.browser.conftest import Service, Watched, _start, _stop, new_context, wait_ready
 
 pytestmark = pytest.mark.browser
 
@@ -166,6 +166,7 @@ def test_sorting_by_a_metric_orders_every_page_not_just_the_first(service: Servi
             rec.set_metrics({"itae": itae, "mean_error": 0.1})
     pg = page.page
     pg.goto("/experiments?tag=sorting")
+    wait_ready(pg)
     pg.locator("#list table").wait_for()
     names = pg.locator("#list tbody tr td:nth-child(2)")
     assert names.first.inner_text().strip() == "sorted-29"  # newest first by default
@@ -184,6 +185,7 @@ def test_the_forms_take_the_typed_configs_defaults_and_bounds(service: Service, 
     nempc = openapi["components"]["schemas"]["NEMPCConfig"]["properties"]
     pg = page.page
     pg.goto("/new/experiment")
+    wait_ready(pg)
     population = pg.locator('[data-path="nempc.population"]')
     assert population.input_value() == str(nempc["population"]["default"])
     assert population.get_attribute("min") == str(int(nempc["population"]["minimum"]))
@@ -205,6 +207,7 @@ def test_an_invalid_value_shows_that_fields_error_and_creates_nothing(
     posts: list[str] = []
     pg.on("request", lambda r: posts.append(r.url) if r.method == "POST" else None)
     pg.goto("/new/dataset")
+    wait_ready(pg)
     # Keyboard: the first Tab reaches the skip link.
     pg.keyboard.press("Tab")
     assert pg.evaluate("document.activeElement.textContent.trim()") == "Skip to content"
@@ -307,6 +310,7 @@ def test_reproduce_the_paper_from_an_empty_database(
     pg.on("pageerror", lambda exc: w.errors.append(f"page error: {exc}"))
     try:
         pg.goto("/new/reproduce")
+        wait_ready(pg)
         pg.select_option('[data-path="preset"]', label="smoke")
         pg.fill('[data-path="name"]', "smoke reproduce")
         pg.click("#submit")

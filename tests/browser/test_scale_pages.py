@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 
-from tests.browser.conftest import Service, Watched
+from tests.browser.conftest import Service, Watched, wait_ready
 
 pytestmark = pytest.mark.browser
 
@@ -140,6 +140,7 @@ def test_new_sweep_form_comes_from_the_schema_and_shows_the_servers_answer(
 ) -> None:
     pg = page.page
     pg.goto("/new/sweep")
+    wait_ready(pg)
     assert pg.locator("#f-trials").input_value() == "8"
     assert pg.locator("#f-base").count() == 1 and pg.locator("#f-max_generation_ms").count() == 1
     pg.locator("#f-dataset_id").fill("987654")

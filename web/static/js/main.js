@@ -11,6 +11,9 @@ const page = document.body.dataset.page;
 if (pages[page]) {
   pages[page]()
     .then((m) => m.init())
+    .then(() => {
+      document.body.dataset.ready = "true"; // the page's script is wired up (tests and tools wait for this)
+    })
     .catch((err) => {
       console.error(err);
       const box = document.createElement("p");
