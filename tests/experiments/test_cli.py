@@ -23,6 +23,8 @@ runner = CliRunner()
         (["reproduce", "--preset", "huge"], "--preset"),
         (["reproduce", "--rig", "[1, 2]"], "--rig"),
         (["reproduce", "--rig", "{bad"], "--rig"),
+        (["reproduce", "--error-history", "0"], "--error-history"),
+        (["reproduce", "--error-history", "11", "--seeds", "0,1"], "--error-history"),
         (["experiment", "--controller", '{"population": 1}'], "--controller: population"),
         (["experiment", "--controller", '{"colour": 1}'], "--controller: colour"),
         (["experiment", "--reference", '{"kind": "wiggle"}'], "--reference"),
