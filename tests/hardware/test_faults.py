@@ -57,16 +57,22 @@ def test_killed_robot_stops_the_run_with_a_watchdog_record_and_loses_nothing(
         plant.close()
         if proc.poll() is None:
             proc.kill()
-    # nothing recorded is lost: every state the plant took in was handed out by drain_samples, and every state
-    # the emulator logged as delivered after the first one the plant saw is among them
+    # nothing recorded is lost: every state the plant took in was handed out by drain_samples, none is invented,
+    # and every state the emulator logged as delivered after the first one the plant saw is among them (UDP) or,
+    # where the transport may drop (ROS 2's sensor-data QoS is best effort, keep last 10: a starved reader misses
+    # states), every one missed shows as a gap the plant counts (states_missing_est), never silently
     received = plant.received()
     assert len(samples) == len(received) > 0
     epoch = address.get("epoch", 0.0) if kind == "ros2" else 0.0
     got = np.round(received[:, 1] - epoch, 5)
     sent = np.round([r["t"] for r in read_log(log) if r["kind"] == "state" and r.get("delivered")], 5)
-    sent = sent[sent >= got.min()]
-    assert set(sent) <= set(got)
-    assert len(got) <= len(sent) + 1  # at most the one in flight when the log line was cut
+    assert len(set(got) - set(sent)) <= 1  # at most the one in flight when the log line was cut
+    sent = sent[(sent >= got.min()) & (sent <= got.max())]
+    missed = set(sent) - set(got)
+    if kind == "udp":
+        assert not missed  # loopback UDP: nothing lost in transport
+    else:
+        assert len(missed) <= plant.stats()["states_missing_est"] + 1, (len(missed), plant.stats())
 
 
 @pytest.mark.parametrize("kind", ["udp", "ros2"])
