@@ -327,19 +327,14 @@ def register(cli: typer.Typer) -> None:
         with record("pipeline", params=params, seed=seed_list[0], data_dir=data_dir, artifact_dir=out,
                     name=name) as rec:  # fmt: skip
             with _progress_bar(f"reproduce {preset} × {len(seed_list) * len(inst_list)}") as cb:
-                map_items = None
-                label = "local (one after another)"
-                if engine == "ray":
-                    from app.jobs.ray_executor import connect, ray_map
 
-                    address = connect(os.environ.get("SOFTMPC_RAY_ADDRESS") or None)
-                    label = f"ray ({address})"
+                def on_done(done: int, total: int) -> None:
+                    cb(ProgressEvent(done / total, f"{done}/{total} combination(s) done"))
 
-                    def on_done(done: int, total: int) -> None:
-                        cb(ProgressEvent(done / total, f"{done}/{total} combination(s) done"))
+                from app.jobs.ray_executor import fanout_engine
 
-                    def map_items(fn: Any, xs: list[Any]) -> list[Any]:
-                        return ray_map(fn, xs, kind="experiment_batch", on_done=on_done)
+                address = os.environ.get("SOFTMPC_RAY_ADDRESS") or None
+                map_items, label = fanout_engine(engine, address, "experiment_batch", on_done)
 
                 try:
                     result = fanout_reproduce(preset, out, seed_list, inst_list, map_items=map_items,

@@ -43,15 +43,11 @@ def run_experiment_batch(ctx: JobContext) -> dict[str, Any]:
     def on_done(done: int, total: int) -> None:
         ctx.progress(ProgressEvent(0.95 * done / total, f"{done}/{total} experiment(s) done"))
 
-    map_items: Any = None
-    if ctx.executor == "ray":
-        from app.jobs.ray_executor import connect, ray_map
+    from app.jobs.ray_executor import fanout_engine
 
-        address = connect(ctx.ray_address)
-        ctx.log.info("experiment batch of %d on Ray at %s", len(items), address)
-
-        def map_items(fn: Any, xs: list[Any]) -> list[Any]:
-            return ray_map(fn, xs, kind="experiment_batch", on_done=on_done)
+    map_items, engine = fanout_engine(ctx.executor, ctx.ray_address, "experiment_batch", on_done)
+    if map_items is not None:
+        ctx.log.info("experiment batch of %d on %s", len(items), engine)
     else:
 
         def map_items(fn: Any, xs: list[Any]) -> list[Any]:

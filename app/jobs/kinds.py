@@ -270,19 +270,13 @@ def _run_pipeline_fanout(ctx: JobContext) -> KindResult:
     p = ctx.params
     seeds = [int(s) for s in (p.get("seeds") or [p.get("seed", 0)])]
     instances = list(p.get("instance_seeds") or [None])
-    map_items: Any = None
-    engine = "local (one after another)"
-    if ctx.executor == "ray":
-        from app.jobs.ray_executor import connect, ray_map
 
-        address = connect(ctx.ray_address)
-        engine = f"ray ({address})"
+    def on_done(done: int, total: int) -> None:
+        ctx.progress(ProgressEvent(0.95 * done / total, f"{done}/{total} combination(s) done"))
 
-        def on_done(done: int, total: int) -> None:
-            ctx.progress(ProgressEvent(0.95 * done / total, f"{done}/{total} combination(s) done"))
+    from app.jobs.ray_executor import fanout_engine
 
-        def map_items(fn: Any, xs: list[Any]) -> list[Any]:
-            return ray_map(fn, xs, kind="experiment_batch", on_done=on_done)
+    map_items, engine = fanout_engine(ctx.executor, ctx.ray_address, "experiment_batch", on_done)
 
     ctx.log.info("pipeline fan-out: seeds %s × instances %s, %s", seeds, instances, engine)
     result = fanout_reproduce(

@@ -18,6 +18,7 @@ the SQLite file. Consequences:
 
 from __future__ import annotations
 
+import functools
 import logging
 import signal
 import threading
@@ -164,6 +165,18 @@ def ray_map(
             ray.cancel(ref, force=True)
         raise
     return [out[i] for i in range(len(refs))]
+
+
+def fanout_engine(
+    executor: str, address: str | None, kind: str, on_done: Callable[[int, int], None] | None = None
+) -> tuple[Callable[[Callable[[Any], Any], list[Any]], list[Any]] | None, str]:
+    """``(map_items, engine label)`` for a fan-out: with ``executor == "ray"``, :func:`ray_map` over Ray tasks of
+    ``kind`` (joining ``address``, or a local Ray) reporting ``on_done``; else ``(None, "local ...")``, and the
+    caller runs the items one after another."""
+    if executor != "ray":
+        return None, "local (one after another)"
+    joined = connect(address)
+    return functools.partial(ray_map, kind=kind, on_done=on_done), f"ray ({joined})"
 
 
 def generate_dataset_job(ctx: Any) -> Any:

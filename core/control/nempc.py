@@ -128,7 +128,7 @@ class NEMPC:
         self._plan_u: torch.Tensor | None = None
         self._plan_cost: torch.Tensor | None = None
         self._last_costs: torch.Tensor | None = None
-        self._elites_q: torch.Tensor | None = None
+        self._elites_q: tuple[torch.Tensor, torch.Tensor] | None = None
         self.reset()
 
     # ------------------------------------------------------------------ public API
@@ -185,7 +185,7 @@ class NEMPC:
         finite = torch.isfinite(best_cost)
         u_now = torch.where(finite, u_seq[best, 0], self.u_prev)
         self._plan_x, self._plan_u, self._plan_cost = x[best], u_seq[best], best_cost
-        self._elites_q = x[order[1 : 1 + MAX_ELITE_PATHS], :, ANGLES]  # stays on the device until asked for
+        self._elites_q = (x, order)  # the paths are gathered only when asked for (live frames), not every step
         self.population = self._breed(self.population[order[: self.n_elite]], u_now)
         self.u_prev = u_now
         self.generation += 1
@@ -207,7 +207,9 @@ class NEMPC:
         (None before the first step; at most :data:`MAX_ELITE_PATHS`). One small host copy, on request only."""
         if self._elites_q is None:
             return None
-        return self._elites_q[: max(0, k)].float().cpu().numpy().astype(np.float64)
+        x, order = self._elites_q
+        pick = order[1 : 1 + min(max(0, k), MAX_ELITE_PATHS)]
+        return x[pick][:, :, ANGLES].float().cpu().numpy().astype(np.float64)
 
     @property
     def last_plan(self) -> Plan | None:

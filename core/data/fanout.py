@@ -10,7 +10,6 @@ float tolerance, whatever the chunking. Metadata records the chunking (``fanout`
 
 from __future__ import annotations
 
-import datetime as _dt
 import itertools
 import time
 from collections.abc import Callable, Sequence
@@ -20,11 +19,10 @@ from typing import Any
 import numpy as np
 
 from core.data.format import Dataset, Run
-from core.data.generate import DEFAULT_SIGNALS, _plant_spec, run_seeds
+from core.data.generate import DEFAULT_SIGNALS, _plant_spec, dataset_metadata, run_seeds
 from core.progress import ProgressCallback, ProgressTracker
 from core.signals import make_signal
-from core.state import DT_SIM, INPUT_NAMES, STATE_NAMES, STATE_UNITS, default_x0
-from core.version import code_revision
+from core.state import DT_SIM, default_x0
 
 
 @dataclass(frozen=True)
@@ -140,28 +138,21 @@ def merge_chunks(
     extra = dict(first.extra)
     if "sensor" in extra:
         extra["sensor"] = _merge_sensor([r.extra.get("sensor", {}) for r in ordered])
-    meta: dict[str, Any] = {
-        "plant": first.plant_meta,
-        "signal": first.signal_spec,
-        "seed": int(seed),
-        "run_seeds": run_seeds(seed, len(runs)),
-        "runs_count": len(runs),
-        "duration_s": float(duration_s),
-        "dt": DT_SIM,
-        "rates": {"grid_hz": 1 / DT_SIM, "training_view_dt": 0.02},
-        "state_names": list(STATE_NAMES),
-        "state_units": list(STATE_UNITS),
-        "input_names": list(INPUT_NAMES),
-        "code_revision": code_revision(),
-        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        "generation_s": round(generation_s, 3),
-        "fanout": {
-            "engine": engine,
-            "chunks": [[r.first, len(r.runs)] for r in ordered],
-            "chunk_s": [round(r.seconds, 3) for r in ordered],
-        },
-        **extra,
+    fanout = {
+        "engine": engine,
+        "chunks": [[r.first, len(r.runs)] for r in ordered],
+        "chunk_s": [round(r.seconds, 3) for r in ordered],
     }
+    meta = dataset_metadata(
+        first.plant_meta,
+        first.signal_spec,
+        seed,
+        run_seeds(seed, len(runs)),
+        duration_s,
+        generation_s,
+        fanout=fanout,
+        **extra,
+    )
     return Dataset(runs, meta)
 
 

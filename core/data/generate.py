@@ -95,21 +95,38 @@ def generate_dataset(
         tracker.update(1.0, "resampled")
         plant_meta = sim.describe
         extra["sensor"] = sim.sensor_stats
-    meta: dict[str, Any] = {
+    meta = dataset_metadata(
+        plant_meta, signals[0].spec, seed, seeds, duration_s, time.perf_counter() - t0, **extra
+    )
+    return Dataset(run_list, meta)
+
+
+def dataset_metadata(
+    plant_meta: Any,
+    signal_spec: Any,
+    seed: int,
+    seeds: list[int],
+    duration_s: float,
+    generation_s: float,
+    **extra: Any,
+) -> dict[str, Any]:
+    """A generated dataset's metadata (one definition for local and fanned-out generation): the plant and signal
+    specs, seeds, duration (s), the 1 ms grid and the 50 Hz training view, names and units, code revision,
+    creation time, generation time (s) and any ``extra`` entries (integrator, sensor statistics, fan-out)."""
+    return {
         "plant": plant_meta,
-        "signal": signals[0].spec,
+        "signal": signal_spec,
         "seed": int(seed),
-        "run_seeds": seeds,
-        "runs_count": runs,
+        "run_seeds": list(seeds),
+        "runs_count": len(seeds),
         "duration_s": float(duration_s),
-        "dt": dt,
-        "rates": {"grid_hz": 1 / dt, "training_view_dt": 0.02},
+        "dt": DT_SIM,
+        "rates": {"grid_hz": 1 / DT_SIM, "training_view_dt": 0.02},
         "state_names": list(STATE_NAMES),
         "state_units": list(STATE_UNITS),
         "input_names": list(INPUT_NAMES),
         "code_revision": code_revision(),
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        "generation_s": round(time.perf_counter() - t0, 3),
+        "generation_s": round(generation_s, 3),
         **extra,
     }
-    return Dataset(run_list, meta)

@@ -65,3 +65,14 @@ def wait_job(sup: Any, job_id: int, timeout: float = 60.0, on_poll: Any = None) 
             on_poll(status)
         time.sleep(0.1)
     raise AssertionError(f"job {job_id} still {status} after {timeout} s")
+
+
+def request_cancel(sup: Any, job_id: int) -> None:
+    """Ask for a job's cancel the way ``POST /jobs/{id}/cancel`` does for a running job, and wake the supervisor."""
+    from app.db.models import Job
+
+    with sup.db.write() as s:
+        job = s.get(Job, job_id)
+        assert job is not None
+        job.cancel_requested = True
+    sup.wake()

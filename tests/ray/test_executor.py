@@ -15,7 +15,7 @@ from app.jobs import store
 from app.jobs.ray_executor import ray_map
 from core.data.format import load_dataset
 from core.data.generate import generate_dataset
-from tests.ray.conftest import wait_job
+from tests.ray.conftest import request_cancel, wait_job
 
 
 def _crash_first_times(arg: tuple[str, int, int]) -> int:
@@ -114,11 +114,7 @@ def test_cancelled_ray_dataset_job_is_cancelled_and_its_tasks_end(supervisor: An
     def cancel_once_chunks_run(status: str) -> None:
         nonlocal requested
         if not requested and _chunk_worker_pids():
-            with supervisor.db.write() as s:
-                job = s.get(Job, job_id)
-                assert job is not None
-                job.cancel_requested = True
-            supervisor.wake()
+            request_cancel(supervisor, job_id)
             requested = True
 
     status, error = wait_job(supervisor, job_id, timeout=90, on_poll=cancel_once_chunks_run)

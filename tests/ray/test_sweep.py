@@ -15,7 +15,7 @@ from core.data.format import save_dataset
 from core.data.generate import generate_dataset
 from core.learning.bundle import load_bundle
 from core.learning.sweep import CURRICULA, SEARCH_SPACE, trial_config
-from tests.ray.conftest import wait_job
+from tests.ray.conftest import request_cancel, wait_job
 
 
 def test_trial_config_maps_every_hyper_parameter() -> None:
@@ -95,11 +95,7 @@ def test_cancelled_sweep_is_cancelled(supervisor: Any) -> None:
         nonlocal requested
         tune_dir = data_dir / "artifacts" / "jobs" / str(job_id) / "tune"
         if not requested and status == "running" and (tune_dir / "sweep").is_dir():
-            with supervisor.db.write() as s:
-                job = s.get(Job, job_id)
-                assert job is not None
-                job.cancel_requested = True
-            supervisor.wake()
+            request_cancel(supervisor, job_id)
             requested = True
 
     status, error = wait_job(supervisor, job_id, timeout=120, on_poll=cancel_when_trials_run)
