@@ -185,7 +185,8 @@ class NEMPC:
         finite = torch.isfinite(best_cost)
         u_now = torch.where(finite, u_seq[best, 0], self.u_prev)
         self._plan_x, self._plan_u, self._plan_cost = x[best], u_seq[best], best_cost
-        self._elites_q = (x, order)  # the paths are gathered only when asked for (live frames), not every step
+        # the elite paths are gathered only when asked for (live frames), not on every step
+        self._elites_q = (x, order)
         self.population = self._breed(self.population[order[: self.n_elite]], u_now)
         self.u_prev = u_now
         self.generation += 1
