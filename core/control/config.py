@@ -19,8 +19,9 @@ class NEMPCConfig(BaseModel):
     e_t = x_t − x_goal,t, Δu_t = u_t − u_{t−1} with u_{−1} the last applied command.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
+    planner: Literal["nempc"] = Field("nempc", description="The planner kind (the planner spec's key).")
     population: int = Field(1500, ge=8, le=200_000, description="Candidate input sequences per generation.")
     horizon: int = Field(5, ge=1, le=200, description="Model steps in the prediction horizon (T).")
     dt: float = Field(DT_MODEL, gt=0, le=1.0, description="Model step (s); must equal the model's dt.")
