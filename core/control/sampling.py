@@ -1,0 +1,406 @@
+"""What every sampling planner shares: the config fields, and a base class over a batched one-step model.
+
+The frame (planners.md, nempc.md): input sequences parameterised by ``K`` knots each (tensors (N, K, 4), kPa),
+interpolated convexly onto the ``T`` model steps (:mod:`core.control.knots`); inputs clipped to
+``[u_min, u_max]`` (inside 8–400 kPa) *before* the rollout, so the cost is always that of the inputs applied;
+the cost of Eq. 7 plus the state-bound penalty (:func:`core.control.cost.trajectory_cost`, non-finite → +∞);
+the warm start shifts a knot sequence forward by ``control_dt`` (interpolated; the tail holds the last knot).
+
+:class:`SamplingPlanner` holds the model, the device, the seeded generator, the weights, the rollout (one batched
+``model.step`` per horizon step, never a loop over members; state-history models included) and the public surface
+the closed loop and the live view read: ``reset(x0)``, ``step(x_meas, x_goal) -> u``, ``last_plan``,
+``last_cost``, ``n_finite``, ``elite_angles(k)``, ``generation_flops()``, ``rollouts_per_step()``. A planner
+implements ``reset`` and ``step``; each step makes exactly one device-to-host copy (the 4 numbers applied).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from core.control.config import DEFAULT_Q
+from core.control.cost import trajectory_cost
+from core.control.knots import interp_matrix, knot_positions
+from core.state import ANGLES, DT_MODEL, N_INPUT, N_STATE, P_MAX, P_MIN, PRESSURES, VELOCITIES
+
+#: How many next-best members' predicted paths a step keeps for ``elite_angles`` (for the live view).
+MAX_ELITE_PATHS = 8
+
+
+class StepModel(Protocol):
+    """Any batched one-step model: ``step(x: (B, 8), u: (B, 4)) -> (B, 8)`` after ``dt`` seconds."""
+
+    def step(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor: ...
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The best member's predicted horizon at the last step.
+
+    x: (T+1, 8) predicted states (x[0] = the measured state); u: (T, 4) inputs (kPa); cost: its cost;
+    t: (T+1,) times ahead (s).
+    """
+
+    x: np.ndarray
+    u: np.ndarray
+    cost: float
+    t: np.ndarray
+
+    @property
+    def angles(self) -> np.ndarray:
+        """(T+1, 2) predicted (u, v) in rad."""
+        return self.x[:, ANGLES]
+
+
+class SamplingConfig(BaseModel):
+    """The fields every sampling planner shares with :class:`~core.control.config.NEMPCConfig` (same names,
+    defaults, bounds and meaning). Units: s, kPa, rad; weights act on raw units (kPa, rad/s, rad).
+
+    Cost (Eq. 7): ``J = Σ_{t=1}^{T-1} e_tᵀ Q e_t + Σ_{t=0}^{T-1} Δu_tᵀ R Δu_t + e_Tᵀ Q_f e_T`` (+ state-bound penalty).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    horizon: int = Field(5, ge=1, le=200, description="Model steps in the prediction horizon (T).")
+    dt: float = Field(DT_MODEL, gt=0, le=1.0, description="Model step (s); must equal the model's dt.")
+    control_dt: float = Field(
+        0.01, gt=0, le=1.0, description="Control period (s): 0.01 = 100 Hz (the paper)."
+    )
+    knots: int = Field(
+        1,
+        ge=1,
+        le=200,
+        description="Knot points per sequence, linearly (convexly) interpolated; 1 = constant.",
+    )
+    q: tuple[float, ...] = Field(DEFAULT_Q, description="Diagonal of Q (8), state order [p×4, u̇, v̇, u, v].")
+    q_final: tuple[float, ...] | None = Field(None, description="Diagonal of Q_f (8); None = qf_scale · Q.")
+    qf_scale: float = Field(5.0, ge=0, le=1e6, description="Q_f = qf_scale · Q when q_final is None.")
+    r: tuple[float, ...] = Field((1e-4,) * 4, description="Diagonal of R (4) on Δu (kPa⁻²).")
+    u_min: float = Field(P_MIN, ge=P_MIN, le=P_MAX, description="Lower input bound (kPa).")
+    u_max: float = Field(P_MAX, ge=P_MIN, le=P_MAX, description="Upper input bound (kPa).")
+    angle_limit: float = Field(
+        1.55, gt=0, le=3.2, description="State bound |u|, |v| ≤ limit (rad), a penalty."
+    )
+    velocity_limit: float = Field(30.0, gt=0, le=1e3, description="State bound |u̇|, |v̇| (rad/s), a penalty.")
+    bound_weight: float = Field(1e3, ge=0, le=1e9, description="Weight of the squared state-bound violation.")
+    precision: str = Field(
+        "float32",
+        pattern="^(float32|bfloat16)$",
+        description="Model arithmetic: float32 | bfloat16 (the model under autocast, state in float32).",
+    )
+    fuse: bool = Field(
+        True,
+        description="Roll out pairs of the public architecture's nets (N_sim + N_err) through one fused, padded "
+        "inference path (same result up to float rounding; faster).",
+    )
+    seed: int = Field(0, ge=0, description="Seed of every random draw of the planner (reset reseeds).")
+
+    @model_validator(mode="after")
+    def _check_shared(self) -> SamplingConfig:
+        if len(self.q) != 8:
+            raise ValueError("q: needs 8 values")
+        if self.q_final is not None and len(self.q_final) != 8:
+            raise ValueError("q_final: needs 8 values")
+        if len(self.r) != 4:
+            raise ValueError("r: needs 4 values")
+        if any(w < 0 for w in (*self.q, *(self.q_final or ()), *self.r)):
+            raise ValueError("q, q_final, r: weights must be ≥ 0")
+        if self.u_min >= self.u_max:
+            raise ValueError("u_min: must be below u_max")
+        if self.knots > self.horizon:
+            raise ValueError("knots: at most horizon")
+        return self
+
+    @property
+    def q_final_diag(self) -> tuple[float, ...]:
+        """The diagonal of Q_f actually used."""
+        return self.q_final if self.q_final is not None else tuple(self.qf_scale * w for w in self.q)
+
+
+def model_device(model: object) -> torch.device | None:
+    """The device of the model's first parameter (None for a model without parameters)."""
+    params = getattr(model, "parameters", None)
+    if callable(params):
+        for p in params():
+            return p.device
+    return None
+
+
+class SamplingPlanner:
+    """The shared part of every planner over a batched one-step model (see the module docstring).
+
+    model: ``step(x, u)`` (surrogate, combined, analytical, hybrid, or a state-history model); config: the
+    planner's config (the fields of :class:`SamplingConfig`); device: where the samples live (default: the
+    model's device, else cpu). Subclasses implement :meth:`reset` and :meth:`step` and
+    :meth:`rollouts_per_step`.
+    """
+
+    config: Any
+
+    def __init__(self, model: StepModel, config: Any, device: str | torch.device | None = None) -> None:
+        self.model = model
+        self.config = cfg = config
+        #: What the rollouts call: the fused inference path where it applies (``config.fuse``, see
+        #: :mod:`core.learning.fused`: exact up to float rounding), else the model itself.
+        self.rollout_model: StepModel = model
+        if cfg.fuse:
+            from core.learning.fused import fuse_for_inference
+
+            self.rollout_model = fuse_for_inference(model) or model
+        model_dt = getattr(model, "dt", None)
+        if model_dt is not None and abs(float(model_dt) - cfg.dt) > 1e-9:
+            raise ValueError(f"dt: config {cfg.dt} s differs from the model's {model_dt} s")
+        self.device = (
+            torch.device(device) if device is not None else (model_device(model) or torch.device("cpu"))
+        )
+        #: k of a state-history model (1: the paper's models); its past measurements are every stride-th.
+        self.history = int(getattr(model, "history", 1))
+        self._hist_stride = max(1, round(cfg.dt / cfg.control_dt))
+        if self.history > 1 and abs(self._hist_stride * cfg.control_dt - cfg.dt) > 1e-9:
+            raise ValueError(
+                f"control_dt: a state-history model needs dt ({cfg.dt} s) to be a whole multiple of it"
+            )
+        self._meas: torch.Tensor | None = None
+        dev, f32 = self.device, torch.float32
+        steps = torch.arange(cfg.horizon, dtype=torch.float64)
+        #: (T, K) knots → inputs; (K, K) shift by one control period for the warm start.
+        self.w_interp = interp_matrix(steps, cfg.knots, cfg.horizon).to(dev, f32)
+        shift = knot_positions(cfg.knots, cfg.horizon) + cfg.control_dt / cfg.dt
+        self.w_shift = interp_matrix(shift, cfg.knots, cfg.horizon).to(dev, f32)
+        self.q = torch.tensor(cfg.q, device=dev, dtype=f32)
+        self.q_final = torch.tensor(cfg.q_final_diag, device=dev, dtype=f32)
+        self.r = torch.tensor(cfg.r, device=dev, dtype=f32)
+        inf = float("inf")
+        lo = [-inf] * N_STATE
+        hi = [inf] * N_STATE
+        for i in range(VELOCITIES.start, VELOCITIES.stop):
+            lo[i], hi[i] = -cfg.velocity_limit, cfg.velocity_limit
+        for i in range(ANGLES.start, ANGLES.stop):
+            lo[i], hi[i] = -cfg.angle_limit, cfg.angle_limit
+        self.x_lo = torch.tensor(lo, device=dev, dtype=f32)
+        self.x_hi = torch.tensor(hi, device=dev, dtype=f32)
+        self.generator = torch.Generator(device=dev)
+        self.u_prev = torch.empty(N_INPUT, device=dev, dtype=f32)
+        self.generation = 0
+        self._plan_x: torch.Tensor | None = None
+        self._plan_u: torch.Tensor | None = None
+        self._plan_cost: torch.Tensor | None = None
+        self._last_costs: torch.Tensor | None = None
+        self._elites_q: tuple[torch.Tensor, torch.Tensor] | None = None
+
+    # ------------------------------------------------------------------ to implement
+    def reset(self, x0: np.ndarray | torch.Tensor | None = None) -> None:
+        """Reseed, forget the plan; the 'last applied input' becomes x0's pressures (clipped)."""
+        raise NotImplementedError
+
+    def step(self, x_meas: np.ndarray | torch.Tensor, x_goal: np.ndarray | torch.Tensor) -> np.ndarray:
+        """One planning step from the measured state x_meas (8,) toward x_goal ((8,) or (T, 8)); u (4,) kPa."""
+        raise NotImplementedError
+
+    def rollouts_per_step(self) -> int:
+        """Sequences rolled out over the horizon per step (the compute budget; × T one-step evaluations)."""
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ public API
+    @property
+    def n_finite(self) -> int:
+        """How many sequences had a finite cost at the last step (the last batch evaluated)."""
+        return 0 if self._last_costs is None else int(torch.isfinite(self._last_costs).sum())
+
+    @property
+    def last_cost(self) -> float:
+        """The cost of the plan applied at the last step (nan before the first)."""
+        return float("nan") if self._plan_cost is None else float(self._plan_cost)
+
+    def elite_angles(self, k: int = 4) -> np.ndarray | None:
+        """The predicted (u, v) paths (k, T+1, 2) of the k next-best sampled sequences at the last step, best
+        first (None before the first step; at most :data:`MAX_ELITE_PATHS`). One small host copy, on request."""
+        if self._elites_q is None:
+            return None
+        x, order = self._elites_q
+        pick = order[1 : 1 + min(max(0, k), MAX_ELITE_PATHS)]
+        return x[pick][:, :, ANGLES].float().cpu().numpy().astype(np.float64)
+
+    @property
+    def last_plan(self) -> Plan | None:
+        """The applied plan's predicted horizon at the last step (None before the first step)."""
+        if self._plan_x is None or self._plan_u is None or self._plan_cost is None:
+            return None
+        t = np.arange(self.config.horizon + 1) * self.config.dt
+        return Plan(
+            self._plan_x.float().cpu().numpy().astype(np.float64),
+            self._plan_u.float().cpu().numpy().astype(np.float64),
+            float(self._plan_cost),
+            t,
+        )
+
+    def generation_flops(self) -> float | None:
+        """Model FLOP per step (:meth:`rollouts_per_step` × T one-step evaluations), counted by torch's FLOP
+        counter; None if 0."""
+        from torch.utils.flop_counter import FlopCounterMode
+
+        n = self.rollouts_per_step()
+        x = torch.zeros(n, N_STATE, device=self.device)
+        u = torch.full((n, N_INPUT), 200.0, device=self.device)
+        counter = FlopCounterMode(display=False)
+        with counter, torch.no_grad():
+            self.model.step(x, u)
+        total = counter.get_total_flops()
+        return float(total * self.config.horizon) if total else None
+
+    def shift(self, knots: torch.Tensor) -> torch.Tensor:
+        """The warm start: knot sequences (N, K, 4) or (K, 4) shifted forward by ``control_dt``, the tail held."""
+        if knots.ndim == 3:
+            return torch.einsum("jk,nkc->njc", self.w_shift, knots)
+        return torch.einsum("jk,kc->jc", self.w_shift, knots)
+
+    # ------------------------------------------------------------------ shared internals
+    def _reset_common(self, x0: np.ndarray | torch.Tensor | None) -> None:
+        """Reseed the generator, set the last applied input from x0 (else u_min), forget plan and history."""
+        cfg = self.config
+        self.generator.manual_seed(cfg.seed)
+        if x0 is not None:
+            p = torch.as_tensor(np.asarray(x0, dtype=np.float32)[PRESSURES], device=self.device)
+            self.u_prev = p.clamp(cfg.u_min, cfg.u_max)
+        else:
+            self.u_prev = torch.full((N_INPUT,), cfg.u_min, device=self.device)
+        self.generation = 0
+        self._plan_x = self._plan_u = self._plan_cost = None
+        self._last_costs = None
+        self._elites_q = None
+        self._meas = None
+
+    def _inputs(
+        self, x_meas: np.ndarray | torch.Tensor, x_goal: np.ndarray | torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(x0 (8,), goal (T, 8)) on the device; the goal's shape is checked."""
+        cfg = self.config
+        dev = self.device
+        x0 = torch.as_tensor(np.asarray(x_meas, dtype=np.float32), device=dev).reshape(N_STATE)
+        goal = torch.as_tensor(np.asarray(x_goal, dtype=np.float32), device=dev)
+        if goal.ndim == 1:
+            goal = goal.reshape(1, N_STATE).expand(cfg.horizon, N_STATE)
+        if goal.shape != (cfg.horizon, N_STATE):
+            raise ValueError(f"x_goal: shape {tuple(goal.shape)}, expected (8,) or ({cfg.horizon}, 8)")
+        return x0, goal
+
+    def _evaluate(
+        self, x0: torch.Tensor, goal: torch.Tensor, knots: torch.Tensor, past: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Roll knot sequences (N, K, 4) (already clipped) out from x0: (u_seq (N, T, 4), x (N, T+1, 8),
+        cost (N,), +inf where not finite)."""
+        u_seq = torch.einsum("tk,nkc->ntc", self.w_interp, knots)
+        x = self._rollout(x0, u_seq, past)
+        return u_seq, x, self._cost(x, u_seq, goal)
+
+    def _cost(self, x: torch.Tensor, u_seq: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        return trajectory_cost(
+            x,
+            u_seq,
+            self.u_prev,
+            goal,
+            self.q,
+            self.q_final,
+            self.r,
+            x_lo=self.x_lo,
+            x_hi=self.x_hi,
+            bound_weight=self.config.bound_weight,
+        )
+
+    def _clip(self, knots: torch.Tensor) -> torch.Tensor:
+        return knots.clamp(self.config.u_min, self.config.u_max)
+
+    def _past_or_none(self, x0: torch.Tensor) -> torch.Tensor | None:
+        return self._past(x0) if self.history > 1 else None
+
+    def _past(self, x0: torch.Tensor) -> torch.Tensor:
+        """Push the measurement x0 (8,) into the buffer; the k − 1 measured states at t − j·dt (j = k−1 … 1),
+        oldest first (k − 1, 8)."""
+        m = (self.history - 1) * self._hist_stride + 1
+        if self._meas is None:
+            self._meas = x0.expand(m, N_STATE).clone()
+        else:
+            self._meas = torch.cat([self._meas[1:], x0[None]])
+        return self._meas[: m - 1 : self._hist_stride]
+
+    def _rollout(
+        self, x0: torch.Tensor, u_seq: torch.Tensor, past: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """States (N, T+1, 8) from x0 under u_seq (N, T, 4); model arithmetic per ``precision``; ``past``
+        (k−1, 8) the window of a state-history model, shared by every member and shifted along the rollout."""
+        n, horizon, _ = u_seq.shape
+        xs = [x0.expand(n, N_STATE)]
+        use_bf16 = self.config.precision == "bfloat16"
+        with torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=use_bf16):
+            if past is None:
+                for t in range(horizon):
+                    xs.append(self.rollout_model.step(xs[-1], u_seq[:, t]).float())
+            else:
+                window = past.expand(n, *past.shape)
+                for t in range(horizon):
+                    if t > 0:
+                        window = torch.cat([window[:, 1:], xs[-2][:, None]], 1)
+                    xs.append(self.model.step(xs[-1], u_seq[:, t], window).float())  # type: ignore[call-arg]
+        return torch.stack(xs, dim=1)
+
+    def _keep(
+        self,
+        x: torch.Tensor,
+        u_seq: torch.Tensor,
+        cost: torch.Tensor,
+        order: torch.Tensor,
+        best: torch.Tensor,
+    ) -> None:
+        """Remember the applied plan (member ``best``) and, lazily, the sampled paths for :meth:`elite_angles`."""
+        self._plan_x, self._plan_u, self._plan_cost = x[best], u_seq[best], cost[best]
+        self._elites_q = (x, order)  # gathered only when a live frame asks
+        self._last_costs = cost
+
+    def _apply(self, u_now: torch.Tensor) -> np.ndarray:
+        """Book-keeping after a step; the one host copy per step."""
+        self.u_prev = u_now
+        self.generation += 1
+        return u_now.cpu().numpy().astype(np.float64)
+
+
+def gaussian(
+    generator: torch.Generator, shape: tuple[int, ...], device: torch.device, smoothing: float = 0.0
+) -> torch.Tensor:
+    """Standard normal noise of ``shape`` (N, K, 4); with ``smoothing`` α ∈ [0, 1) an AR(1) filter along the
+    knots (axis 1), ε_k = α ε_{k−1} + √(1−α²) z_k, which keeps the unit variance of each knot."""
+    z = torch.randn(shape, generator=generator, device=device)
+    if smoothing <= 0 or shape[1] < 2:
+        return z
+    c = (1.0 - smoothing * smoothing) ** 0.5
+    out = [z[:, 0]]
+    for k in range(1, shape[1]):  # over knots (≤ horizon), never over members
+        out.append(smoothing * out[-1] + c * z[:, k])
+    return torch.stack(out, dim=1)
+
+
+def colored_noise(
+    generator: torch.Generator, shape: tuple[int, ...], device: torch.device, beta: float
+) -> torch.Tensor:
+    """Gaussian noise of ``shape`` (N, K, 4) with power spectrum ∝ 1/f^β along the knots (axis 1), each
+    sequence scaled to unit variance per knot (iCEM's coloured noise; β = 0 is white). Shape (N, K, 4)."""
+    n, k, c = shape
+    if beta == 0 or k < 2:
+        return torch.randn(shape, generator=generator, device=device)
+    f = torch.fft.rfftfreq(k, device=device)
+    f[0] = f[1]  # the DC term gets the lowest frequency's amplitude (as the colorednoise package does)
+    amp = f ** (-beta / 2.0)
+    re = torch.randn(n, c, f.numel(), generator=generator, device=device)
+    im = torch.randn(n, c, f.numel(), generator=generator, device=device)
+    im[..., 0] = 0.0
+    mult = torch.full_like(amp, 4.0)  # Var x_n = (Σ_m w_m amp_m²) / K², w = 1 at DC and Nyquist, 4 between
+    mult[0] = 1.0
+    if k % 2 == 0:
+        im[..., -1] = 0.0
+        mult[-1] = 1.0
+    sd = ((mult * amp * amp).sum() / (k * k)).sqrt()
+    x = torch.fft.irfft(torch.complex(re * amp, im * amp), n=k, dim=-1) / sd  # (N, 4, K), unit variance
+    return x.transpose(1, 2).contiguous()
