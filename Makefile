@@ -2,8 +2,9 @@
 PY ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 BIN := $(VENV)/bin
-# The CPU wheel of torch; a CUDA deployment installs torch from the CUDA wheels instead (see the Dockerfile).
-TORCH_VERSION ?= 2.13.0
+# Where torch's CPU build (pinned in requirements/lock.txt) comes from: pip's find-links where one is configured
+# (machines that keep the wheel on disk), else the CPU index. The CUDA image uses PyPI's torch (docs/deploy.md).
+TORCH_INDEX ?= $(if $(shell $(PY) -m pip config get global.find-links 2>/dev/null),,https://download.pytorch.org/whl/cpu)
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 PYTEST_ARGS ?=
 
@@ -11,10 +12,13 @@ PYTEST_ARGS ?=
 
 install: $(VENV)/.installed
 
-$(VENV)/.installed: pyproject.toml
+# The image's lock first (every package pinned with its hashes, torch's CPU build: requirements/lock.sh), then
+# the project editable with the dev and ray extras on top of it (what the lock pins stays as it is).
+$(VENV)/.installed: pyproject.toml requirements/lock.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q torch==$(TORCH_VERSION)
+	$(BIN)/pip install -q --require-hashes --no-deps --only-binary=:all: -r requirements/lock.txt \
+		$(if $(TORCH_INDEX),--extra-index-url $(TORCH_INDEX))
 	$(BIN)/pip install -q -e '.[dev,ros2,ray]'
 	touch $@
 

@@ -1,5 +1,5 @@
 # docker compose up            — the lab on CPU, http://localhost:8000
-# docker compose --profile gpu up softmpc-gpu   — the same with the GPU reserved (build arg for CUDA torch)
+# docker compose --profile gpu up softmpc-gpu   — the same with the GPU reserved and PyPI's torch (CUDA 13.0)
 # docker compose --profile ray up ray-head ray-worker softmpc-ray   — jobs fan out on a Ray cluster (docs/ray.md)
 services:
   softmpc:
@@ -20,7 +20,9 @@ services:
     build:
       context: .
       args:
-        TORCH_INDEX: https://download.pytorch.org/whl/cu124
+        # PyPI's own torch 2.13.0 for Linux is the CUDA build (CUDA 13.0 libraries as nvidia-* wheels)
+        LOCK: requirements/lock-cuda.txt
+        TORCH_INDEX: https://pypi.org/simple
     image: softmpc:cuda
     ports:
       - "8000:8000"
@@ -46,7 +48,7 @@ services:
     build:
       context: .
       args:
-        EXTRAS: ros2,ray
+        LOCK: requirements/lock-ray.txt
     image: softmpc:ray
     command: ["ray", "start", "--head", "--port=6379", "--num-cpus=2", "--include-dashboard=false", "--block"]
     volumes:

@@ -36,7 +36,7 @@ def test_compose_ray_profile_has_a_head_a_worker_and_a_service_on_ray() -> None:
     assert "--address=ray-head:6379" in ray_services["ray-worker"]["command"]
     env = ray_services["softmpc-ray"]["environment"]
     assert env["SOFTMPC_EXECUTOR"] == "ray" and env["SOFTMPC_RAY_ADDRESS"]
-    assert ray_services["ray-head"]["build"]["args"]["EXTRAS"] == "ros2,ray"
+    assert ray_services["ray-head"]["build"]["args"]["LOCK"] == "requirements/lock-ray.txt"
     assert "profiles" not in services["softmpc"]  # the default service stays local
 
 
