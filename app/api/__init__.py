@@ -19,7 +19,7 @@ API_PREFIX = "/api/v1"
 def register(app: FastAPI) -> None:
     """Mount /api/v1 (token-protected when configured), error handlers, start-up hooks, readiness checks."""
     from app.api import service
-    from app.api.routes import analysis, jobs, resources, simulate
+    from app.api.routes import analysis, export, jobs, resources, simulate
 
     if not hasattr(app.state, "readiness_checks"):
         app.state.readiness_checks = {}
@@ -33,6 +33,7 @@ def register(app: FastAPI) -> None:
         api.include_router(router)
     api.include_router(jobs.router)
     api.include_router(analysis.router)
+    api.include_router(export.router)
     api.include_router(simulate.router)
     app.include_router(api)
     install_error_handlers(app)

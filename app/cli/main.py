@@ -18,7 +18,7 @@ cli = typer.Typer(
 )
 
 #: Modules under app.cli that define ``register(cli)``; each area owns its own.
-COMMAND_MODULES = ("serve", "physics", "learning", "control", "hardware", "db", "live", "cluster")
+COMMAND_MODULES = ("serve", "physics", "learning", "control", "hardware", "db", "live", "cluster", "export")
 
 
 def _version(value: bool) -> None:
