@@ -41,6 +41,7 @@ NAV: list[tuple[str, str]] = [
     ("/models", "Models"),
     ("/experiments", "Experiments"),
     ("/pipelines", "Pipelines"),
+    ("/jobs", "Jobs"),
     ("/compare", "Compare"),
     ("/sweeps", "Sweeps"),
     ("/batches", "Batches"),
@@ -118,7 +119,30 @@ def new_form(request: Request, form: str) -> Response:
         fields=fields,
         description=" ".join((schema or {}).get("description", "").split("\n\n")[0].split()),
         available=schema is not None,
+        presets=experiment_presets() if form in ("experiment", "batch") else {},
     )
+
+
+def experiment_presets() -> dict[str, dict[str, Any]]:
+    """The closed-loop settings of the reproduce presets (``core.experiments.reproduce.EXPERIMENT_PRESETS``) as
+    form values: the planner's population, horizon, knots and control period (s), and the step reference's
+    number of targets and hold time (s). Keyed by the last part of a field's path."""
+    try:
+        from core.experiments.reproduce import EXPERIMENT_PRESETS
+    except Exception:  # core being reshaped: the form works without presets
+        return {}
+    out: dict[str, dict[str, Any]] = {}
+    for name, p in EXPERIMENT_PRESETS.items():
+        out[name] = {
+            "population": p.population,
+            "horizon": p.horizon,
+            "knots": p.knots,
+            "control_dt": p.control_dt,
+            "n": p.n_steps,
+            "hold_s": p.hold_s,
+            "seconds": p.n_steps * p.hold_s,
+        }
+    return out
 
 
 def _list_page(kind: str) -> Any:
@@ -145,6 +169,17 @@ def _detail_page(kind: str) -> Any:
     def page(request: Request, record_id: str) -> Response:
         if not record_id.replace("-", "").replace("_", "").isalnum():
             raise HTTPException(404, "page not found")
+        if logged_in(request) and not _record_exists(request, kind, record_id):
+            return _render(
+                request,
+                "not_found.html",
+                status_code=404,
+                page="not-found",
+                title=f"{label} {record_id} not found",
+                kind=kind,
+                label=label,
+                record_id=record_id,
+            )
         return _render(
             request,
             f"{kind}_detail.html",
@@ -157,6 +192,22 @@ def _detail_page(kind: str) -> Any:
         )
 
     return page
+
+
+def _record_exists(request: Request, kind: str, record_id: str) -> bool:
+    """Whether record ``record_id`` of ``kind`` is in the database (True when that cannot be told here)."""
+    db = getattr(request.app.state, "db", None)
+    if db is None:
+        return True
+    if not record_id.isdigit() or not 1 <= int(record_id) <= 2**53:
+        return False
+    from app.db.models import RECORD_CLASSES, Job
+
+    cls = Job if kind == "jobs" else RECORD_CLASSES.get(kind[:-1])
+    if cls is None:
+        return True
+    with db.read() as session:
+        return session.get(cls, int(record_id)) is not None
 
 
 # Explicit routes per kind (no catch-all "/{kind}", which would shadow routes other parts register later).

@@ -394,7 +394,7 @@ def test_the_header_estop_goes_through_the_rest_api(service: Service, page: Watc
     with pg.expect_request(lambda r: r.url.endswith("/api/v1/estop") and r.method == "POST") as req:
         pg.get_by_role("button", name="E-stop").click()
     assert json.loads(req.value.post_data or "{}")["reason"] == "e-stop from the dashboard"
-    pg.locator("#estop-status", has_text="E-stop sent").wait_for()
-    # nothing is connected in this service, and the page says so rather than claiming a stop
-    assert "no hardware run is active" in pg.locator("#estop-status").inner_text()
+    pg.locator("#estop-status", has_text="E-stop").wait_for()
+    # nothing is connected or running in this service, and the page says so rather than claiming a stop
+    assert "nothing was running" in pg.locator("#estop-status").inner_text()
     assert page.problems() == []

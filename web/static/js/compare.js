@@ -73,7 +73,8 @@ async function compare(ids, pid = null) {
   cards[0].hidden = false;
   // From a reproduce pipeline's page: its results carry the paper's numbers and the preset's caveat.
   const results = pid ? (await pipelineResults(pid).catch(() => null))?.results : null;
-  clear(document.getElementById("table2"), renderTable2(cmp, { results }));
+  const records = await Promise.all(rows.map((r) => api(`${API}/experiments/${r.id}`).catch(() => null)));
+  clear(document.getElementById("table2"), renderTable2(cmp, { results, references: referencesOf(records.filter(Boolean)) }));
   // Overlaid plots from each experiment's time series.
   const series = [];
   for (const r of rows) {
@@ -183,12 +184,34 @@ export async function pipelineResults(pid) {
   return { results, artifacts: list };
 }
 
+/** What an experiment tracked, in words (its reference spec and duration): runs are compared only with runs
+ *  that tracked the same. */
+export function referenceLabel(ref, duration) {
+  if (!ref || typeof ref !== "object") return "the default reference";
+  const kind = String(ref.kind || "reference").replace(/_/g, " ");
+  const skip = new Set(["kind"]);
+  const parts = Object.entries(ref)
+    .filter(([k, v]) => !skip.has(k) && v !== null && typeof v !== "object")
+    .map(([k, v]) => `${k.replace(/_/g, " ")} ${typeof v === "number" ? fmtNum(v) : v}`);
+  const lists = Object.entries(ref).filter(([, v]) => Array.isArray(v)).map(([k, v]) => `${k.replace(/_/g, " ")} [${v.map((x) => (Array.isArray(x) ? `(${x.map((y) => fmtNum(y, 3)).join(", ")})` : fmtNum(x, 3))).join(", ")}]`);
+  const dur = Number(duration) > 0 ? `, ${fmtNum(Number(duration))} s` : "";
+  return `${kind}: ${[...parts, ...lists].join(", ")}${dur}`;
+}
+
+/** {experiment id: reference label} of experiment records. */
+export function referencesOf(records) {
+  const out = {};
+  for (const r of records) out[String(r.id)] = referenceLabel(r.params?.reference, r.params?.duration_s);
+  return out;
+}
+
 /** Table 2 rows of a reproduce's results.json: one per closed-loop run. */
 export function pipelineRows(results) {
   return Object.entries(results.experiments || {}).map(([name, m]) => ({
     experiment_id: name,
     name,
     model: "",
+    reference: /sine/.test(name) ? "sine" : /ramp/.test(name) ? "ramp" : "random steps",
     itae: m.itae ?? null,
     mean_error: m.mean_error ?? null,
     median_error: m.median_error ?? null,
@@ -222,14 +245,28 @@ export function compareRows(cmp) {
   });
 }
 
-/** The Table 2 layout: one row per experiment, the paper's four columns, best value in bold. */
-export function renderTable2(cmp, { results = null, pipeline = null, paperRows = true } = {}) {
+/** The Table 2 layout: one row per experiment, the paper's four columns, best value in bold — among the runs
+ *  that tracked the same reference only (a 2 s sine is never "beaten" by a 12 s step run). `references`:
+ *  {experiment id: label of what it tracked}; rows are grouped under one heading per reference when they differ. */
+export function renderTable2(cmp, { results = null, pipeline = null, paperRows = true, references = null } = {}) {
   const rows = compareRows(cmp);
   if (!rows.length) return muted("Nothing to compare.");
-  const best = {};
-  for (const [key] of TABLE2) {
-    const vals = rows.map((r) => Number(r.metrics[key])).filter(Number.isFinite);
-    if (vals.length > 1) best[key] = Math.min(...vals);
+  const refOf = (r) => references?.[String(r.id)] ?? r.raw?.reference ?? "";
+  const groups = [];
+  for (const r of rows) {
+    const key = refOf(r);
+    let g = groups.find((x) => x.key === key);
+    if (!g) groups.push((g = { key, rows: [] }));
+    g.rows.push(r);
+  }
+  const best = new Map(); // group key → {metric: best value}
+  for (const g of groups) {
+    const b = {};
+    for (const [key] of TABLE2) {
+      const vals = g.rows.map((r) => Number(r.metrics[key])).filter(Number.isFinite);
+      if (vals.length > 1) b[key] = Math.min(...vals);
+    }
+    best.set(g.key, b);
   }
   const head = el(
     "tr",
@@ -237,22 +274,26 @@ export function renderTable2(cmp, { results = null, pipeline = null, paperRows =
     el("th", { scope: "col" }, "Experiment"),
     TABLE2.map(([, h, u]) => el("th", { scope: "col", class: "num" }, `${h} (${u})`)),
   );
-  const body = rows.map((r) =>
+  const grouped = groups.length > 1;
+  const rowOf = (r, b) =>
     el(
       "tr",
-      { dataset: { experiment: String(r.id) } },
+      { dataset: { experiment: String(r.id), reference: refOf(r) } },
       el("th", { scope: "row" }, pipeline ? r.label : el("a", { href: `/experiments/${r.id}` }, r.label)),
       TABLE2.map(([key, , , scale]) => {
         const v = r.metrics[key];
         const n = Number(v);
         return el(
           "td",
-          { class: `num${best[key] === n ? " best" : ""}`, dataset: { metric: key, value: v == null ? "" : String(v) } },
+          { class: `num${v != null && b[key] === n ? " best" : ""}`, dataset: { metric: key, value: v == null ? "" : String(v) } },
           v == null ? "–" : fmtNum(n * scale, 5),
         );
       }),
-    ),
-  );
+    );
+  const body = groups.flatMap((g) => [
+    grouped ? el("tr", { class: "group" }, el("th", { scope: "colgroup", colspan: String(TABLE2.length + 1), class: "group-row" }, `Reference: ${g.key || "unknown"} (${g.rows.length} run${g.rows.length > 1 ? "s" : ""})`)) : null,
+    ...g.rows.map((r) => rowOf(r, best.get(g.key))),
+  ]).filter(Boolean);
   // The paper's own numbers (hardware), for orientation, when a reproduce's results carry them.
   const paper = Object.entries((paperRows && results?.paper_table2) || {}).map(([name, m]) =>
     el(
@@ -272,7 +313,7 @@ export function renderTable2(cmp, { results = null, pipeline = null, paperRows =
     el(
       "table",
       { class: "table2", id: "table2-table" },
-      el("caption", {}, "Bold: the best value of each column. ITAE summed over the reference's steps; execution time: wall time of one controller step."),
+      el("caption", {}, `Bold: the best value of each column${grouped ? " among the runs that tracked the same reference (the runs below tracked different references, which are not compared with each other)" : ""}. ITAE summed over the reference's steps; execution time: wall time of one controller step.`),
       el("thead", {}, head),
       el("tbody", {}, body),
     ),

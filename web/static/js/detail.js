@@ -80,8 +80,19 @@ function updateStatus() {
     if (status === "running" && frame.getAttribute("src") === "about:blank") frame.src = "/viser/";
     if (status !== "running" && frame.getAttribute("src") !== "about:blank") frame.src = "about:blank";
   }
-  const err = record?.error || job?.error;
+  const err = plainError(record?.error || job?.error);
   showError(document.getElementById("rec-error"), status && ["failed", "lost"].includes(status) && err ? new Error(`${status}: ${err}`) : null);
+}
+
+/** An error as an operator reads it: a Python traceback becomes its last line (the exception and its message);
+ *  the whole traceback stays in the job's log. */
+export function plainError(text) {
+  if (!text) return "";
+  const s = String(text);
+  if (!/Traceback \(most recent call last\)|^\s+File "/m.test(s)) return s;
+  const lines = s.split(/\r?\n/).map((l) => l.trim()).filter(Boolean);
+  const last = [...lines].reverse().find((l) => !/^(File "|Traceback|\^|~)/.test(l)) || lines.at(-1) || s;
+  return `${last.replace(/^[\w.]*(Error|Exception):\s*/, "")} (details in the log)`;
 }
 
 function startWatching(jid) {
@@ -107,12 +118,9 @@ function startWatching(jid) {
       if (j.status === "failed" || j.status === "lost") document.getElementById("log-box").open = true;
     },
     onProgress(p) {
-      const pct = Math.round(Math.min(Math.max(p.fraction, 0), 1) * 100);
-      const bar = document.getElementById("progress");
-      bar.setAttribute("aria-valuenow", String(pct));
-      document.getElementById("progress-fill").style.width = `${pct}%`;
-      document.getElementById("progress-text").textContent = `${pct} %`;
       const status = currentStatus();
+      if (p.fraction < 1) reached = Math.max(reached, p.fraction);
+      setBar(p.fraction, status);
       const left = etaOf(job, p.fraction);
       const eta = left != null && status === "running" ? ` · about ${fmtDuration(left)} left` : "";
       const waiting = status === "queued" ? "Queued: waiting for a free worker…" : "Started: waiting for the first progress report…";
@@ -130,7 +138,10 @@ function startWatching(jid) {
     },
     onStatus(status) {
       updateStatus();
-      if (TERMINAL.has(status)) document.getElementById("progress-msg").textContent = finishedText(status);
+      if (TERMINAL.has(status)) {
+        document.getElementById("progress-msg").textContent = finishedText(status);
+        setBar(job?.progress ?? reached, status);
+      }
     },
     onStream(state) {
       stream.textContent =
@@ -151,9 +162,29 @@ function startWatching(jid) {
       }
       renderRecord();
       renderPlots();
+      if (job && ["cancelled", "failed", "lost"].includes(job.status)) loadPartial();
     },
   });
   renderPlots();
+}
+
+/** The highest progress (0–1) seen below 1: a run stopped early reports "done" (1.0) as it stops, which is not
+ *  how far it got. */
+let reached = 0;
+/** How far a stopped run got (0–1), where its own results say (an experiment: recorded time / planned time). */
+let stoppedAt = null;
+
+function setBar(fraction, status) {
+  const stopped = status && TERMINAL.has(status) && status !== "succeeded";
+  let f = Math.min(Math.max(Number(fraction) || 0, 0), 1);
+  if (stopped && f >= 1) f = stoppedAt ?? reached;
+  const pct = Math.round(f * 100);
+  const bar = document.getElementById("progress");
+  bar.setAttribute("aria-valuenow", String(pct));
+  bar.dataset.status = status || bar.dataset.status;
+  document.getElementById("progress-fill").style.width = `${pct}%`;
+  const word = { cancelled: "Cancelled", failed: "Failed", lost: "Lost" }[status];
+  document.getElementById("progress-text").textContent = stopped ? (pct > 0 ? `${word} at ${pct} %` : word) : `${pct} %`;
 }
 
 function finishedText(status) {
@@ -216,15 +247,82 @@ function renderMetrics() {
     clear(box, dl);
     return;
   }
-  const entries = Object.entries(metrics || {}).filter(([, v]) => typeof v !== "object" || v === null);
+  let entries = Object.entries(metrics || {}).filter(([, v]) => typeof v !== "object" || v === null);
+  let note = null;
+  if (!entries.length && partial?.metrics) {
+    // A run stopped early records no metrics; its result.json has them for the steps it did.
+    entries = Object.entries(partial.metrics).filter(([, v]) => typeof v !== "object" || v === null);
+    note = el("p", { class: "muted small", id: "partial-note" }, `Over the ${fmtNum(partial.seconds, 3)} s recorded before the run was ${currentStatus()}${partial.planned ? ` (of ${fmtNum(partial.planned, 3)} s planned)` : ""}.`);
+  }
   if (!entries.length) {
     clear(box, muted(TERMINAL.has(currentStatus() || "") ? "None." : "None yet."));
     return;
   }
+  if (kind === "experiments") realtimeFlag(Object.fromEntries(entries));
   entries.sort(([a], [b]) => rank(a) - rank(b) || a.localeCompare(b));
   const dl = el("dl", { class: "kv" });
   kv(dl, entries.map(([k, v]) => [k, metricText(k, v)]));
-  clear(box, dl);
+  clear(box, note, dl);
+}
+
+/** {metrics, seconds, planned} of an experiment stopped early, from its result.json (null if none). */
+let partial = null;
+
+async function loadPartial() {
+  if (kind !== "experiments" || partial || Object.keys(record?.metrics || {}).length) return;
+  try {
+    const list = artifactList(await api(`${url}/artifacts`));
+    const a = list.find((x) => x.name === "result.json");
+    if (!a) return;
+    const raw = await api(a.url);
+    const res = typeof raw === "string" ? JSON.parse(raw) : raw;
+    if (!res?.metrics || !Object.keys(res.metrics).length) return;
+    partial = { metrics: res.metrics, seconds: null, planned: Number(res.meta?.duration_s) || null };
+  } catch {
+    return;
+  }
+  try {
+    const cols = columns(await api(`${url}/timeseries?format=json`));
+    if (cols.t?.length) {
+      const dt = Number(record.params?.nempc?.control_dt ?? record.params?.planner?.control_dt) || (cols.t.length > 1 ? cols.t[1] - cols.t[0] : 0);
+      partial.seconds = cols.t.at(-1) - cols.t[0] + dt;
+      if (partial.planned) stoppedAt = Math.min(partial.seconds / partial.planned, 0.999);
+    }
+  } catch {
+    /* the metrics alone */
+  }
+  renderMetrics();
+  const status = currentStatus();
+  if (status && TERMINAL.has(status)) setBar(job?.progress ?? 1, status);
+}
+
+/** Steps of the run, when the time series is loaded (else estimated from the duration). */
+let nSteps = null;
+
+/** Deadline misses in plain words: the controller's step took longer than its control period. */
+function realtimeFlag(metrics) {
+  const box = document.getElementById("rt-flag");
+  if (!box) return;
+  const period = Number(record?.params?.nempc?.control_dt ?? record?.params?.planner?.control_dt);
+  const misses = Number(metrics.deadline_misses);
+  const median = Number(metrics.step_time_ms_median);
+  if (!(misses > 0) || !Number.isFinite(period)) {
+    box.hidden = true;
+    return;
+  }
+  const periodMs = period * 1000;
+  const steps = nSteps || (Number(record?.params?.duration_s) > 0 ? Math.round(record.params.duration_s / period) : null);
+  const of = steps ? ` of ${fmtNum(steps)}` : "";
+  const share = steps ? ` (${Math.round((100 * misses) / steps)} %)` : "";
+  const plant = record?.params?.plant;
+  const hardware = (plant?.plant ?? plant?.kind ?? plant) === "hardware";
+  const slow = Number.isFinite(median) && median > periodMs ? ` A step took ${fmtNum(median, 3)} ms (median) against a ${fmtNum(periodMs, 3)} ms control period, so planning ran about ${fmtNum(median / periodMs, 2)}× slower than real time.` : "";
+  const effect = hardware
+    ? " On the robot each late command arrived after its period: the plan acted on an older state than it was made for."
+    : " In simulation the plant waited for each plan, so the results are those of an idealised controller that had the time; a robot would not. The run also took that much longer on the wall clock.";
+  document.getElementById("rt-flag-text").textContent =
+    `${fmtNum(misses)}${of} control steps${share} missed their deadline.${slow}${effect} A smaller population or horizon (the smoke or quick preset) or a faster device keeps up.`;
+  box.hidden = false;
 }
 
 function rank(k) {
@@ -404,6 +502,8 @@ async function experimentPlots() {
     return false;
   }
   if (!cols.t || !cols.t.length) return false;
+  nSteps = cols.t.length;
+  if (record) renderMetrics();
   document.getElementById("err-hist").closest(".grid-2").hidden = false;
   drawExperiment(box, cols);
   const errs = ["u", "v"].map((a) => cols[`ref_${a}`].map((r, i) => r - cols[a][i]));
@@ -655,7 +755,8 @@ async function pipelineStages() {
       if (exps.length) {
         // The pipeline's experiments are records: Table 2 from the API's /compare, the paper's rows beside it.
         const cmp = await api(`${API}/compare?experiments=${exps.map((e) => e.id).join(",")}`);
-        clear(results, renderTable2(cmp, { results: loaded?.results, paperRows: true }));
+        const { referencesOf } = await import("./compare.js");
+        clear(results, renderTable2(cmp, { results: loaded?.results, paperRows: true, references: referencesOf(exps) }));
       } else if (loaded) {
         clear(results, renderTable2({ rows: pipelineRows(loaded.results) }, { results: loaded.results, pipeline: id }));
         open.href = `/compare?pipeline=${id}`;

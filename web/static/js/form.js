@@ -38,7 +38,9 @@ export function init() {
   }
   syncVariants();
   recordPickers();
+  presets();
   prefill();
+  modelDt();
   for (const input of form.querySelectorAll("[data-path]")) {
     input.addEventListener("input", () => {
       checkBounds(input);
@@ -76,6 +78,120 @@ async function recordPickers() {
   }
 }
 
+/** The enabled input whose dotted path ends with `.name` (or is `name`), optionally under `prefix`. */
+function fieldNamed(name, prefix = "") {
+  return [...form.querySelectorAll("[data-path]")].find((i) => {
+    const p = i.dataset.path;
+    return !i.disabled && (p === name || p.endsWith(`.${name}`)) && p.startsWith(prefix);
+  }) || null;
+}
+
+/** The planner's group prefix ("nempc." or "planner."): where the population field lives. */
+function plannerPrefix() {
+  const pop = fieldNamed("population");
+  return pop ? pop.dataset.path.slice(0, -"population".length) : "";
+}
+
+/** The preset selector: fills the planner's population, horizon, knots and control period and the random-step
+ *  reference (targets, hold time) from the reproduce presets the page carries. */
+function presets() {
+  const sel = document.getElementById("preset");
+  if (!sel) return;
+  const all = JSON.parse(sel.dataset.presets || "{}");
+  sel.addEventListener("change", () => {
+    const p = all[sel.value];
+    if (!p) return;
+    const planner = plannerPrefix();
+    for (const key of ["population", "horizon", "knots", "control_dt"]) {
+      const input = fieldNamed(key, planner);
+      if (input) {
+        input.value = String(p[key]);
+        input.dispatchEvent(new Event("input", { bubbles: true }));
+      }
+    }
+    const kindSel = form.querySelector('[data-variant="reference"]');
+    if (kindSel && [...kindSel.options].some((o) => o.value === "random_steps")) {
+      kindSel.value = "random_steps";
+      kindSel.dispatchEvent(new Event("change"));
+    }
+    for (const key of ["n", "hold_s"]) {
+      const input = fieldNamed(key, "reference.");
+      if (input) input.value = String(p[key]);
+    }
+    const hint = document.getElementById("preset-hint");
+    hint.textContent = `Preset ${sel.value}: ${p.n} steps of ${p.hold_s} s (${p.seconds} s of simulated time) at ${Math.round(1 / p.control_dt)} Hz with a population of ${p.population}. Every field stays editable.`;
+  });
+}
+
+/** The controller's model step dt must equal the chosen model's: filled from the model record, and a
+ *  different value is refused at the field (the run would fail seconds later otherwise). */
+let modelStep = null; // {id, dt} of the chosen model, or null (analytical model: any dt)
+
+function modelDt() {
+  // Enabled or not: the model may be one variant of a union (a recorded model), chosen later.
+  const idInput = [...form.querySelectorAll("input[data-path]")].find((i) => /(^|\.)model_id$/.test(i.dataset.path));
+  if (!idInput) return;
+  let asked = 0;
+  const look = async () => {
+    const n = ++asked;
+    const raw = idInput.value.trim();
+    modelStep = null;
+    const dtInput = fieldNamed("dt", plannerPrefix());
+    if (dtInput) checkModelDt(dtInput);
+    if (!/^\d+$/.test(raw) || !dtInput) return;
+    let dt = null;
+    try {
+      const rec = await api(`${API}/models/${raw}`);
+      dt = findDt(rec);
+      if (dt == null && rec.dataset_id != null) dt = findDt(await api(`${API}/datasets/${rec.dataset_id}`));
+    } catch {
+      return; // an unknown model: the server says so at model_id
+    }
+    if (n !== asked || dt == null) return;
+    modelStep = { id: raw, dt };
+    dtInput.value = String(dt);
+    checkModelDt(dtInput);
+    const hint = document.getElementById(`${dtInput.id}-hint`);
+    if (hint) hint.dataset.model = `Filled from model ${raw}, which steps at ${dt} s.`;
+    setError(dtInput.dataset.path, null);
+  };
+  idInput.addEventListener("change", look);
+  idInput.addEventListener("input", () => {
+    clearTimeout(idInput._t);
+    idInput._t = setTimeout(look, 300);
+  });
+  const dtInput = fieldNamed("dt", plannerPrefix());
+  dtInput?.addEventListener("input", () => checkModelDt(dtInput));
+  if (idInput.value.trim()) look();
+}
+
+/** The model step of a model or dataset record: a "dt" in its params or metrics (at any depth), in s. */
+function findDt(rec) {
+  const seen = [rec?.params, rec?.metrics];
+  while (seen.length) {
+    const o = seen.shift();
+    if (!o || typeof o !== "object") continue;
+    if (Number.isFinite(Number(o.dt)) && Number(o.dt) > 0 && typeof o.dt !== "boolean") return Number(o.dt);
+    for (const v of Object.values(o)) if (v && typeof v === "object" && !Array.isArray(v)) seen.push(v);
+  }
+  return null;
+}
+
+function checkModelDt(input) {
+  if (!modelStep) {
+    if (input.dataset.modelDt) {
+      delete input.dataset.modelDt;
+      input.setCustomValidity("");
+    }
+    return;
+  }
+  input.dataset.modelDt = String(modelStep.dt);
+  const v = input.valueAsNumber;
+  const bad = Number.isFinite(v) && Math.abs(v - modelStep.dt) > 1e-9 * Math.max(1, modelStep.dt);
+  input.setCustomValidity(bad ? `Must be ${modelStep.dt} s: model ${modelStep.id} was trained with that step.` : "");
+  if (!bad) setError(input.dataset.path, null);
+}
+
 /** ?dataset=3 fills a field named dataset, dataset_id or *.dataset_id. */
 function prefill() {
   const params = new URLSearchParams(location.search);
@@ -90,6 +206,7 @@ function prefill() {
 
 function checkBounds(input) {
   if (input.type !== "number") return;
+  if (input.dataset.modelDt) return checkModelDt(input);
   const v = input.valueAsNumber;
   let msg = "";
   if (Number.isFinite(v)) {
@@ -165,7 +282,14 @@ function collect() {
     const type = input.dataset.type;
     let value;
     if (type === "checkbox") value = input.checked;
-    else if (input.value.trim() === "") continue;
+    else if ((type === "integer" || type === "number") && input.value.trim() === "") {
+      // Empty means "not set" only where the schema allows null; anywhere else it would silently become the
+      // server's default (e.g. the paper's population of 1500), so it is refused here, at the field.
+      if (input.hasAttribute("data-nullable")) continue;
+      const dflt = input.dataset.default ? ` (the default is ${input.dataset.default})` : "";
+      problems.push([path, `Enter a ${type === "integer" ? "whole number" : "number"}: this field cannot be left empty${dflt}.`]);
+      continue;
+    } else if (input.value.trim() === "") continue;
     else if (type === "list") {
       const parts = input.value.split(",").map((x) => x.trim()).filter(Boolean);
       value = input.dataset.item === "string" ? parts : parts.map(Number);
