@@ -16,10 +16,17 @@ Kinds and their options (defaults in brackets):
 - ``sum``: the sum of ``parts``; ``sequence``: ``parts`` one after another, each with its ``duration``.
 Every spec may carry ``channels`` [4] and ``clip`` [[8, 400]] (null: no clipping; the default clip is the safe
 command range).
+
+Bounds (checked before anything is built, so that a spec that is accepted can always be stored and served):
+``sum`` / ``sequence`` nest at most :data:`MAX_DEPTH` levels, a spec has at most :data:`MAX_NODES` signals in all
+and its JSON at most :data:`MAX_JSON_DEPTH` levels of objects and lists; numbers are finite; a kind takes only its
+own fields; ``hold_min`` >= 1 ms; ``channels`` <= 64; ``steps`` and sequence parts are bounded in size and length
+(:data:`MAX_STEPS_ROWS`, :data:`MAX_DURATION_S`).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -37,6 +44,32 @@ SQUARE_DEFAULTS: dict[str, Any] = {
     "extreme_prob": 0.0,
 }
 KINDS = ("square", "steps", "sine", "ramp", "triangle", "constant", "sum", "sequence")
+#: Most levels of ``sum`` / ``sequence`` nesting (a plain signal is level 1).
+MAX_DEPTH = 8
+#: Most signals (nodes) in one spec, all levels together.
+MAX_NODES = 256
+#: Most nested JSON objects / lists in one spec (each signal level takes two: its object and its ``parts``).
+MAX_JSON_DEPTH = 2 * MAX_DEPTH + 4
+#: Most rows of a ``steps`` signal.
+MAX_STEPS_ROWS = 100_000
+#: Longest duration of a signal or a sequence part (s).
+MAX_DURATION_S = 36_000.0
+MAX_CHANNELS = 64
+#: Shortest square-wave hold (s): the simulation's own step.
+MIN_HOLD_S = 1e-3
+#: Most square-wave switches per channel (duration / hold_min).
+MAX_SWITCHES = 4e6
+_COMMON = {"kind", "channels", "clip", "duration"}
+FIELDS: dict[str, set[str]] = {
+    "square": set(SQUARE_DEFAULTS) | {"start"},
+    "steps": {"times", "values"},
+    "sine": {"offset", "amplitude", "frequency", "phase"},
+    "ramp": {"start", "end", "t0", "t1"},
+    "triangle": {"low", "high", "period", "phase"},
+    "constant": {"value"},
+    "sum": {"parts"},
+    "sequence": {"parts"},
+}
 
 
 class SignalError(ValueError):
@@ -64,6 +97,46 @@ class Signal:
         return {"spec": self.spec, "seed": self.seed}
 
 
+def check_spec(spec: Any) -> None:
+    """Reject a spec that nests too deep, is too large or holds a non-finite number (SignalError naming the field).
+
+    Iterative (never recursion), so an arbitrarily deep input is refused cheaply rather than crashing anything.
+    """
+    # (value, JSON depth, signal level, path, whether value is a signal spec)
+    stack: list[tuple[Any, int, int, str, bool]] = [(spec, 1, 1, "signal", True)]
+    nodes = 0
+    while stack:
+        value, depth, level, path, is_signal = stack.pop()
+        if depth > MAX_JSON_DEPTH:
+            raise SignalError(f"{path}: nested deeper than {MAX_JSON_DEPTH} levels")
+        if isinstance(value, dict):
+            if is_signal:
+                nodes += 1
+                if nodes > MAX_NODES:
+                    raise SignalError(f"signal: more than {MAX_NODES} signals in one spec")
+                if level > MAX_DEPTH:
+                    raise SignalError(f"{path}: sum / sequence nested deeper than {MAX_DEPTH} levels")
+            for k, v in value.items():
+                if not isinstance(k, str):
+                    raise SignalError(f"{path}: keys must be strings")
+                if is_signal and k == "parts" and isinstance(v, list | tuple):
+                    if len(v) > MAX_NODES:
+                        raise SignalError(f"{path}.parts: at most {MAX_NODES} parts")
+                    for i, p in enumerate(v):
+                        stack.append((p, depth + 2, level + 1, f"{path}.parts[{i}]", True))
+                else:
+                    stack.append((v, depth + 1, level, f"{path}.{k}", False))
+        elif isinstance(value, list | tuple):
+            if len(value) > MAX_STEPS_ROWS:
+                raise SignalError(f"{path}: at most {MAX_STEPS_ROWS} entries")
+            for i, v in enumerate(value):
+                stack.append((v, depth + 1, level, f"{path}[{i}]", False))
+        elif isinstance(value, float) and not math.isfinite(value):
+            raise SignalError(f"{path}: numbers must be finite")
+        elif value is not None and not isinstance(value, bool | int | float | str):
+            raise SignalError(f"{path}: expected JSON values")
+
+
 def _vec(spec: dict[str, Any], key: str, default: Any, channels: int) -> np.ndarray:
     val = spec.get(key, default)
     arr = np.broadcast_to(np.asarray(val, dtype=np.float64), (channels,)) if np.ndim(val) <= 1 else None
@@ -79,8 +152,10 @@ def _square(spec: dict[str, Any], duration: float, rng: np.random.Generator, ch:
     hmin, hmax = float(spec["hold_min"]), float(spec["hold_max"])
     if not (low <= high):
         raise SignalError("signal.low: must be <= high")
-    if not (0 < hmin <= hmax):
-        raise SignalError("signal.hold_min: need 0 < hold_min <= hold_max")
+    if not (MIN_HOLD_S <= hmin <= hmax):
+        raise SignalError(f"signal.hold_min: need {MIN_HOLD_S:g} s <= hold_min <= hold_max")
+    if duration / hmin > MAX_SWITCHES:
+        raise SignalError(f"signal.hold_min: duration / hold_min must be at most {MAX_SWITCHES:g} switches")
     n_ch = 1 if spec.get("sync") else ch
     switch_times: list[np.ndarray] = []
     levels: list[np.ndarray] = []
@@ -117,11 +192,13 @@ def _build(spec: dict[str, Any], duration: float, rng: np.random.Generator, ch: 
         raise SignalError(f"signal.kind: unknown kind {kind!r} (one of {', '.join(KINDS)})")
     full = dict(spec)
     full["kind"] = kind
+    unknown = set(full) - FIELDS[kind] - _COMMON
+    if unknown:
+        raise SignalError(f"signal.{sorted(unknown)[0]}: unknown field for kind {kind!r}")
+    if not (0 < duration <= MAX_DURATION_S):
+        raise SignalError(f"signal.duration: must be in (0, {MAX_DURATION_S:g}] s")
     if kind == "square":
         full = {**SQUARE_DEFAULTS, **full}
-        unknown = set(full) - set(SQUARE_DEFAULTS) - {"kind", "channels", "clip", "start"}
-        if unknown:
-            raise SignalError(f"signal.{sorted(unknown)[0]}: unknown field")
         return _square(full, duration, rng, ch), full
     if kind == "constant":
         val = _vec(full, "value", (P_MIN + P_MAX) / 2, ch)
@@ -171,7 +248,10 @@ def _build(spec: dict[str, Any], duration: float, rng: np.random.Generator, ch: 
     for p in parts:
         sub = dict(p)
         sub.setdefault("clip", None)
-        dur = float(sub.get("duration", duration)) if kind == "sequence" else duration
+        try:
+            dur = float(sub.get("duration", duration)) if kind == "sequence" else duration
+        except (TypeError, ValueError):
+            raise SignalError("signal.parts.duration: expected a number of seconds") from None
         fn, sp = _build(sub, dur, rng, ch)
         built.append((fn, sp, dur))
     full["parts"] = [b[1] for b in built]
@@ -195,12 +275,19 @@ def make_signal(
     spec: dict[str, Any] | None, duration_s: float, seed: int, *, channels: int | None = None
 ) -> Signal:
     """Build a signal over [0, duration_s] from ``spec`` (None: the default random square wave) and ``seed``."""
+    check_spec(spec)
     spec = dict(spec) if spec is not None else {"kind": "square"}
-    ch = int(channels if channels is not None else spec.get("channels", 4))
-    if ch < 1:
-        raise SignalError("signal.channels: must be >= 1")
+    raw_ch = channels if channels is not None else spec.get("channels", 4)
+    if isinstance(raw_ch, bool) or not isinstance(raw_ch, int) or not 1 <= raw_ch <= MAX_CHANNELS:
+        raise SignalError(f"signal.channels: must be an integer in 1..{MAX_CHANNELS}")
+    ch = raw_ch
     clip = spec.get("clip", [P_MIN, P_MAX])
-    if clip is not None and (len(clip) != 2 or not clip[0] <= clip[1]):
+    if clip is not None and (
+        not isinstance(clip, list | tuple)
+        or len(clip) != 2
+        or not all(isinstance(c, int | float) and not isinstance(c, bool) for c in clip)
+        or not clip[0] <= clip[1]
+    ):
         raise SignalError("signal.clip: expected [low, high]")
     rng = np.random.default_rng(seed)
     fn, full = _build(spec, float(duration_s), rng, ch)

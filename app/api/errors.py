@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 from collections.abc import Callable, Coroutine
 from http import HTTPStatus
 from typing import Any
@@ -71,14 +72,38 @@ def _loc(loc: tuple[Any, ...] | list[Any]) -> str:
     return ".".join(str(p) for p in loc)
 
 
+#: A validator's message that starts by naming its field: ``"runs: required unless preset is given"``.
+_NAMED = re.compile(r"^([A-Za-z_]\w*(?:(?:\.[A-Za-z_]\w*)|(?:\[\d+\]))*): (.+)$", re.S)
+
+
+def named_field(loc: tuple[Any, ...] | list[Any], message: str) -> tuple[tuple[Any, ...], str]:
+    """The location and message of a ValueError raised by a (model) validator whose message starts with the
+    field it is about: loc ``("body",)`` + ``"runs: must be ..."`` → ``("body", "runs")``, ``"must be ..."``.
+    A prefix that repeats the location's last part is not doubled (``rig.overrides`` + ``"overrides.x: ..."``
+    → ``rig.overrides.x``)."""
+    m = _NAMED.match(message)
+    if not m:
+        return tuple(loc), message
+    parts: list[Any] = [
+        int(p[1:-1]) if p.startswith("[") else p for p in re.findall(r"[A-Za-z_]\w*|\[\d+\]", m.group(1))
+    ]
+    loc = tuple(loc)
+    if loc and parts and str(loc[-1]) == parts[0]:
+        parts = parts[1:]
+    return loc + tuple(parts), m.group(2)
+
+
 def _validation_errors(exc: RequestValidationError) -> list[FieldError]:
     out = []
     for err in exc.errors():
         msg = str(err.get("msg", "invalid"))
+        loc = tuple(err.get("loc", ()))
         ctx_err = (err.get("ctx") or {}).get("error")
         if err.get("type") == "json_invalid" and ctx_err:
             msg = f"{msg}: {ctx_err}"
-        out.append(FieldError(field=_loc(err.get("loc", ())), message=msg, type=str(err.get("type", ""))))
+        elif err.get("type") == "value_error" and ctx_err is not None:
+            loc, msg = named_field(loc, str(ctx_err))
+        out.append(FieldError(field=_loc(loc), message=msg, type=str(err.get("type", ""))))
     return out
 
 
@@ -184,13 +209,10 @@ def api_router(**kwargs: Any) -> Any:
     return APIRouter(route_class=StrictJSONRoute, **kwargs)
 
 
-class _TooLarge(Exception):
-    pass
-
-
 class BodyLimit:
-    """ASGI middleware: request bodies under ``prefix`` larger than ``limit`` bytes get a 413 problem (by the
-    Content-Length header up front, or counted while streaming)."""
+    """ASGI middleware: request bodies under ``prefix`` larger than ``limit`` bytes get a 413 problem, by the
+    Content-Length header up front or, for a chunked body, counted while it is read: the body is read (at most
+    ``limit`` bytes) before the route runs, so that no route's own parsing can turn the refusal into a 400."""
 
     def __init__(self, app: Any, limit: int = MAX_BODY_BYTES, prefix: str = "/api/") -> None:
         self.app, self.limit, self.prefix = app, limit, prefix
@@ -209,26 +231,27 @@ class BodyLimit:
                 if too_big:
                     await problem(413, detail, instance=scope["path"])(scope, receive, send)
                     return
-        received = 0
-        started = False
-
-        async def limited_receive() -> Any:
-            nonlocal received
+        chunks: list[bytes] = []
+        size = 0
+        pending: list[Any] = []
+        while True:
             message = await receive()
-            if message["type"] == "http.request":
-                received += len(message.get("body", b""))
-                if received > self.limit:
-                    raise _TooLarge
-            return message
-
-        async def tracking_send(message: Any) -> None:
-            nonlocal started
-            if message["type"] == "http.response.start":
-                started = True
-            await send(message)
-
-        try:
-            await self.app(scope, limited_receive, tracking_send)
-        except _TooLarge:
-            if not started:
+            if message["type"] != "http.request":  # the client went away: let the app see it
+                pending.append(message)
+                break
+            body = message.get("body", b"")
+            size += len(body)
+            if size > self.limit:
                 await problem(413, detail, instance=scope["path"])(scope, receive, send)
+                return
+            chunks.append(body)
+            if not message.get("more_body", False):
+                break
+        replay = [{"type": "http.request", "body": b"".join(chunks), "more_body": False}, *pending]
+
+        async def replay_receive() -> Any:
+            if replay:
+                return replay.pop(0)
+            return await receive()
+
+        await self.app(scope, replay_receive, send)

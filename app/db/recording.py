@@ -12,7 +12,11 @@ Usage (``softmpc dataset``, ``train``, ``experiment``, ``reproduce`` ...)::
         rec.set(plant="rig", runs=2, duration_s=2.0)
 
 The record is ``running`` inside the block, ``succeeded`` after it, ``failed`` (with the error) when it raises
-and ``cancelled`` on Ctrl-C; the exception propagates. ``artifact_dir`` defaults to
+and ``cancelled`` on Ctrl-C (the error says what was kept: the artifact files written so far, or nothing); the
+exception propagates. A diverging run is still recorded: a non-finite summary metric is stored as null and its
+reason under ``metrics["null_reasons"]``; non-finite points of a series are not stored (the metric_points value
+column is NOT NULL) and counted there (``"series.<name>"``). :func:`finite_point_rows` does the same for any
+writer of metric points (the job workers). ``artifact_dir`` defaults to
 ``<data_dir>/artifacts/<type>s/<id>`` (created); an explicit directory outside the data directory is recorded
 as an absolute path (the API lists such records but serves files only from inside the data directory).
 ``data_dir`` defaults to ``Settings().data_dir`` (``./var``); the schema is migrated to head first.
@@ -35,6 +39,51 @@ from app.db.migrate import ensure_schema, schema_status
 from app.db.models import RECORD_CLASSES, RECORD_TYPES, MetricPoint
 from core.version import __version__, code_revision
 
+#: The metrics key that says why a metric is null (name → reason).
+NULL_REASONS = "null_reasons"
+
+
+def _non_finite(value: Any) -> str | None:
+    """``"nan"``, ``"inf"`` or ``"-inf"`` for a non-finite float (numpy scalars too), else None."""
+    try:
+        f = float(value)
+    except (TypeError, ValueError, OverflowError):
+        return None
+    if isinstance(value, bool) or math.isfinite(f):
+        return None
+    return "nan" if math.isnan(f) else ("inf" if f > 0 else "-inf")
+
+
+def null_reasons(metrics: dict[str, Any], prefix: str = "") -> dict[str, str]:
+    """Dotted name → reason for every non-finite number in ``metrics`` (nested dicts and lists included)."""
+    out: dict[str, str] = {}
+    stack: list[tuple[str, Any]] = [(f"{prefix}{k}", v) for k, v in metrics.items()]
+    while stack:
+        name, value = stack.pop()
+        if isinstance(value, dict):
+            stack.extend((f"{name}.{k}", v) for k, v in value.items())
+        elif isinstance(value, list | tuple):
+            stack.extend((f"{name}[{i}]", v) for i, v in enumerate(value))
+        elif (kind := _non_finite(value)) is not None:
+            out[name] = f"non-finite value ({kind}): the run diverged or the metric is undefined"
+    return out
+
+
+def finite_point_rows(rows: Iterable[dict[str, Any]]) -> tuple[list[dict[str, Any]], dict[str, str]]:
+    """Metric-point rows (``value`` a number) without the non-finite ones, and ``"series.<name>"`` → reason for
+    each series that lost points (what a writer puts under ``metrics["null_reasons"]``): never an IntegrityError."""
+    kept: list[dict[str, Any]] = []
+    dropped: dict[str, int] = {}
+    for row in rows:
+        if _non_finite(row.get("value")) is not None or row.get("value") is None:
+            dropped[str(row.get("name"))] = dropped.get(str(row.get("name")), 0) + 1
+        else:
+            kept.append({**row, "value": float(row["value"]), "step": float(row["step"])})
+    reasons = {
+        f"series.{n}": f"{c} non-finite point(s) not stored (the run diverged)" for n, c in dropped.items()
+    }
+    return kept, reasons
+
 
 class Recording:
     """Handle of the record being written (see the module docstring)."""
@@ -51,23 +100,24 @@ class Recording:
         self._fields: dict[str, Any] = {}
         self._points: list[dict[str, Any]] = []
 
+    def _add_reasons(self, reasons: dict[str, str]) -> None:
+        if reasons:
+            self._metrics[NULL_REASONS] = {**self._metrics.get(NULL_REASONS, {}), **reasons}
+
     def set_metrics(self, metrics: dict[str, Any]) -> None:
-        """Summary metrics (merged; non-finite floats become null)."""
+        """Summary metrics (merged; a non-finite float becomes null, its reason under ``null_reasons``)."""
+        reasons = null_reasons(metrics)
         self._metrics.update(json_safe(metrics))
+        self._add_reasons(reasons)
 
     def add_series(self, name: str, points: Iterable[tuple[float, float]]) -> None:
-        """Points ``(step, value)`` of metric series ``name`` (written in one batch, now)."""
-        rows = [
-            {
-                "record_type": self.record_type,
-                "record_id": self.id,
-                "name": name[:64],
-                "step": float(s),
-                "value": float(v),
-            }
+        """Points ``(step, value)`` of metric series ``name`` (written in one batch, now; non-finite values are
+        not stored, and counted under ``null_reasons``)."""
+        rows, reasons = finite_point_rows(
+            {"record_type": self.record_type, "record_id": self.id, "name": name[:64], "step": s, "value": v}
             for s, v in points
-            if math.isfinite(float(v))
-        ]
+        )
+        self._add_reasons(reasons)
         if rows:
             with self.db.write() as s:
                 s.execute(insert(MetricPoint), rows)
@@ -89,6 +139,17 @@ class Recording:
             rec.status = status
             rec.error = error
             rec.finished_at = utcnow()
+
+
+def _kept(artifact_dir: Path) -> str:
+    """What an interrupted run leaves: the files written so far, or nothing (said so, never assumed)."""
+    try:
+        files = sum(1 for p in artifact_dir.rglob("*") if p.is_file())
+    except OSError:
+        files = 0
+    if files:
+        return f"partial results kept ({files} file(s) written before the interruption)"
+    return "nothing was kept (no file had been written)"
 
 
 def _stored_path(path: Path, data_dir: Path) -> str:
@@ -157,7 +218,7 @@ def record(
         try:
             yield handle
         except KeyboardInterrupt:
-            handle._finish("cancelled", "interrupted (Ctrl-C); partial results kept")
+            handle._finish("cancelled", f"interrupted (Ctrl-C); {_kept(art)}")
             raise
         except BaseException as exc:
             handle._finish("failed", f"{type(exc).__name__}: {exc}"[:2000])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -10,6 +11,27 @@ from sqlalchemy.orm import Session
 
 from app.db.base import utcnow
 from app.db.models import RECORD_CLASSES, TERMINAL, Job, JobEvent
+
+#: What marks a database error's text (driver exception names, SQLAlchemy's statement echo and its help link):
+#: none of it is for users (it names tables and columns and may quote the statement and its parameters).
+_DB_ERROR = re.compile(
+    r"\(?\b(?:sqlite3\.|sqlalchemy\.(?:exc\.)?)?(?:IntegrityError|OperationalError|DatabaseError|"
+    r"ProgrammingError|DataError|InterfaceError|InternalError|NotSupportedError|StatementError|"
+    r"PendingRollbackError)\b|\[SQL:|\[parameters:|sqlalche\.me|constraint failed|no such (?:table|column)"
+)
+DB_ERROR_TEXT = "a database error (details in the job log)"
+
+
+def public_error(error: str | None) -> str | None:
+    """``error`` as a user may see it: the text of a database error (SQL, tables, parameters) is replaced by
+    :data:`DB_ERROR_TEXT`, keeping what came before it (``"could not record the results: "``)."""
+    if error is None:
+        return None
+    m = _DB_ERROR.search(error)
+    if m is None:
+        return error
+    prefix = error[: m.start()].rstrip(" (")
+    return f"{prefix} {DB_ERROR_TEXT}" if prefix else DB_ERROR_TEXT
 
 
 def add_event(session: Session, job: Job, type_: str, data: dict[str, Any]) -> None:
@@ -50,8 +72,10 @@ def enqueue(session: Session, kind: str, params: dict[str, Any], record: Any | N
 def finish(
     session: Session, job: Job, status: str, *, error: str | None = None, exit_code: int | None = None
 ) -> None:
-    """Move ``job`` (and its record) to terminal ``status`` and emit the status event."""
+    """Move ``job`` (and its record) to terminal ``status`` and emit the status event. ``error`` is stored as
+    :func:`public_error` gives it (never SQL)."""
     assert status in TERMINAL
+    error = public_error(error)
     now = utcnow()
     job.status = status
     job.error = error

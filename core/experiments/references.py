@@ -6,6 +6,9 @@ derivative at t + (i+1)·dt, beyond the paper). Each reference has *segments* (s
 reference starts one; a sine or ramp is one segment. The ITAE is computed per segment and summed.
 
 Specs are pydantic models (one definition for the CLI, the REST API and the GUI): :func:`make_reference`.
+Every spec is bounded: numbers finite, at most :data:`MAX_TARGETS` targets and at most :data:`MAX_DURATION_S`
+seconds in all (a step reference's length is its targets × ``hold_s``: an experiment without ``duration_s`` runs
+that long), amplitudes within the joint's range, frequencies and periods positive.
 """
 
 from __future__ import annotations
@@ -14,9 +17,18 @@ import abc
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictInt, model_validator
 
 from core.state import ANGLES, N_STATE, VELOCITIES
+
+#: Longest reference (s), derived lengths included (targets × hold_s).
+MAX_DURATION_S = 3600.0
+#: Most step targets of one reference.
+MAX_TARGETS = 10_000
+#: Largest angle a reference may ask for (rad), offsets and amplitudes together.
+MAX_ANGLE = 3.2
+#: Draws of random_steps before it gives up on min_jump (never reached with min_jump <= bound).
+MAX_DRAWS_PER_TARGET = 10_000
 
 
 class Reference(abc.ABC):
@@ -91,7 +103,11 @@ def random_steps(
     """``n`` targets uniform in [−bound, bound]² (rad), consecutive targets at least ``min_jump`` apart, seeded."""
     rng = np.random.default_rng(seed)
     targets: list[np.ndarray] = []
+    draws = 0
     while len(targets) < n:
+        draws += 1
+        if draws > MAX_DRAWS_PER_TARGET * n:
+            raise ValueError("min_jump: too large for bound (consecutive targets cannot be that far apart)")
         q = rng.uniform(-bound, bound, 2)
         if not targets or np.linalg.norm(q - targets[-1]) >= min_jump:
             targets.append(q)
@@ -163,52 +179,90 @@ class RampReference(Reference):
 
 # ---------------------------------------------------------------------- specs (pydantic)
 class _Spec(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+Angle = Annotated[float, Field(ge=-MAX_ANGLE, le=MAX_ANGLE)]
+Hold = Annotated[float, Field(gt=0, le=MAX_DURATION_S, description="s")]
+Duration = Annotated[float, Field(gt=0, le=MAX_DURATION_S, description="s")]
+
+
+def _check_length(n: int, hold_s: float) -> None:
+    if n * hold_s > MAX_DURATION_S:
+        raise ValueError(
+            f"hold_s: targets × hold_s must be at most {MAX_DURATION_S:g} s (got {n * hold_s:g} s)"
+        )
 
 
 class StepsSpec(_Spec):
-    """Explicit step targets [[u, v], ...] (rad), each held hold_s seconds."""
+    """Explicit step targets [[u, v], ...] (rad), each held hold_s seconds (at most 3600 s in all)."""
 
     kind: Literal["steps"] = "steps"
-    targets: list[tuple[float, float]] = Field(min_length=1, max_length=10_000)
-    hold_s: float = Field(4.0, gt=0, le=3600)
+    targets: list[tuple[Angle, Angle]] = Field(min_length=1, max_length=MAX_TARGETS)
+    hold_s: Hold = 4.0
 
     @model_validator(mode="after")
     def _bounded(self) -> StepsSpec:
-        if any(abs(a) > 3.2 for q in self.targets for a in q):
-            raise ValueError("targets: angles must be within ±3.2 rad")
+        _check_length(len(self.targets), self.hold_s)
         return self
 
 
 class RandomStepsSpec(_Spec):
-    """n random step targets uniform in [−bound, bound]² rad, seeded."""
+    """n random step targets uniform in [−bound, bound]² rad, seeded (at most 3600 s in all)."""
 
     kind: Literal["random_steps"] = "random_steps"
-    n: int = Field(8, ge=1, le=10_000)
-    hold_s: float = Field(4.0, gt=0, le=3600)
-    seed: int = Field(0, ge=0)
+    n: StrictInt = Field(8, ge=1, le=MAX_TARGETS)
+    hold_s: Hold = 4.0
+    seed: StrictInt = Field(0, ge=0, le=2**31 - 1)
     bound: float = Field(1.0, gt=0, le=1.6)
-    min_jump: float = Field(0.3, ge=0, le=3.0)
+    min_jump: float = Field(0.3, ge=0, le=3.0, description="rad; at most bound")
+
+    @model_validator(mode="after")
+    def _bounded(self) -> RandomStepsSpec:
+        _check_length(self.n, self.hold_s)
+        if self.min_jump > self.bound:
+            raise ValueError("min_jump: must be at most bound (else the draw may never end)")
+        return self
+
+
+def _check_amplitude(amplitude: tuple[float, float], offset: tuple[float, float]) -> None:
+    if any(abs(a) + abs(o) > MAX_ANGLE for a, o in zip(amplitude, offset, strict=True)):
+        raise ValueError(f"amplitude: |offset| + |amplitude| must be at most {MAX_ANGLE} rad")
 
 
 class SineSpec(_Spec):
     """Sines per axis (rad, Hz, s)."""
 
     kind: Literal["sine"] = "sine"
-    amplitude: tuple[float, float] = (0.6, 0.6)
-    frequency_hz: tuple[float, float] = (0.1, 0.15)
-    phase: tuple[float, float] = (0.0, 1.5707963267948966)
-    offset: tuple[float, float] = (0.0, 0.0)
-    duration: float = Field(20.0, gt=0, le=36_000)
+    amplitude: tuple[Angle, Angle] = (0.6, 0.6)
+    frequency_hz: tuple[float, float] = Field((0.1, 0.15), description="Hz, each in [0, 50]")
+    phase: tuple[float, float] = Field((0.0, 1.5707963267948966), description="rad, each within ±2π")
+    offset: tuple[Angle, Angle] = (0.0, 0.0)
+    duration: Duration = 20.0
+
+    @model_validator(mode="after")
+    def _bounded(self) -> SineSpec:
+        _check_amplitude(self.amplitude, self.offset)
+        if any(not 0 <= f <= 50 for f in self.frequency_hz):
+            raise ValueError("frequency_hz: each must lie in [0, 50] Hz")
+        if any(abs(p) > 2 * np.pi for p in self.phase):
+            raise ValueError("phase: each must lie within ±2π rad")
+        return self
 
 
 class RampSpec(_Spec):
     """Triangle-wave ramps per axis (rad, s)."""
 
     kind: Literal["ramp"] = "ramp"
-    amplitude: tuple[float, float] = (0.6, 0.6)
-    period_s: tuple[float, float] = (10.0, 14.0)
-    duration: float = Field(20.0, gt=0, le=36_000)
+    amplitude: tuple[Angle, Angle] = (0.6, 0.6)
+    period_s: tuple[float, float] = Field((10.0, 14.0), description="s, each in [0.02, 3600]")
+    duration: Duration = 20.0
+
+    @model_validator(mode="after")
+    def _bounded(self) -> RampSpec:
+        if any(not 0.02 <= p <= MAX_DURATION_S for p in self.period_s):
+            raise ValueError("period_s: each must lie in [0.02, 3600] s")
+        return self
 
 
 ReferenceSpec = Annotated[StepsSpec | RandomStepsSpec | SineSpec | RampSpec, Field(discriminator="kind")]

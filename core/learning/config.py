@@ -8,13 +8,29 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictInt, model_validator
 
 from core.state import Q_LIMIT
 
+#: Bounds on every size a training may be given (per field below); they hold presets and requests alike, so that
+#: no override can make one training unbounded in memory or time. Widths, depths, batch and epoch counts:
+MAX_WIDTH = 2048
+MAX_LAYERS = 8
+MAX_BATCH = 8192
+MAX_EPOCHS = 1000
+MAX_HORIZON = 1000
+MAX_STAGES = 16
+MAX_WINDOWS = 10_000_000
+#: Most epochs of all stages together.
+MAX_TOTAL_EPOCHS = 5000
+
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+Width = Annotated[StrictInt, Field(ge=1, le=MAX_WIDTH)]
+Layers = Annotated[StrictInt, Field(ge=1, le=MAX_LAYERS)]
 
 
 class PaperNetConfig(_Strict):
@@ -28,23 +44,23 @@ class PaperNetConfig(_Strict):
     """
 
     arch: Literal["paper"] = "paper"
-    x_hidden: int = Field(256, ge=1)
-    x_layers: int = Field(2, ge=1)
-    u_hidden: int = Field(256, ge=1)
-    u_layers: int = Field(2, ge=1)
-    out_hidden: int = Field(512, ge=1)
-    out_layers: int = Field(2, ge=1)
+    x_hidden: Width = 256
+    x_layers: Layers = 2
+    u_hidden: Width = 256
+    u_layers: Layers = 2
+    out_hidden: Width = 512
+    out_layers: Layers = 2
     activation: Literal["leaky_relu", "relu", "tanh", "elu", "silu"] = "leaky_relu"
-    negative_slope: float = 0.01
+    negative_slope: float = Field(0.01, ge=0.0, le=1.0)
     dropout: float = Field(0.0, ge=0.0, lt=1.0)
-    history: int = Field(1, ge=1, le=10)
+    history: StrictInt = Field(1, ge=1, le=10)
 
 
 class PublicNetConfig(_Strict):
     """The public implementation's single path: 12 → ``hidden`` → ``hidden`` → 8 (LeakyReLU 0.01, one dropout)."""
 
     arch: Literal["public"] = "public"
-    hidden: int = Field(505, ge=1)
+    hidden: Width = 505
     dropout: float = Field(0.0, ge=0.0, lt=1.0)
 
 
@@ -56,16 +72,16 @@ class GuardConfig(_Strict):
     pressures ∈ [pressure_min, pressure_max] kPa, angles ∈ [−angle_limit, angle_limit] rad."""
 
     enabled: bool = True
-    pressure_min: float = 0.0
-    pressure_max: float = 500.0
-    angle_limit: float = Field(Q_LIMIT, gt=0.0)
+    pressure_min: float = Field(0.0, ge=0.0, le=1000.0)
+    pressure_max: float = Field(500.0, ge=0.0, le=1000.0)
+    angle_limit: float = Field(Q_LIMIT, gt=0.0, le=3.2)
 
 
 class Stage(_Strict):
     """One stage of the rollout curriculum: rollouts of ``horizon`` steps (0.02 s each) for ≤ ``epochs`` epochs."""
 
-    horizon: int = Field(ge=1)
-    epochs: int = Field(ge=1)
+    horizon: StrictInt = Field(ge=1, le=MAX_HORIZON)
+    epochs: StrictInt = Field(ge=1, le=MAX_EPOCHS)
 
 
 class AugmentConfig(_Strict):
@@ -79,9 +95,9 @@ class AugmentConfig(_Strict):
     """
 
     fraction: float = Field(0.3, gt=0.0, lt=1.0)
-    pool: int = Field(16384, ge=1)
-    velocity_std: float = Field(2.0, ge=0.0)
-    angle_max: float = Field(1.5, gt=0.0)
+    pool: StrictInt = Field(16384, ge=1, le=1_000_000)
+    velocity_std: float = Field(2.0, ge=0.0, le=100.0)
+    angle_max: float = Field(1.5, gt=0.0, le=3.2)
     switch_prob: float = Field(0.04, ge=0.0, le=1.0)
 
 
@@ -94,25 +110,25 @@ class TrainConfig(_Strict):
     checkpoint is kept and the next stage starts from it.
     """
 
-    name: str = "custom"
+    name: str = Field("custom", max_length=64)
     net: NetConfig = Field(default_factory=PaperNetConfig)
     guards: GuardConfig = Field(default_factory=GuardConfig)
-    stages: tuple[Stage, ...] = (Stage(horizon=100, epochs=30),)
-    lr: float = Field(1.89e-4, gt=0.0)
+    stages: tuple[Stage, ...] = Field((Stage(horizon=100, epochs=30),), max_length=MAX_STAGES)
+    lr: float = Field(1.89e-4, gt=0.0, le=1.0)
     lr_decay: float = Field(1.0, gt=0.0, le=1.0)
-    batch_size: int = Field(128, ge=1)
-    windows_per_epoch: int | None = Field(None, ge=1)
-    window_stride: int = Field(1, ge=1)
-    phases: int = Field(1, ge=1, le=20)
+    batch_size: StrictInt = Field(128, ge=1, le=MAX_BATCH)
+    windows_per_epoch: StrictInt | None = Field(None, ge=1, le=MAX_WINDOWS)
+    window_stride: StrictInt = Field(1, ge=1, le=10_000)
+    phases: StrictInt = Field(1, ge=1, le=20)
     val_fraction: float = Field(0.3, gt=0.0, lt=1.0)
     split: Literal["runs", "blocks"] = "runs"
-    val_windows: int = Field(512, ge=1)
-    patience: int = Field(5, ge=1)
-    grad_clip: float | None = Field(1.0, gt=0.0)
-    cosine_weight: float = Field(1.0, ge=0.0)
+    val_windows: StrictInt = Field(512, ge=1, le=1_000_000)
+    patience: StrictInt = Field(5, ge=1, le=MAX_EPOCHS)
+    grad_clip: float | None = Field(1.0, gt=0.0, le=1e6)
+    cosine_weight: float = Field(1.0, ge=0.0, le=1e3)
     state_source: Literal["measured", "true"] = "measured"
-    max_runs: int | None = Field(None, ge=1)
-    max_seconds_per_run: float | None = Field(None, gt=0.0)
+    max_runs: StrictInt | None = Field(None, ge=1, le=100_000)
+    max_seconds_per_run: float | None = Field(None, gt=0.0, le=36_000.0)
     zero_init_output: bool = False
     final_eval: bool = True
     augment: AugmentConfig | None = None
@@ -121,6 +137,13 @@ class TrainConfig(_Strict):
     def _check(self) -> TrainConfig:
         if not self.stages:
             raise ValueError("stages: at least one stage")
+        total = sum(st.epochs for st in self.stages) * self.phases
+        if total > MAX_TOTAL_EPOCHS:
+            raise ValueError(
+                f"stages: epochs × phases must be at most {MAX_TOTAL_EPOCHS} in all (got {total})"
+            )
+        if self.guards.pressure_min > self.guards.pressure_max:
+            raise ValueError("guards: pressure_min must be at most pressure_max")
         return self
 
     @property
@@ -226,7 +249,9 @@ def resolve_config(
     """A preset name or a config, with ``overrides`` (field → value, validated) applied.
 
     The extra override key ``history`` (an int k) sets the net's state-history input (:func:`with_history`)
-    after the other overrides, so ``{"history": 3}`` keeps the preset's net sizes.
+    after the other overrides, so ``{"history": 3}`` keeps the preset's net sizes. An object given for ``net``,
+    ``guards`` or ``augment`` is merged into the preset's (``{"net": {"x_hidden": 64}}`` keeps the other sizes;
+    a ``net`` of another ``arch`` replaces it). Every value is bounded (the ``MAX_*`` constants above).
     """
     if isinstance(preset, TrainConfig):
         cfg = preset
@@ -237,7 +262,17 @@ def resolve_config(
     overrides = dict(overrides or {})
     history = overrides.pop("history", None)
     if overrides:
-        cfg = TrainConfig.model_validate({**cfg.model_dump(), **overrides})
+        base = cfg.model_dump()
+        for key in ("net", "guards", "augment"):
+            given, current = overrides.get(key), base.get(key)
+            same_arch = key != "net" or (
+                isinstance(given, dict)
+                and isinstance(current, dict)
+                and given.get("arch", current.get("arch")) == current.get("arch")
+            )
+            if isinstance(given, dict) and isinstance(current, dict) and same_arch:
+                overrides[key] = {**current, **given}
+        cfg = TrainConfig.model_validate({**base, **overrides})
     if history is not None:
         if isinstance(history, bool) or not isinstance(history, int):
             raise ValueError(f"history: expected an integer k >= 1, got {history!r}")

@@ -14,16 +14,18 @@ class JointParams(BaseModel):
     (0, 0, −1) is the upright mounting of the paper; (0, 0, 1) hangs the joint down.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
-    m: float = Field(2.0, gt=0, description="mass (kg)")
-    h: float = Field(0.21, gt=0, description="joint length (m)")
-    r: float = Field(0.16, gt=0, description="disk radius (m)")
-    k_s: float = Field(36.0, ge=0, description="stiffness K_s (N·m/rad), both axes")
-    k_d: float = Field(2.25, ge=0, description="damping K_d (N·m·s/rad), both axes")
-    alpha: float = Field(20.0, gt=0, description="pressure rate α (1/s), all chambers")
-    k_prs: float = Field(0.15, ge=0, description="torque per pressure difference c (N·m/kPa)")
-    g0: float = Field(9.81, ge=0, description="gravitational acceleration (m/s²)")
+    # Finite (no NaN / ±inf, 1e999 included), positive where a zero is unphysical, bounded to what a lab joint
+    # can be (so that a request cannot make the integration meaningless or its cost unbounded).
+    m: float = Field(2.0, gt=0, le=1000, description="mass (kg)")
+    h: float = Field(0.21, gt=0, le=10, description="joint length (m)")
+    r: float = Field(0.16, gt=0, le=10, description="disk radius (m)")
+    k_s: float = Field(36.0, ge=0, le=1e5, description="stiffness K_s (N·m/rad), both axes")
+    k_d: float = Field(2.25, ge=0, le=1e4, description="damping K_d (N·m·s/rad), both axes")
+    alpha: float = Field(20.0, gt=0, le=1e4, description="pressure rate α (1/s), all chambers")
+    k_prs: float = Field(0.15, ge=0, le=100, description="torque per pressure difference c (N·m/kPa)")
+    g0: float = Field(9.81, ge=0, le=100, description="gravitational acceleration (m/s²)")
     gravity_dir: tuple[float, float, float] = Field((0.0, 0.0, -1.0), description="unit gravity direction")
 
     @field_validator("gravity_dir")

@@ -9,10 +9,11 @@ reproducibly. Explicit overrides apply last.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+import math
+from typing import Annotated, Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, StrictInt, ValidationError, field_validator
 
 from core.physics.params import JointParams
 
@@ -95,15 +96,91 @@ INSTANCE_RANGES: dict[str, tuple[str, float]] = {
     "jitter_ms": ("rel", 0.5),
 }
 
+#: Physically meaningful closed bounds [low, high] of every DEFAULTS entry an override may set (per element for
+#: the per-axis / per-chamber ones). An override outside them is refused at validation time, naming the key.
+OVERRIDE_BOUNDS: dict[str, tuple[float, float]] = {
+    "mass_scale": (0.01, 100.0),
+    "stiffness_scale": (0.01, 100.0),
+    "damping_scale": (0.0, 100.0),
+    "gain_scale": (0.0, 10.0),
+    "coupling": (-1.0, 1.0),
+    "alpha_fill": (0.01, 1000.0),
+    "alpha_vent": (0.01, 1000.0),
+    "supply_kpa": (1.0, 1000.0),
+    "supply_tau_s": (1e-3, 1000.0),
+    "supply_sag": (0.0, 10.0),
+    "fill_conductance": (1e-3, 100.0),
+    "vent_conductance": (1e-3, 100.0),
+    "critical_ratio": (0.01, 0.99),
+    "valve_band_kpa": (0.1, 1000.0),
+    "volume_gain": (0.0, 10.0),
+    "delay_ms": (0, 200),
+    "stiffen_onset": (0.01, 1.0),
+    "stiffen_gain": (0.0, 100.0),
+    "q_limit": (0.1, 3.2),
+    "pressure_stiffness": (0.0, 10.0),
+    "gain_droop": (0.0, 1.0),
+    "coulomb_nm": (0.0, 100.0),
+    "coulomb_vel": (1e-4, 100.0),
+    "hysteresis_torque": (0.0, 1.0),
+    "hysteresis_width": (1e-4, 10.0),
+    "creep_fractions": (0.0, 10.0),
+    "creep_times_s": (1e-3, 1e4),
+    "rest_offset": (-1.6, 1.6),
+    "offset_drift": (0.0, 1.6),
+    "offset_drift_period_s": (1.0, 1e6),
+    "sensor_noise_deg": (0.0, 10.0),
+    "pressure_noise_kpa": (0.0, 100.0),
+    "pressure_quantum_kpa": (0.0, 100.0),
+    "sample_hz": (50.0, 1000.0),
+    "jitter_ms": (0.0, 100.0),
+    "drop_prob": (0.0, 1.0),
+    "late_prob": (0.0, 1.0),
+    "late_ms": (0.0, 1000.0),
+    "velocity_cutoff_hz": (0.1, 1000.0),
+}
+#: Largest instance seed (the range of every other seed in the project).
+MAX_SEED = 2**31 - 1
+
+Scale = Annotated[float, Field(ge=0.01, le=100.0)]
+Offset = Annotated[float, Field(ge=-1.6, le=1.6)]
+
+
+def _check_override(key: str, value: Any) -> Any:
+    """``value`` for DEFAULTS[key] as plain Python numbers (a number, or one per element where the default has
+    several: a single number is broadcast); ValueError naming ``overrides.<key>`` otherwise."""
+    if key not in DEFAULTS:
+        raise ValueError(f"overrides.{key}: unknown rig parameter (one of {', '.join(sorted(DEFAULTS))})")
+    default = DEFAULTS[key]
+    lo, hi = OVERRIDE_BOUNDS[key]
+    n = len(default) if isinstance(default, tuple) else 0
+    items = value if isinstance(value, list | tuple) else None
+    if items is not None and (n == 0 or len(items) != n):
+        want = f"{n} numbers or one" if n else "a number"
+        raise ValueError(f"overrides.{key}: expected {want}")
+    for v in items if items is not None else [value]:
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise ValueError(f"overrides.{key}: expected numbers")
+        if not math.isfinite(v):
+            raise ValueError(f"overrides.{key}: numbers must be finite")
+        if not lo <= v <= hi:
+            raise ValueError(f"overrides.{key}: must lie in [{lo:g}, {hi:g}]")
+        if isinstance(default, int) and not isinstance(v, int):
+            raise ValueError(f"overrides.{key}: expected an integer")
+    return list(items) if items is not None else value
+
+
 LAYERS = ("l1_params", "l2_valves", "l3_nonlinear", "l4_hysteresis", "l5_sensing")
 
 
 class RigConfig(BaseModel):
     """What makes a rig: an instance, layer switches and explicit overrides (None: the instance's value)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
-    instance_seed: int | None = Field(None, description="None: the default robot; else draw another robot")
+    instance_seed: StrictInt | None = Field(
+        None, ge=0, le=MAX_SEED, description="None: the default robot; else draw another robot"
+    )
     l1_params: bool = Field(True, description="L1 parameter mismatch")
     l2_valves: bool = Field(True, description="L2 valves, flow and supply")
     l3_nonlinear: bool = Field(
@@ -112,18 +189,41 @@ class RigConfig(BaseModel):
     l4_hysteresis: bool = Field(True, description="L4 Bouc–Wen hysteresis, creep, rest offset")
     l5_sensing: bool = Field(True, description="L5 sensor noise, differentiated velocities, jittered samples")
     # explicit overrides
-    mass_scale: float | None = Field(None, gt=0)
-    stiffness_scale: float | tuple[float, float] | None = None
-    damping_scale: float | None = Field(None, gt=0)
-    rest_offset: tuple[float, float] | None = None
+    mass_scale: float | None = Field(None, ge=0.01, le=100)
+    stiffness_scale: Scale | tuple[Scale, Scale] | None = Field(None, description="per axis (u, v) or both")
+    damping_scale: float | None = Field(None, gt=0, le=100)
+    rest_offset: tuple[Offset, Offset] | None = Field(None, description="rad (u, v)")
     supply_kpa: float | None = Field(None, gt=0, le=1000)
     hysteresis_torque: float | None = Field(None, ge=0, le=1)
     sensor_noise_deg: float | None = Field(None, ge=0, le=10)
     sample_hz: float | None = Field(None, ge=50, le=1000)
-    delay_ms: int | None = Field(None, ge=0, le=200)
-    overrides: dict[str, Any] = Field(default_factory=dict, description="any other DEFAULTS entry by name")
-    joint: dict[str, Any] = Field(default_factory=dict, description="nominal JointParams overrides")
-    dt_sim: float = Field(1e-3, gt=0, le=2e-3)
+    delay_ms: StrictInt | None = Field(None, ge=0, le=200)
+    overrides: dict[str, Any] = Field(
+        default_factory=dict,
+        max_length=len(DEFAULTS),
+        description="any other DEFAULTS entry by name (bounds: OVERRIDE_BOUNDS)",
+    )
+    joint: dict[str, Any] = Field(
+        default_factory=dict, max_length=16, description="nominal JointParams overrides (validated as such)"
+    )
+    dt_sim: float = Field(1e-3, ge=1e-4, le=2e-3)
+
+    @field_validator("overrides")
+    @classmethod
+    def _overrides(cls, v: dict[str, Any]) -> dict[str, Any]:
+        return {k: _check_override(k, x) for k, x in v.items()}
+
+    @field_validator("joint")
+    @classmethod
+    def _joint(cls, v: dict[str, Any]) -> dict[str, Any]:
+        try:
+            params = JointParams.model_validate(v)
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            loc = ".".join(str(p) for p in err.get("loc", ()))
+            raise ValueError(f"joint.{loc}: {err.get('msg')}") from None
+        # Plain numbers of the validated params (no nesting survives), only the keys that were given.
+        return {k: getattr(params, k) for k in v}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -162,9 +262,7 @@ def resolve(config: RigConfig) -> RigParams:
     """The parameters of the rig described by ``config`` (layers off fall back to the nominal model)."""
     vals = dict(DEFAULTS) if config.instance_seed is None else draw_instance(config.instance_seed)
     for k, v in config.overrides.items():
-        if k not in DEFAULTS:
-            raise ValueError(f"overrides.{k}: unknown rig parameter")
-        vals[k] = v
+        vals[k] = _check_override(k, v)
     for k in ("mass_scale", "stiffness_scale", "damping_scale", "rest_offset", "supply_kpa"):
         v = getattr(config, k)
         if v is not None:
