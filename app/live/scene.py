@@ -7,8 +7,15 @@ Node names (stable; tests and the browser read them):
   line segments coloured by pressure (8 kPa blue → 400 kPa red).
 - ``/reference/disks``, ``/reference/tip``: the reference pose as a translucent ghost.
 - ``/true/disks``, ``/true/tip``: the true pose (shown only when the frame carries a different ``x_true``).
-- ``/plan/best``: the best member's predicted tip path; ``/plan/elites``: a few elites, fainter.
+- ``/plan/best``: the best member's predicted tip path, thick, fading from magenta at the tip to pale at the
+  horizon's end, with ``/plan/points`` marking each predicted step; ``/plan/ahead``: the plan's last predicted
+  step continued at its angular velocity for ``lookahead_s`` (a thin fading line: at the paper's horizon of
+  5 × 0.02 s the plan itself spans millimetres, the look-ahead shows where it is heading); ``/plan/elites``: a
+  few elites' paths, thinner.
 - ``/trail/measured``: the last tip positions.
+
+``JointScene(target, root="/x")`` prefixes every name with ``/x`` (a scene that must not collide with another
+one's nodes in the same browser). ``LEGEND`` names each colour for the view's panel.
 """
 
 from __future__ import annotations
@@ -32,7 +39,19 @@ MEASURED_COLOR = (120, 150, 190)
 REFERENCE_COLOR = (40, 200, 90)
 TRUE_COLOR = (250, 150, 30)
 PLAN_COLOR = (230, 40, 200)
+PLAN_FADED = (250, 200, 245)
+ELITE_COLOR = (170, 90, 200)
 TRAIL_COLOR = (250, 220, 40)
+#: The colours of the scene in words, for the panel's legend: (colour, what it shows).
+LEGEND: tuple[tuple[tuple[int, int, int], str], ...] = (
+    (MEASURED_COLOR, "joint (measured pose)"),
+    (REFERENCE_COLOR, "reference pose (ghost)"),
+    (TRUE_COLOR, "true pose (where it differs from the measured one)"),
+    (PLAN_COLOR, "plan: predicted tip path (fading to the horizon), then its direction"),
+    (ELITE_COLOR, "elite plans (thinner)"),
+    (TRAIL_COLOR, "tip trail"),
+    ((40, 90, 255), "bellows: 8 kPa (blue) … 400 kPa (red)"),
+)
 
 
 @dataclass(frozen=True)
@@ -48,6 +67,14 @@ class JointGeometry:
     bellows_thickness: float = 0.022
     trail_length: int = 120
     max_elites: int = 4
+    plan_thickness: float = 0.012
+    elite_thickness: float = 0.005
+    #: How far ahead the plan's direction is drawn (s), at its last predicted angular velocity.
+    lookahead_s: float = 0.6
+    #: The model step of a plan's points (s), for the look-ahead.
+    plan_dt: float = 0.02
+    #: Angles are clamped to this (rad) along the look-ahead (the controller's default angle limit).
+    angle_limit: float = 1.6
 
 
 def pressure_colors(p: np.ndarray) -> np.ndarray:
@@ -93,6 +120,13 @@ def _angles_of(value: Any) -> np.ndarray | None:
     return None
 
 
+def _fading_colors(n_seg: int, start: tuple[int, int, int], end: tuple[int, int, int]) -> np.ndarray:
+    """Per-segment colours (n_seg, 2, 3) uint8 blending from ``start`` to ``end`` along a polyline."""
+    f = np.linspace(0.0, 1.0, n_seg + 1)[:, None]
+    pts = (np.asarray(start, float) * (1 - f) + np.asarray(end, float) * f).astype(np.uint8)
+    return np.stack([pts[:-1], pts[1:]], axis=1)
+
+
 def _polyline_segments(points: np.ndarray) -> np.ndarray:
     """Consecutive points (N, 3) → segments (N−1, 2, 3); a single point becomes one degenerate segment."""
     if len(points) < 2:
@@ -103,8 +137,14 @@ def _polyline_segments(points: np.ndarray) -> np.ndarray:
 class JointScene:
     """The scene of one viser server. Build once with ``JointScene(server)``, then call ``show(...)``."""
 
-    def __init__(self, server: viser.ViserServer, geometry: JointGeometry | None = None) -> None:
+    def __init__(
+        self,
+        server: viser.ViserServer | viser.ClientHandle,
+        geometry: JointGeometry | None = None,
+        root: str = "",
+    ) -> None:
         self.server = server
+        self.root = root.rstrip("/")
         self.geometry = g = geometry or JointGeometry()
         self._trail: deque[np.ndarray] = deque(maxlen=g.trail_length)
         verts, faces = _disk_mesh(g.disk_radius, g.disk_thickness)
@@ -113,12 +153,16 @@ class JointScene:
         wxyz0 = rotation_to_wxyz(rot0)
         tip0 = (0.0, 0.0, g.length)
         scene = server.scene
-        scene.set_up_direction("+z")
-        self.grid = scene.add_grid("/ground", width=1.0, height=1.0, cell_size=0.05, position=(0, 0, -0.001))
-        self.base = scene.add_frame("/joint/base", axes_length=0.08, axes_radius=0.004)
-        self.tip = scene.add_frame("/joint/tip", axes_length=0.08, axes_radius=0.004, position=tip0)
+        r = self.root
+        if not r:
+            scene.set_up_direction("+z")
+        self.grid = scene.add_grid(
+            f"{r}/ground", width=1.0, height=1.0, cell_size=0.05, position=(0, 0, -0.001)
+        )
+        self.base = scene.add_frame(f"{r}/joint/base", axes_length=0.08, axes_radius=0.004)
+        self.tip = scene.add_frame(f"{r}/joint/tip", axes_length=0.08, axes_radius=0.004, position=tip0)
         self.disks = scene.add_batched_meshes_simple(
-            "/joint/disks",
+            f"{r}/joint/disks",
             verts,
             faces,
             batched_wxyzs=wxyz0,
@@ -127,13 +171,13 @@ class JointScene:
             opacity=0.85,
         )
         self.bellows = scene.add_line_segments(
-            "/joint/bellows",
+            f"{r}/joint/bellows",
             self._bellows_segments(pos0, rot0),
             colors=self._bellows_colors(np.full(4, P_MIN)),
             thickness=g.bellows_thickness,
         )
         self.ref_disks = scene.add_batched_meshes_simple(
-            "/reference/disks",
+            f"{r}/reference/disks",
             verts,
             faces,
             batched_wxyzs=wxyz0,
@@ -144,10 +188,14 @@ class JointScene:
             receive_shadow=False,
         )
         self.ref_tip = scene.add_frame(
-            "/reference/tip", axes_length=0.05, axes_radius=0.003, position=tip0, origin_color=REFERENCE_COLOR
+            f"{r}/reference/tip",
+            axes_length=0.05,
+            axes_radius=0.003,
+            position=tip0,
+            origin_color=REFERENCE_COLOR,
         )
         self.true_disks = scene.add_batched_meshes_simple(
-            "/true/disks",
+            f"{r}/true/disks",
             verts,
             faces,
             batched_wxyzs=wxyz0,
@@ -158,7 +206,7 @@ class JointScene:
             cast_shadow=False,
         )
         self.true_tip = scene.add_frame(
-            "/true/tip",
+            f"{r}/true/tip",
             axes_length=0.05,
             axes_radius=0.003,
             position=tip0,
@@ -166,11 +214,23 @@ class JointScene:
             visible=False,
         )
         seg0 = _polyline_segments(np.array([tip0, tip0]))
-        self.plan = scene.add_line_segments("/plan/best", seg0, colors=PLAN_COLOR, thickness=0.006)
-        self.elites = scene.add_line_segments(
-            "/plan/elites", seg0, colors=(200, 140, 210), thickness=0.002, visible=False
+        self.plan = scene.add_line_segments(
+            f"{r}/plan/best", seg0, colors=PLAN_COLOR, thickness=g.plan_thickness
         )
-        self.trail = scene.add_line_segments("/trail/measured", seg0, colors=TRAIL_COLOR, thickness=0.004)
+        self.plan_points = scene.add_point_cloud(
+            f"{r}/plan/points",
+            np.array([tip0], dtype=np.float32),
+            colors=PLAN_COLOR,
+            point_size=0.008,
+            point_shape="circle",
+        )
+        self.ahead = scene.add_line_segments(
+            f"{r}/plan/ahead", seg0, colors=PLAN_FADED, thickness=g.plan_thickness / 2, visible=False
+        )
+        self.elites = scene.add_line_segments(
+            f"{r}/plan/elites", seg0, colors=ELITE_COLOR, thickness=g.elite_thickness, visible=False
+        )
+        self.trail = scene.add_line_segments(f"{r}/trail/measured", seg0, colors=TRAIL_COLOR, thickness=0.004)
         self._frames_shown = 0
 
     # ----- geometry helpers -------------------------------------------------------------------------------
@@ -203,6 +263,21 @@ class JointScene:
         if a.shape[1] == 8:
             a = a[:, 6:8]
         return kin.tip_position(a[:, :2], self.geometry.length)
+
+    def lookahead(self, plan: Sequence[Sequence[float]] | np.ndarray) -> np.ndarray:
+        """The plan's direction ahead (M, 3) in m: its last predicted step's angular velocity continued for
+        ``lookahead_s`` from the plan's end (angles clamped to ±``angle_limit``); empty for < 2 points."""
+        a = np.asarray(plan, dtype=float)
+        if a.ndim != 2 or len(a) < 2:
+            return np.zeros((0, 3))
+        if a.shape[1] == 8:
+            a = a[:, 6:8]
+        g = self.geometry
+        step = a[-1, :2] - a[-2, :2]
+        n = max(2, round(g.lookahead_s / g.plan_dt))
+        k = np.arange(n + 1)[:, None]
+        q = np.clip(a[-1, :2] + k * step, -g.angle_limit, g.angle_limit)
+        return kin.tip_position(q, g.length)
 
     # ----- update ---------------------------------------------------------------------------------------------
     def reset_trail(self) -> None:
@@ -251,10 +326,22 @@ class JointScene:
             self.true_disks.visible = show_true
             self.true_tip.visible = show_true
             if len(path) >= 1:
-                self.plan.points = _polyline_segments(np.concatenate([tip[None], path]))
-                self.plan.visible = True
+                pts = np.concatenate([tip[None], path])
+                segs = _polyline_segments(pts)
+                self.plan.points = segs
+                self.plan.colors = _fading_colors(len(segs), PLAN_COLOR, PLAN_FADED)
+                self.plan_points.points = path.astype(np.float32)
+                self.plan.visible = self.plan_points.visible = True
+                ahead = self.lookahead(plan) if plan is not None else np.zeros((0, 3))
+                if len(ahead) >= 2 and float(np.linalg.norm(ahead[-1] - ahead[0])) > 1e-4:
+                    segs = _polyline_segments(ahead)
+                    self.ahead.points = segs
+                    self.ahead.colors = _fading_colors(len(segs), PLAN_FADED, (255, 255, 255))
+                    self.ahead.visible = True
+                else:
+                    self.ahead.visible = False
             else:
-                self.plan.visible = False
+                self.plan.visible = self.plan_points.visible = self.ahead.visible = False
             if elite_paths:
                 self.elites.points = np.concatenate([_polyline_segments(p) for p in elite_paths])
                 self.elites.visible = True

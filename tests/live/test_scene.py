@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import viser
 
-from app.live.scene import JointGeometry, JointScene, pressure_colors
+from app.live.scene import LEGEND, PLAN_COLOR, JointGeometry, JointScene, pressure_colors
 from core.physics import kinematics as kin
 
 NODES = (
@@ -21,6 +21,8 @@ NODES = (
     "/true/disks",
     "/true/tip",
     "/plan/best",
+    "/plan/points",
+    "/plan/ahead",
     "/plan/elites",
     "/trail/measured",
 )
@@ -103,3 +105,42 @@ def test_plan_trail_and_true_pose(scene: JointScene) -> None:
     assert np.asarray(scene.trail.points).shape == (1, 2, 3)  # two shown poses → one trail segment
     scene.show(x)
     assert not scene.plan.visible and not scene.elites.visible and not scene.true_tip.visible
+
+
+def test_a_short_plan_is_drawn_visibly_with_its_direction_ahead(scene: JointScene) -> None:
+    """Issue 18 item 6: at the default horizon (5 × 0.02 s) the plan spans millimetres and was a dot. It is drawn
+    thick, fading from the tip to the horizon, with a marker per predicted step, and continued as a look-ahead
+    (the last predicted step's angular velocity for lookahead_s) that reaches centimetres."""
+    g = scene.geometry
+    x = np.array([200.0, 8.0, 8.0, 100.0, 0.0, 0.0, 0.3, 0.0])
+    plan = [[0.3 + 0.004 * k, 0.0] for k in range(1, 6)]  # 5 steps, 0.2 rad/s
+    scene.show(x, plan=plan, elites=[plan])
+    assert g.plan_thickness >= 0.01 and scene.plan.thickness == g.plan_thickness
+    span = np.linalg.norm(scene.tip_path(plan)[-1] - scene.tip.position)
+    assert span < 0.005  # the plan itself: millimetres
+    colors = np.asarray(scene.plan.colors)
+    np.testing.assert_array_equal(colors[0, 0], PLAN_COLOR)  # strong at the tip …
+    assert colors[-1, 1].astype(int).sum() > colors[0, 0].astype(int).sum()  # … paler at the horizon
+    assert np.asarray(scene.plan_points.points).shape == (5, 3)
+    assert scene.ahead.visible
+    ahead = np.asarray(scene.ahead.points)
+    n = round(g.lookahead_s / g.plan_dt)
+    assert ahead.shape == (n, 2, 3)
+    np.testing.assert_allclose(ahead[0, 0], pcc_tip(0.32, 0.0, g.length), atol=1e-6)  # from the plan's end
+    np.testing.assert_allclose(ahead[-1, 1], pcc_tip(0.32 + 0.004 * n, 0.0, g.length), atol=1e-6)
+    assert np.linalg.norm(ahead[-1, 1] - ahead[0, 0]) > 5 * span
+    # A plan that holds still has no direction to show.
+    scene.show(x, plan=[[0.3, 0.0]] * 5)
+    assert scene.plan.visible and not scene.ahead.visible
+
+
+def test_the_legend_names_every_drawn_colour() -> None:
+    texts = " ".join(t for _, t in LEGEND)
+    for word in ("measured", "reference", "true", "plan", "elite", "trail", "kPa"):
+        assert word in texts
+
+
+def test_a_rooted_scene_prefixes_its_nodes(server: viser.ViserServer) -> None:
+    JointScene(server, root="/second")
+    names = set(server.scene._handle_from_node_name)
+    assert {"/second/joint/tip", "/second/plan/best"} <= names
