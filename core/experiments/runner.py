@@ -5,9 +5,24 @@ plant has one, is logged for evaluation only. The compute time of every controll
 
 Modes:
 - ``"simulated"``: reproducible; the command takes effect at once (compute time recorded, not applied).
-- ``"realtime"``: the previous command stays in effect for the actual compute time (rounded up to the plant's
-  step), then the new one; a step whose compute time exceeds the control period is a deadline miss and the next
-  measurement is taken at the next control tick after it. The loop is paced to the wall clock.
+- ``"realtime"``, ``planning="sync"`` (the paper's: one controller step per control step):
+  * a plant that advances by itself (a robot: :class:`~core.hardware.plant.HardwarePlant`, or a simulated plant in
+    a :class:`~core.hardware.realtime.WallClockPlant`): at each control tick (an absolute grid, ``control_dt``
+    apart) the newest state is read, the controller computes, the command leaves at once; the next step is the
+    first tick after the send (a late step skips ticks, it never bursts);
+  * any other plant (stepped by the runner): the previous command stays in effect for the actual compute time
+    (rounded up to the plant's step), then the new one, up to the next control tick after it; paced to the wall
+    clock.
+- ``"realtime"``, ``planning="async"`` (MuJoCo MPC's): a planner thread runs controller steps back to back on the
+  newest state and publishes a time-stamped plan; the actuation loop, on its own tick grid, sends the plan's input
+  for *now* (its time axis shifted by its age), never waits for the planner, and stops the run (``plan_stale``)
+  holding the last input when the newest plan is older than ``max_plan_age_s``. A plant that does not advance by
+  itself is wrapped in a :class:`~core.hardware.realtime.WallClockPlant`.
+
+Timing, one definition each (docs/realtime.md), per row: ``state_seq`` (the state the applied plan was computed
+from), ``latency_s`` (that state's arrival → the command's send), ``plan_age_s`` (tick → that state's arrival,
+read at the tick), ``deadline_miss`` (the command left later than ``tick + deadline_slack_s``); summarised in
+the metrics (``deadline_misses``, ``ticks_skipped``, ``latency_*_ms``, ``plan_age_*_ms``, ``jitter_*_ms``).
 
 ``on_frame`` receives plain dicts ``{"t", "x_meas", "x_true", "ref", "u", "plan": [[u, v], ...], "metrics"}``
 (plus ``"elites"``: the next-best members' predicted (u, v) paths, when the controller has ``elite_angles(k)``) on
@@ -31,7 +46,8 @@ import numpy as np
 
 from core.experiments.metrics import compute_metrics
 from core.experiments.references import Reference
-from core.hardware.safety import SafetyStop
+from core.hardware.realtime import Measurement, RealtimePlant, WallClockPlant, is_realtime
+from core.hardware.safety import SafetyEvent, SafetyStop
 from core.plants.base import Plant
 from core.progress import ProgressCallback, ProgressTracker
 from core.state import ANGLES, INPUT_NAMES, STATE_NAMES
@@ -57,9 +73,13 @@ class ExperimentResult:
 
     t: (N,) s; ref: (N, 2) rad; x_meas: (N, 8) measured state at t (what the controller saw); x_true: (N, 8) true
     state at t or None; u: (N, 4) kPa command computed at t; cost: (N,) best cost; plan: (N, T+1, 2) predicted
-    angles of the best member; step_time_s: (N,) controller compute time; deadline_miss: (N,) bool;
-    segments: (S,) reference step start times; metrics: :func:`compute_metrics` on the true angles where
-    available (else measured); meta: parameters, seeds and code revision.
+    angles of the best member; step_time_s: (N,) controller compute time (of the plan applied); deadline_miss:
+    (N,) bool; segments: (S,) reference step start times; metrics: :func:`compute_metrics` on the true angles
+    where available (else measured) plus the timing summary; meta: parameters, seeds and code revision.
+    state_seq: (N,) int, the state the applied plan was computed from (the row index in simulated mode);
+    latency_s: (N,) s from that state's arrival to the command's send (0 in simulated mode); plan_age_s: (N,) s
+    from that state's arrival to the tick (0 in simulated mode); send_lag_s: (N,) s from the tick to the send.
+    The timing arrays are None only for results built elsewhere without them.
     """
 
     t: np.ndarray
@@ -74,6 +94,10 @@ class ExperimentResult:
     segments: np.ndarray
     metrics: dict[str, float] = field(default_factory=dict)
     meta: dict[str, Any] = field(default_factory=dict)
+    state_seq: np.ndarray | None = None
+    latency_s: np.ndarray | None = None
+    plan_age_s: np.ndarray | None = None
+    send_lag_s: np.ndarray | None = None
 
     @property
     def q(self) -> np.ndarray:
@@ -95,6 +119,14 @@ class ExperimentResult:
         cols["plan_u_end"], cols["plan_v_end"] = self.plan[:, -1, 0], self.plan[:, -1, 1]
         cols["step_time_ms"] = self.step_time_s * 1e3
         cols["deadline_miss"] = self.deadline_miss.astype(float)
+        if self.state_seq is not None:
+            cols["state_seq"] = self.state_seq.astype(float)
+        if self.latency_s is not None:
+            cols["latency_s"] = self.latency_s
+        if self.plan_age_s is not None:
+            cols["plan_age_s"] = self.plan_age_s
+        if self.send_lag_s is not None:
+            cols["send_lag_s"] = self.send_lag_s
         return cols
 
     def write_csv(self, path: str | Path) -> Path:
@@ -107,7 +139,10 @@ class ExperimentResult:
         with path.open("w", newline="") as f:
             w = csv.writer(f)
             w.writerow(names)
-            w.writerows([[f"{v:.6g}" for v in row] for row in data])
+            ints = [n == "state_seq" for n in names]  # sequence numbers stay exact
+            w.writerows(
+                [[f"{v:.0f}" if i else f"{v:.6g}" for v, i in zip(row, ints, strict=True)] for row in data]
+            )
         return path
 
 
@@ -150,6 +185,194 @@ class _Mailbox:
         self.thread.join(timeout)
 
 
+@dataclass(frozen=True)
+class TimedPlan:
+    """A plan as the asynchronous planner publishes it (docs/realtime.md).
+
+    state_seq / t_state / t_recv: the state it was computed from (seq, plant time s, arrival monotonic s);
+    u: (T, 4) kPa, u[i] held over [i·dt, (i+1)·dt) after the state; angles: (T+1, 2) predicted rad; cost: its cost;
+    compute_s: the controller step's wall time; t_published: monotonic s; generation: 1, 2, ...
+    """
+
+    state_seq: int
+    t_state: float
+    t_recv: float
+    u: np.ndarray
+    dt: float
+    angles: np.ndarray
+    cost: float
+    compute_s: float
+    t_published: float
+    generation: int
+
+    def input_at(self, now: float) -> np.ndarray:
+        """The plan's input for monotonic time ``now``: its time axis shifted by its age (held past its end)."""
+        i = math.floor(max(now - self.t_recv, 0.0) / self.dt + 1e-9)
+        return self.u[min(i, len(self.u) - 1)]
+
+
+class _Log:
+    """The rows of one run (one per control step / actuation tick)."""
+
+    def __init__(self) -> None:
+        self.t: list[float] = []
+        self.ref: list[np.ndarray] = []
+        self.xm: list[np.ndarray] = []
+        self.xt: list[np.ndarray] = []
+        self.u: list[np.ndarray] = []
+        self.plan: list[np.ndarray] = []
+        self.cost: list[float] = []
+        self.st: list[float] = []
+        self.miss: list[bool] = []
+        self.seq: list[int] = []
+        self.latency: list[float] = []
+        self.age: list[float] = []
+        self.lag: list[float] = []
+        self.err_sum = 0.0
+
+    def add(
+        self,
+        *,
+        t: float,
+        ref: np.ndarray,
+        x_meas: np.ndarray,
+        truth: np.ndarray | None,
+        u: np.ndarray,
+        plan: np.ndarray,
+        cost: float,
+        compute: float,
+        miss: bool,
+        state_seq: int,
+        latency: float,
+        age: float,
+        lag: float,
+    ) -> None:
+        self.t.append(t)
+        self.ref.append(ref)
+        self.xm.append(x_meas)
+        if truth is not None:
+            self.xt.append(np.asarray(truth, dtype=float))
+        self.u.append(np.asarray(u, dtype=float))
+        self.plan.append(plan)
+        self.cost.append(cost)
+        self.st.append(compute)
+        self.miss.append(bool(miss))
+        self.seq.append(int(state_seq))
+        self.latency.append(latency)
+        self.age.append(age)
+        self.lag.append(lag)
+        q_now = (truth if truth is not None else x_meas)[ANGLES]
+        self.err_sum += float(np.linalg.norm(ref - q_now))
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+def _plan_of(controller: Controller, u: np.ndarray, x: np.ndarray, horizon: int, dt: float) -> tuple:
+    """(u (T, 4), angles (T+1, 2), cost) of the controller's last step (a held input where it has no plan)."""
+    plan = getattr(controller, "last_plan", None)
+    cost = float(getattr(controller, "last_cost", float("nan")))
+    if plan is not None:
+        return np.asarray(plan.u, dtype=float), np.asarray(plan.angles, dtype=float), cost
+    return np.asarray(u, dtype=float).reshape(1, 4), np.tile(x[ANGLES], (horizon + 1, 1)), cost
+
+
+def _shift_setter(controller: Controller) -> Callable[[float], None] | None:
+    """How to make the controller's next warm start shift by the actual elapsed time (s), where it can.
+
+    A controller may offer ``set_warm_start_shift(elapsed_s)``; a sampling planner with a knot shift matrix
+    (``w_shift``, ``config.knots``/``horizon``/``dt``: NEMPC) gets its matrix recomputed for the elapsed time."""
+    fn = getattr(controller, "set_warm_start_shift", None)
+    if callable(fn):
+        return fn  # type: ignore[no-any-return]
+    cfg = getattr(controller, "config", None)
+    w = getattr(controller, "w_shift", None)
+    if w is None or not all(hasattr(cfg, a) for a in ("knots", "horizon", "dt")):
+        return None
+    from core.control.knots import interp_matrix, knot_positions
+
+    knots, horizon, dt = int(cfg.knots), int(cfg.horizon), float(cfg.dt)  # type: ignore[union-attr]
+
+    def set_shift(elapsed_s: float) -> None:
+        shift = knot_positions(knots, horizon) + max(elapsed_s, 0.0) / dt
+        cur = controller.w_shift  # type: ignore[attr-defined]
+        controller.w_shift = interp_matrix(shift, knots, horizon).to(cur.device, cur.dtype)  # type: ignore[attr-defined]
+
+    return set_shift
+
+
+class _Planner:
+    """The asynchronous planner: controller steps back to back on the newest state, each publishing a plan."""
+
+    def __init__(
+        self,
+        plant: RealtimePlant,
+        controller: Controller,
+        reference: Reference,
+        *,
+        t_start: float,
+        horizon: int,
+        model_dt: float,
+        preview: bool,
+        stop: threading.Event,
+    ) -> None:
+        self.plant, self.controller, self.reference = plant, controller, reference
+        self.t_start, self.horizon, self.model_dt, self.preview = t_start, horizon, model_dt, preview
+        self.stop = stop
+        self.plan: TimedPlan | None = (
+            None  # one reference, swapped whole: the actuation loop reads it lock-free
+        )
+        self.first = threading.Event()
+        self.error: BaseException | None = None
+        self.generations = 0
+        self.set_shift = _shift_setter(controller)
+        self.thread = threading.Thread(target=self._run, name="planner", daemon=True)
+
+    def _run(self) -> None:
+        last: Measurement | None = None
+        try:
+            while not self.stop.is_set():
+                m = self.plant.latest() if last is None else self.plant.wait_newer(last.seq, 0.1)
+                if m is None:
+                    continue
+                if last is not None and self.set_shift is not None:
+                    self.set_shift(m.t - last.t)  # warm start: shift by the time that actually passed
+                goal = self.reference.goal(
+                    m.t - self.t_start, self.horizon, self.model_dt, preview=self.preview
+                )
+                t0 = time.perf_counter()
+                u = np.asarray(self.controller.step(m.x, goal), dtype=float)
+                compute = time.perf_counter() - t0
+                pu, angles, cost = _plan_of(self.controller, u, m.x, self.horizon, self.model_dt)
+                self.generations += 1
+                self.plan = TimedPlan(
+                    m.seq,
+                    m.t,
+                    m.t_recv,
+                    pu,
+                    self.model_dt,
+                    angles,
+                    cost,
+                    compute,
+                    time.monotonic(),
+                    self.generations,
+                )
+                self.first.set()
+                last = m
+        except SafetyStop:
+            pass  # the actuation loop sees the stop on its next send
+        except BaseException as exc:  # surfaced by the actuation loop
+            self.error = exc
+        finally:
+            self.first.set()
+
+
+def _sleep_until(deadline: float) -> None:
+    left = deadline - time.monotonic()
+    if left > 0:
+        time.sleep(left)
+
+
 def run_closed_loop(
     plant: Plant,
     controller: Controller,
@@ -166,16 +389,33 @@ def run_closed_loop(
     frame_every: int = 1,
     name: str = "experiment",
     stop: threading.Event | None = None,
+    planning: Literal["sync", "async"] = "sync",
+    wall_clock: bool | None = None,
+    max_plan_age_s: float | None = None,
+    deadline_slack_s: float | None = None,
+    first_plan_timeout_s: float = 30.0,
 ) -> ExperimentResult:
     """Run ``controller`` against ``plant`` following ``reference`` and return the logged time series + metrics.
 
     duration_s: default the reference's duration; control_dt: control period (s), a multiple of the plant's dt;
     preview: give the controller the reference along its horizon instead of a constant goal; x0: initial state
     (plant default when None); seed: the plant's seed; stop: set it to end the run early (the result covers the
-    steps done).
+    steps done). Real-time only (see the module doc): planning: ``"sync"`` or ``"async"``; wall_clock: step a
+    simulated plant in wall-clock time (a :class:`WallClockPlant`; default: only for ``"async"``);
+    max_plan_age_s: the asynchronous loop's stale-plan bound (default: the plan's horizon T·dt, at least two
+    control periods); deadline_slack_s: a command leaving later than its tick + this is a deadline miss (default:
+    one control period); first_plan_timeout_s: how long the asynchronous loop waits for the first plan (the
+    warm-up) before it starts its clock.
     """
     if mode not in ("simulated", "realtime"):
         raise ValueError(f"mode: {mode!r} is not 'simulated' or 'realtime'")
+    if planning not in ("sync", "async"):
+        raise ValueError(f"planning: {planning!r} is not 'sync' or 'async'")
+    if planning == "async" and mode != "realtime":
+        raise ValueError("planning: 'async' needs mode='realtime' (a planner thread races the wall clock)")
+    for key, val in (("max_plan_age_s", max_plan_age_s), ("deadline_slack_s", deadline_slack_s)):
+        if val is not None and not (math.isfinite(val) and val > 0):
+            raise ValueError(f"{key}: {val!r} is not a positive number of seconds")
     duration = float(reference.duration if duration_s is None else duration_s)
     plant_dt = float(getattr(plant, "dt", 1e-3))
     ratio = control_dt / plant_dt
@@ -186,115 +426,481 @@ def run_closed_loop(
     cfg = getattr(controller, "config", None)
     horizon = int(getattr(cfg, "horizon", 1))
     model_dt = float(getattr(cfg, "dt", control_dt))
+    slack = float(control_dt if deadline_slack_s is None else deadline_slack_s)
+    max_age = float(max(horizon * model_dt, 2 * control_dt) if max_plan_age_s is None else max_plan_age_s)
     n_max = math.floor(duration / control_dt + 1e-9)
 
-    sample = plant.reset(x0, seed=seed)
-    t_start = plant.t
+    wrapped: WallClockPlant | None = None
+    runner_plant: Plant = plant
+    if (
+        mode == "realtime"
+        and not is_realtime(plant)
+        and (wall_clock or (wall_clock is None and planning == "async"))
+    ):
+        wrapped = WallClockPlant(plant)
+        runner_plant = wrapped
+    loop = "simulated" if mode == "simulated" else ("wall" if is_realtime(runner_plant) else "stepped")
+
+    sample = runner_plant.reset(x0, seed=seed)
+    t_start = runner_plant.t
     controller.reset(sample.x)
-    u_prev = np.asarray(sample.x[:4], dtype=float).copy()
-    rows_t: list[float] = []
-    rows_ref: list[np.ndarray] = []
-    rows_xm: list[np.ndarray] = []
-    rows_xt: list[np.ndarray] = []
-    rows_u: list[np.ndarray] = []
-    rows_plan: list[np.ndarray] = []
-    rows_cost: list[float] = []
-    rows_st: list[float] = []
-    rows_miss: list[bool] = []
+    log_rows = _Log()
     tracker = ProgressTracker(n_max, progress)
     report_every = max(1, n_max // 100)
     mailbox = _Mailbox(on_frame) if on_frame is not None else None
-    err_sum = 0.0
     safety_stop: dict[str, Any] | None = None
+    timing: dict[str, float] = {}
     wall0 = time.perf_counter()
-    k = 0
+
+    def frame(
+        k: int,
+        t: float,
+        x_meas: np.ndarray,
+        truth: np.ndarray | None,
+        u: np.ndarray,
+        plan_q: np.ndarray,
+        compute: float,
+        extra: dict[str, float],
+    ) -> None:
+        if mailbox is None or k % frame_every != 0:
+            return
+        fr: dict[str, Any] = {
+            "t": t,
+            "x_meas": x_meas.tolist(),
+            "x_true": None if truth is None else np.asarray(truth).tolist(),
+            "ref": log_rows.ref[-1].tolist(),
+            "u": np.asarray(u).tolist(),
+            "plan": plan_q.tolist(),
+            "metrics": {
+                "mean_error": log_rows.err_sum / len(log_rows),
+                "step_time_ms": compute * 1e3,
+                "step": k,
+                **extra,
+            },
+        }
+        # The next-best members' predicted (u, v) paths, only for frames (one small host copy then).
+        elite_angles = getattr(controller, "elite_angles", None)
+        if callable(elite_angles):
+            elites = elite_angles(FRAME_ELITES)
+            if elites is not None and len(elites):
+                fr["elites"] = np.asarray(elites).tolist()
+        mailbox.put(fr)
+
+    def report(k: int, t: float) -> None:
+        if k % report_every == 0:
+            tracker.update(k, f"{name}: t = {t:.1f} s", mean_error=log_rows.err_sum / max(k, 1))
+
     try:
-        while True:
-            t = plant.t - t_start
-            if t > duration - control_dt / 2 or (stop is not None and stop.is_set()):
-                break
-            x_meas = np.asarray(plant.measure().x, dtype=float)
-            goal = reference.goal(t, horizon, model_dt, preview=preview)
-            t0 = time.perf_counter()
-            u = np.asarray(controller.step(x_meas, goal), dtype=float)
-            compute = time.perf_counter() - t0
-            truth = plant.ground_truth()
-            plan = getattr(controller, "last_plan", None)
-            plan_q = plan.angles if plan is not None else np.tile(x_meas[ANGLES], (horizon + 1, 1))
-            ref_q = reference.angles(np.array([t]))[0]
-            miss = compute > control_dt
-            rows_t.append(t)
-            rows_ref.append(ref_q)
-            rows_xm.append(x_meas)
-            if truth is not None:
-                rows_xt.append(np.asarray(truth, dtype=float))
-            rows_u.append(u)
-            rows_plan.append(plan_q)
-            rows_cost.append(float(getattr(controller, "last_cost", float("nan"))))
-            rows_st.append(compute)
-            rows_miss.append(bool(miss))
-            q_now = (truth if truth is not None else x_meas)[ANGLES]
-            err_sum += float(np.linalg.norm(ref_q - q_now))
-            if mailbox is not None and k % frame_every == 0:
-                frame: dict[str, Any] = {
-                    "t": t,
-                    "x_meas": x_meas.tolist(),
-                    "x_true": None if truth is None else np.asarray(truth).tolist(),
-                    "ref": ref_q.tolist(),
-                    "u": u.tolist(),
-                    "plan": plan_q.tolist(),
-                    "metrics": {
-                        "mean_error": err_sum / (k + 1),
-                        "step_time_ms": compute * 1e3,
-                        "step": k,
-                    },
-                }
-                # The next-best members' predicted (u, v) paths, only for frames (one small host copy then).
-                elite_angles = getattr(controller, "elite_angles", None)
-                if callable(elite_angles):
-                    elites = elite_angles(FRAME_ELITES)
-                    if elites is not None and len(elites):
-                        frame["elites"] = np.asarray(elites).tolist()
-                mailbox.put(frame)
-            if mode == "simulated":
-                plant.step(u, control_dt)
+        if loop == "wall":
+            assert is_realtime(runner_plant)
+            rt: RealtimePlant = runner_plant  # type: ignore[assignment]
+            if planning == "sync":
+                timing = _sync_wall_loop(
+                    rt,
+                    controller,
+                    reference,
+                    log_rows,
+                    t_start=t_start,
+                    duration=duration,
+                    control_dt=control_dt,
+                    horizon=horizon,
+                    model_dt=model_dt,
+                    preview=preview,
+                    slack=slack,
+                    stop=stop,
+                    frame=frame,
+                    report=report,
+                )
             else:
-                delay = min(math.ceil(compute / plant_dt - 1e-9) * plant_dt, 10.0)
-                periods = max(1, math.ceil(delay / control_dt - 1e-9)) if delay > 0 else 1
-                if delay > 0:
-                    plant.step(u_prev, min(delay, periods * control_dt))
-                rest = periods * control_dt - delay
-                if rest > plant_dt / 2:
-                    plant.step(u, rest)
-                lag = wall0 + (plant.t - t_start) - time.perf_counter()
-                if lag > 0:
-                    time.sleep(lag)
-            plant.drain_samples()  # the runner logs at the control rate; keep the plant's buffer bounded
-            u_prev = u
-            k += 1
-            if k % report_every == 0:
-                tracker.update(k, f"{name}: t = {t:.1f} s", mean_error=err_sum / k)
-    except SafetyStop as exc:  # a hardware plant's safety layer stopped the run: keep every row recorded
+                timing = _async_wall_loop(
+                    rt,
+                    controller,
+                    reference,
+                    log_rows,
+                    t_start=t_start,
+                    duration=duration,
+                    control_dt=control_dt,
+                    horizon=horizon,
+                    model_dt=model_dt,
+                    preview=preview,
+                    slack=slack,
+                    max_age=max_age,
+                    first_timeout=first_plan_timeout_s,
+                    stop=stop,
+                    frame=frame,
+                    report=report,
+                )
+        else:
+            _stepped_loop(
+                runner_plant,
+                controller,
+                reference,
+                log_rows,
+                t_start=t_start,
+                duration=duration,
+                control_dt=control_dt,
+                plant_dt=plant_dt,
+                horizon=horizon,
+                model_dt=model_dt,
+                preview=preview,
+                realtime=loop == "stepped",
+                stop=stop,
+                frame=frame,
+                report=report,
+                wall0=wall0,
+                u0=np.asarray(sample.x[:4], dtype=float).copy(),
+            )
+    except SafetyStop as exc:  # a hardware plant's safety layer (or the stale-plan bound) stopped the run
         safety_stop = exc.event.to_dict()
     finally:
         if mailbox is not None:
             mailbox.close()
+        if wrapped is not None:
+            wrapped.stop_clock()
     tracker.update(n_max, f"{name}: done")
+    result = _result(log_rows, reference, horizon, control_dt, mode)
+    if mode == "realtime":
+        result.metrics["deadline_misses"] = float(result.deadline_miss.sum())
+        result.metrics.update(_timing_metrics(result, loop, timing))
+    cfg_dump = cfg.model_dump() if cfg is not None and hasattr(cfg, "model_dump") else None
+    result.meta = {
+        "name": name,
+        "mode": mode,
+        "planning": planning if mode == "realtime" else "sync",
+        "clock": {"simulated": "plant", "stepped": "plant, paced to the wall clock", "wall": "wall"}[loop],
+        "control_dt": control_dt,
+        "duration_s": duration,
+        "preview": preview,
+        "plant_seed": seed,
+        "plant": runner_plant.describe(),
+        "controller": cfg_dump,
+        "reference": reference.describe(),
+        "scored_on": "true" if result.x_true is not None else "measured",
+        "frames_dropped": mailbox.dropped if mailbox is not None else 0,
+        "wall_s": time.perf_counter() - wall0,
+        "code_revision": code_revision(),
+    }
+    if mode == "realtime":
+        result.meta["deadline_slack_s"] = slack
+        if planning == "async":
+            result.meta["max_plan_age_s"] = max_age
+    if safety_stop is not None:
+        result.meta["safety_stop"] = safety_stop
+    if wrapped is not None:
+        result.meta["wall_clock"] = wrapped.stats()
+    link_metrics = getattr(plant, "link_metrics", None)  # a hardware plant: latency and deadline statistics
+    if callable(link_metrics):
+        result.metrics.update(link_metrics())
+    return result
 
-    n = len(rows_t)
-    t_arr = np.array(rows_t)
-    x_true = np.array(rows_xt) if rows_xt and len(rows_xt) == n else None
+
+def _stepped_loop(
+    plant: Plant,
+    controller: Controller,
+    reference: Reference,
+    rows: _Log,
+    *,
+    t_start: float,
+    duration: float,
+    control_dt: float,
+    plant_dt: float,
+    horizon: int,
+    model_dt: float,
+    preview: bool,
+    realtime: bool,
+    stop: threading.Event | None,
+    frame: Callable[..., None],
+    report: Callable[[int, float], None],
+    wall0: float,
+    u0: np.ndarray,
+) -> None:
+    """The runner steps the plant: simulated time, or paced to the wall clock with the compute delay applied."""
+    u_prev = u0
+    k = 0
+    while True:
+        t = plant.t - t_start
+        if t > duration - control_dt / 2 or (stop is not None and stop.is_set()):
+            break
+        x_meas = np.asarray(plant.measure().x, dtype=float)
+        goal = reference.goal(t, horizon, model_dt, preview=preview)
+        t0 = time.perf_counter()
+        u = np.asarray(controller.step(x_meas, goal), dtype=float)
+        compute = time.perf_counter() - t0
+        truth = plant.ground_truth()
+        _pu, plan_q, cost = _plan_of(controller, u, x_meas, horizon, model_dt)
+        delay = min(math.ceil(compute / plant_dt - 1e-9) * plant_dt, 10.0) if realtime else 0.0
+        rows.add(
+            t=t,
+            ref=reference.angles(np.array([t]))[0],
+            x_meas=x_meas,
+            truth=truth,
+            u=u,
+            plan=plan_q,
+            cost=cost,
+            compute=compute,
+            miss=compute > control_dt,
+            state_seq=k,
+            latency=delay,
+            age=delay,
+            lag=delay,
+        )
+        frame(k, t, x_meas, truth, u, plan_q, compute, {})
+        if not realtime:
+            plant.step(u, control_dt)
+        else:
+            periods = max(1, math.ceil(delay / control_dt - 1e-9)) if delay > 0 else 1
+            if delay > 0:
+                plant.step(u_prev, min(delay, periods * control_dt))
+            rest = periods * control_dt - delay
+            if rest > plant_dt / 2:
+                plant.step(u, rest)
+            lag = wall0 + (plant.t - t_start) - time.perf_counter()
+            if lag > 0:
+                time.sleep(lag)
+        plant.drain_samples()  # the runner logs at the control rate; keep the plant's buffer bounded
+        u_prev = u
+        k += 1
+        report(k, t)
+
+
+def _sync_wall_loop(
+    plant: RealtimePlant,
+    controller: Controller,
+    reference: Reference,
+    rows: _Log,
+    *,
+    t_start: float,
+    duration: float,
+    control_dt: float,
+    horizon: int,
+    model_dt: float,
+    preview: bool,
+    slack: float,
+    stop: threading.Event | None,
+    frame: Callable[..., None],
+    report: Callable[[int, float], None],
+) -> dict[str, float]:
+    """One controller step per control tick on a plant in wall-clock time; a late step skips ticks."""
+    tick0 = time.monotonic()
+    k = tick = 0
+    skipped = 0
+    while True:
+        t_tick = tick0 + tick * control_dt
+        _sleep_until(t_tick)
+        m = plant.latest()
+        t = m.t - t_start
+        if t > duration - control_dt / 2 or (stop is not None and stop.is_set()):
+            break
+        goal = reference.goal(t, horizon, model_dt, preview=preview)
+        t0 = time.perf_counter()
+        u = np.asarray(controller.step(m.x, goal), dtype=float)
+        compute = time.perf_counter() - t0
+        sent = plant.actuate(u, state_seq=m.seq, hold_s=control_dt, deadline=t_tick + slack)
+        _pu, plan_q, cost = _plan_of(controller, u, m.x, horizon, model_dt)
+        latency = sent.t_send - m.t_recv
+        rows.add(
+            t=t,
+            ref=reference.angles(np.array([t]))[0],
+            x_meas=m.x,
+            truth=m.truth,
+            u=sent.u,
+            plan=plan_q,
+            cost=cost,
+            compute=compute,
+            miss=sent.t_send > t_tick + slack,
+            state_seq=m.seq,
+            latency=latency,
+            age=latency,  # the plan is used the moment it is made
+            lag=sent.t_send - t_tick,
+        )
+        frame(k, t, m.x, m.truth, sent.u, plan_q, compute, {"latency_ms": latency * 1e3})
+        nxt = max(tick + 1, math.ceil((sent.t_send - tick0) / control_dt - 1e-9))
+        skipped += nxt - tick - 1
+        tick = nxt
+        k += 1
+        report(k, t)
+    return {"ticks": float(tick), "ticks_skipped": float(skipped)}
+
+
+def _async_wall_loop(
+    plant: RealtimePlant,
+    controller: Controller,
+    reference: Reference,
+    rows: _Log,
+    *,
+    t_start: float,
+    duration: float,
+    control_dt: float,
+    horizon: int,
+    model_dt: float,
+    preview: bool,
+    slack: float,
+    max_age: float,
+    first_timeout: float,
+    stop: threading.Event | None,
+    frame: Callable[..., None],
+    report: Callable[[int, float], None],
+) -> dict[str, float]:
+    """The actuation loop on its own tick grid, the planner on a thread (module doc, docs/realtime.md)."""
+    done = threading.Event()
+    planner = _Planner(
+        plant,
+        controller,
+        reference,
+        t_start=t_start,
+        horizon=horizon,
+        model_dt=model_dt,
+        preview=preview,
+        stop=done,
+    )
+    planner.thread.start()
+    skipped = ticks = 0
+    try:
+        # the first generations are the warm-up (allocation, first compile): the clock starts with the first plan
+        # fresh enough to be used (younger than the stale bound)
+        end = time.monotonic() + first_timeout
+        while True:
+            plan0 = planner.plan
+            if planner.error is not None:
+                raise planner.error
+            if plan0 is not None and time.monotonic() - plan0.t_recv <= max_age:
+                break
+            if time.monotonic() > end or not planner.thread.is_alive():
+                plant.latest()  # a stopped hardware plant raises SafetyStop here
+                raise RuntimeError(
+                    f"first_plan_timeout_s: the planner published no plan younger than {max_age:g} s "
+                    f"within {first_timeout:g} s"
+                )
+            planner.first.wait(0.001)
+        tick0 = time.monotonic()
+        k = tick = 0
+        last_u: np.ndarray | None = None
+        while True:
+            t_tick = tick0 + tick * control_dt
+            _sleep_until(t_tick)
+            now = time.monotonic()
+            if now - t_tick > control_dt:  # more than a period late: skip to the current tick, never burst
+                late = math.floor((now - tick0) / control_dt + 1e-9)
+                skipped += late - tick
+                tick = late
+                t_tick = tick0 + tick * control_dt
+            if planner.error is not None:
+                raise planner.error
+            m = plant.latest()
+            t = m.t - t_start
+            if t > duration - control_dt / 2 or (stop is not None and stop.is_set()):
+                break
+            plan = planner.plan
+            assert plan is not None
+            age = time.monotonic() - plan.t_recv
+            if age > max_age:
+                u_hold = plan.input_at(plan.t_recv) if last_u is None else last_u
+                reason = f"newest plan is {age * 1e3:.0f} ms old (bound {max_age * 1e3:.0f} ms); input held"
+                stop_plant = getattr(plant, "safety_stop", None)
+                if callable(stop_plant):  # a robot: its safety layer vents and records the event
+                    stop_plant("plan_stale", reason, age_s=age, state_seq=plan.state_seq)
+                else:
+                    plant.actuate(u_hold, state_seq=plan.state_seq, hold_s=control_dt)
+                raise SafetyStop(
+                    SafetyEvent(
+                        kind="plan_stale",
+                        reason=reason,
+                        t_robot=m.t,
+                        stop=True,
+                        command=tuple(float(v) for v in u_hold),
+                        detail={"age_s": age, "state_seq": plan.state_seq},
+                    )
+                )
+            u = plan.input_at(time.monotonic())
+            sent = plant.actuate(u, state_seq=plan.state_seq, hold_s=control_dt, deadline=t_tick + slack)
+            last_u = sent.u
+            latency = sent.t_send - plan.t_recv
+            rows.add(
+                t=t,
+                ref=reference.angles(np.array([t]))[0],
+                x_meas=m.x,
+                truth=m.truth,
+                u=sent.u,
+                plan=plan.angles,
+                cost=plan.cost,
+                compute=plan.compute_s,
+                miss=sent.t_send > t_tick + slack,
+                state_seq=plan.state_seq,
+                latency=latency,
+                age=age,
+                lag=sent.t_send - t_tick,
+            )
+            frame(
+                k,
+                t,
+                m.x,
+                m.truth,
+                sent.u,
+                plan.angles,
+                plan.compute_s,
+                {
+                    "plan_age_ms": age * 1e3,
+                    "latency_ms": latency * 1e3,
+                    "deadline_misses": float(sum(rows.miss)),
+                },
+            )
+            tick += 1
+            ticks = tick
+            k += 1
+            report(k, t)
+    finally:
+        done.set()
+        planner.thread.join(timeout=30.0)
+    return {"ticks": float(ticks), "ticks_skipped": float(skipped), "generations": float(planner.generations)}
+
+
+def _ms(v: np.ndarray, prefix: str) -> dict[str, float]:
+    v = v[np.isfinite(v)]
+    if len(v) == 0:
+        return {}
+    return {
+        f"{prefix}_median_ms": float(np.median(v)) * 1e3,
+        f"{prefix}_p99_ms": float(np.percentile(v, 99)) * 1e3,
+        f"{prefix}_max_ms": float(np.max(v)) * 1e3,
+    }
+
+
+def _timing_metrics(result: ExperimentResult, loop: str, timing: dict[str, float]) -> dict[str, float]:
+    """The real-time figures of docs/realtime.md, summarised (ms)."""
+    out: dict[str, float] = {"ticks_skipped": timing.get("ticks_skipped", 0.0)}
+    if "ticks" in timing:
+        out["control_ticks"] = timing["ticks"]
+    if "generations" in timing:
+        out["planner_generations"] = timing["generations"]
+    for arr, prefix in (
+        (result.latency_s, "latency"),
+        (result.plan_age_s, "plan_age"),
+        (result.send_lag_s, "jitter"),
+    ):
+        if arr is not None and (loop == "wall" or prefix != "jitter"):  # jitter only where sends are timed
+            out.update(_ms(np.asarray(arr, dtype=float), prefix))
+    return out
+
+
+def _result(rows: _Log, reference: Reference, horizon: int, control_dt: float, mode: str) -> ExperimentResult:
+    n = len(rows)
+    t_arr = np.array(rows.t)
+    x_true = np.array(rows.xt) if rows.xt and len(rows.xt) == n else None
     result = ExperimentResult(
         t=t_arr,
-        ref=np.array(rows_ref).reshape(n, 2),
-        x_meas=np.array(rows_xm).reshape(n, 8),
+        ref=np.array(rows.ref).reshape(n, 2),
+        x_meas=np.array(rows.xm).reshape(n, 8),
         x_true=x_true,
-        u=np.array(rows_u).reshape(n, 4),
-        cost=np.array(rows_cost),
-        plan=np.array(rows_plan).reshape(n, horizon + 1, 2),
-        step_time_s=np.array(rows_st),
-        deadline_miss=np.array(rows_miss, dtype=bool),
+        u=np.array(rows.u).reshape(n, 4),
+        cost=np.array(rows.cost),
+        plan=np.array(rows.plan).reshape(n, horizon + 1, 2),
+        step_time_s=np.array(rows.st),
+        deadline_miss=np.array(rows.miss, dtype=bool),
         segments=reference.segments(),
+        state_seq=np.array(rows.seq, dtype=np.int64),
+        latency_s=np.array(rows.latency, dtype=float) if mode == "realtime" else np.zeros(n),
+        plan_age_s=np.array(rows.age, dtype=float) if mode == "realtime" else np.zeros(n),
+        send_lag_s=np.array(rows.lag, dtype=float) if mode == "realtime" else np.zeros(n),
     )
     result.metrics = compute_metrics(
         t_arr,
@@ -304,27 +910,4 @@ def run_closed_loop(
         step_time_s=result.step_time_s,
         control_dt=control_dt,
     )
-    if mode == "realtime":
-        result.metrics["deadline_misses"] = float(result.deadline_miss.sum())
-    cfg_dump = cfg.model_dump() if cfg is not None and hasattr(cfg, "model_dump") else None
-    result.meta = {
-        "name": name,
-        "mode": mode,
-        "control_dt": control_dt,
-        "duration_s": duration,
-        "preview": preview,
-        "plant_seed": seed,
-        "plant": plant.describe(),
-        "controller": cfg_dump,
-        "reference": reference.describe(),
-        "scored_on": "true" if x_true is not None else "measured",
-        "frames_dropped": mailbox.dropped if mailbox is not None else 0,
-        "wall_s": time.perf_counter() - wall0,
-        "code_revision": code_revision(),
-    }
-    if safety_stop is not None:
-        result.meta["safety_stop"] = safety_stop
-    link_metrics = getattr(plant, "link_metrics", None)  # a hardware plant: latency and deadline statistics
-    if callable(link_metrics):
-        result.metrics.update(link_metrics())
     return result

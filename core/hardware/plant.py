@@ -27,6 +27,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from core.hardware import estop
 from core.hardware.protocol import CommandMsg, ProtocolError, StateMsg
+from core.hardware.realtime import Measurement, Sent
 from core.hardware.safety import STOP_KINDS, SafetyConfig, SafetyEvent, SafetyLayer, SafetyStop
 from core.hardware.transport import (
     ControllerLink,
@@ -112,12 +113,16 @@ class HardwarePlant(Plant):
         self._last_cmd = 0.0
         self._hold_until: float | None = None
         self._miss_flagged = False
+        self._count_overruns = True  # step() schedules holds; actuate() callers count their own ticks
         self._running = False
         self.command_log: list[tuple[float, float, np.ndarray]] = []  # (t_send monotonic, robot t, u sent)
         self._latencies: deque[float] = deque(maxlen=100_000)
         self._deadline_misses = 0
         self._max_overrun = 0.0
         self._hb_seq = 0
+        self._last_hb = 0.0
+        #: monotonic send time of every heartbeat (UDP), for tests and records
+        self.heartbeats_sent: deque[float] = deque(maxlen=100_000)
         #: the last command handed to the transport (for records and tests)
         self.last_sent: CommandMsg | None = None
         # threads
@@ -205,7 +210,8 @@ class HardwarePlant(Plant):
     # ------------------------------------------------------------------------------------ receiving
 
     def _on_reject(self, exc: ProtocolError) -> None:
-        if exc.reason in ("non_finite", "out_of_range"):
+        # only a bad *state* (a broken sensor) stops the run; any other rejected message is counted and dropped
+        if exc.bad_state:
             self._stop("invalid_state", f"state rejected: {exc}")
 
     def _on_state(self, msg: StateMsg, t_recv: float) -> None:
@@ -249,6 +255,10 @@ class HardwarePlant(Plant):
         if link is None:
             return
         with self._lock:
+            if self._estop_latched and not estop_flag:
+                # after an e-stop nothing ordinary leaves: re-sends (keepalive, close) repeat the e-stop itself
+                u, estop_flag = self.safety.safe_command, True
+                reason = reason or "e-stop latched"
             self._cmd_seq += 1
             cmd = CommandMsg(
                 seq=self._cmd_seq,
@@ -321,7 +331,7 @@ class HardwarePlant(Plant):
                 continue
             if armed and self._running and self._hold_until is not None:
                 overrun = now - self._hold_until
-                if overrun > cfg.deadline_slack_s and not self._miss_flagged:
+                if overrun > cfg.deadline_slack_s and self._count_overruns and not self._miss_flagged:
                     self._miss_flagged = True
                     with self._lock:
                         self._deadline_misses += 1
@@ -338,9 +348,16 @@ class HardwarePlant(Plant):
             if self.link is not None and now - self._last_send >= self.config.keepalive_s:
                 with self._lock:  # under the lock: a stop between reading _u and sending must not be undone
                     self._send(self._u)  # hold the last safe command (and keep the robot's own watchdog fed)
+            transport = self.config.transport
+            if (
+                self.link is not None
+                and isinstance(transport, UdpConfig)
+                and now - self._last_hb >= transport.heartbeat_s
+            ):  # at the documented rate, whatever the controller is doing (this thread never computes)
                 self._hb_seq += 1
-                if isinstance(self.config.transport, UdpConfig) and self._hb_seq % 4 == 0:
-                    self.link.heartbeat(self._hb_seq)
+                self._last_hb = now
+                self.link.heartbeat(self._hb_seq)
+                self.heartbeats_sent.append(now)
 
     # ------------------------------------------------------------------------------------ Plant API
 
@@ -370,6 +387,7 @@ class HardwarePlant(Plant):
             self._stop_event = None
             self._running = False
             self._hold_until = None
+            self._count_overruns = True
             self._t_origin = None
             self._samples.clear()
             self._raw.clear()
@@ -413,6 +431,7 @@ class HardwarePlant(Plant):
         now = time.monotonic()
         cfg = self.config.safety
         with self._lock:
+            self._count_overruns = True
             start = now
             if self._hold_until is not None:
                 overrun = now - self._hold_until
@@ -460,6 +479,76 @@ class HardwarePlant(Plant):
                 self._new_state.wait(min(left, 0.05))
         self._raise_if_stopped()
         return True
+
+    # ------------------------------------------------------------------------------------ real-time API
+
+    def latest(self) -> Measurement:
+        """The newest state (seq, robot time since reset, (8,) x, arrival on the monotonic clock); never blocks.
+
+        Raises :class:`SafetyStop` once the run is stopped."""
+        self._raise_if_stopped()
+        with self._lock:
+            if self._latest is None or self._latest_x is None or self._t_origin is None:
+                raise HardwareError("no state yet: call reset() first")
+            return Measurement(
+                self._latest.seq, self._latest.t - self._t_origin, self._latest_x.copy(), self._latest_recv
+            )
+
+    def wait_newer(self, seq: int, timeout: float) -> Measurement | None:
+        """The newest state once it is another than ``seq`` (stale states never get here); None on timeout."""
+        end = time.monotonic() + timeout
+        with self._lock:
+            while self._latest is None or self._latest.seq == seq:
+                if self._stopped.is_set():
+                    break
+                left = end - time.monotonic()
+                if left <= 0:
+                    return None
+                self._new_state.wait(min(left, 0.05))
+        return self.latest()
+
+    def actuate(self, u: np.ndarray, *, state_seq: int, hold_s: float, deadline: float | None = None) -> Sent:
+        """Send ``u`` (4,) kPa through the safety layer now, naming ``state_seq`` (the state it was computed
+        from); never waits. ``hold_s``: when the next command is due (the stall check starts from then);
+        ``deadline``: monotonic s by which it should have left (later: one deadline miss for this tick).
+
+        Latency (this state's arrival → this send) is recorded per call. Raises :class:`SafetyStop` once stopped.
+        """
+        self._raise_if_stopped()
+        if self._latest is None:
+            raise HardwareError("actuate() before reset()")
+        with self._lock:
+            q = None if self._latest_x is None else self._latest_x[6:8].copy()
+        res = self.safety.filter_command(np.asarray(u, dtype=float), time.monotonic(), q)
+        for axis, hit in enumerate(res.soft_limited):
+            if hit:
+                self._record(
+                    "soft_limit", f"axis {'uv'[axis]} past the soft joint limit; command limited", stop=False
+                )
+        with self._lock:
+            now = time.monotonic()
+            if not self._stopped.is_set():  # a stop may land while filtering: never send past it
+                self._u = res.u
+                self._answer_seq = int(state_seq)  # keepalive re-sends name the same state
+                recv = self._recv_times.get(int(state_seq))
+                if recv is not None:
+                    self._latencies.append(now - recv)
+                if deadline is not None and now > deadline:
+                    self._deadline_misses += 1
+                    self._max_overrun = max(self._max_overrun, now - deadline)
+                self._running = True
+                self._count_overruns = False
+                self._last_cmd = now
+                self._hold_until = now + max(float(hold_s), 0.0)
+                self.command_log.append((now, self._latest_t(), res.u.copy()))
+                self._send(res.u)
+                now = self._last_send
+        self._raise_if_stopped()
+        return Sent(res.u.copy(), now)
+
+    def safety_stop(self, kind: str, reason: str, **detail: Any) -> None:
+        """Stop the run from the controller's side (e.g. ``plan_stale``): vent, latch, record."""
+        self._stop(kind, reason, **detail)
 
     def _latest_t(self) -> float:
         if self._latest is None or self._t_origin is None:

@@ -50,12 +50,19 @@ REJECT_REASONS = (
 
 
 class ProtocolError(ValueError):
-    """A message that must be dropped. ``reason`` is one of :data:`REJECT_REASONS`."""
+    """A message that must be dropped. ``reason`` is one of :data:`REJECT_REASONS`; ``msg_type`` the message's
+    ``"type"`` where it was readable (``""`` otherwise): only a bad ``state`` is a safety matter."""
 
-    def __init__(self, reason: str, detail: str = "") -> None:
+    def __init__(self, reason: str, detail: str = "", msg_type: str = "") -> None:
         super().__init__(f"{reason}: {detail}" if detail else reason)
         self.reason = reason
         self.detail = detail
+        self.msg_type = msg_type
+
+    @property
+    def bad_state(self) -> bool:
+        """A state of this protocol version that is non-finite or implausible: a broken sensor (stops a run)."""
+        return self.msg_type == "state" and self.reason in ("non_finite", "out_of_range")
 
 
 @dataclass(frozen=True)
@@ -143,9 +150,23 @@ def encode(msg: Message) -> bytes:
 # ---------------------------------------------------------------------------------------------- decoding
 
 
-def _reject_constant(name: str) -> float:
-    # JSON has no NaN/Infinity; Python's json would accept them. A robot that sends them has a broken sensor.
-    raise ProtocolError("non_finite", f"{name} in message")
+class _NonFinite(float):
+    """What ``NaN`` / ``Infinity`` parse to (JSON has neither; Python's json would accept them): a marker, so that
+    the message's version and type are read before it is rejected as ``non_finite``."""
+
+
+def _mark_constant(name: str) -> float:
+    return _NonFinite(float(name.replace("-Infinity", "-inf").replace("Infinity", "inf")))
+
+
+def _has_non_finite(obj: Any) -> bool:
+    if isinstance(obj, _NonFinite):
+        return True
+    if isinstance(obj, dict):
+        return any(_has_non_finite(v) for v in obj.values())
+    if isinstance(obj, list):
+        return any(_has_non_finite(v) for v in obj)
+    return False
 
 
 def _int(obj: dict[str, Any], key: str, *, required: bool = True, default: int = -1) -> int:
@@ -212,17 +233,26 @@ def decode(data: bytes) -> Message:
     if len(data) > MAX_DATAGRAM:
         raise ProtocolError("too_large", f"{len(data)} bytes")
     try:
-        obj = json.loads(data.decode("utf-8"), parse_constant=_reject_constant)
-    except ProtocolError:
-        raise
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        obj = json.loads(data.decode("utf-8"), parse_constant=_mark_constant)
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError, ValueError) as exc:
         raise ProtocolError("malformed", type(exc).__name__) from None
     if not isinstance(obj, dict):
         raise ProtocolError("malformed", "not a JSON object")
+    kind = obj.get("type")
+    tag = kind if isinstance(kind, str) and kind in ("state", "command", "hello", "heartbeat") else ""
     version = obj.get("v")
     if isinstance(version, bool) or not isinstance(version, int) or version != PROTOCOL_VERSION:
-        raise ProtocolError("version", f"v={version!r}, this side speaks v={PROTOCOL_VERSION}")
-    kind = obj.get("type")
+        raise ProtocolError("version", f"v={version!r}, this side speaks v={PROTOCOL_VERSION}", tag)
+    try:
+        return _decode_body(obj, kind)
+    except ProtocolError as exc:
+        exc.msg_type = tag
+        raise
+
+
+def _decode_body(obj: dict[str, Any], kind: Any) -> Message:
+    if kind in ("state", "command", "hello", "heartbeat") and _has_non_finite(obj):
+        raise ProtocolError("non_finite", f"NaN or Infinity in a {kind}")
     if kind == "state":
         p = _vec(obj, "p", 4)
         q = _vec(obj, "q", 2)
@@ -316,7 +346,7 @@ class Decoder:
                 last = None  # the peer restarted: a new sequence begins
                 self.restarts += 1
             if last is not None and seq <= last:
-                raise ProtocolError("stale", f"{stream} seq {seq} ≤ {last}")
+                raise ProtocolError("stale", f"{stream} seq {seq} ≤ {last}", stream)
             if last is not None:
                 self.lost += seq - last - 1
             self._last_seq[stream] = seq

@@ -284,6 +284,7 @@ class Ros2ControllerLink(ControllerLink):
                 self._stamps[self._seq] = stamp_ns
                 self._stamps.pop(self._seq - 400, None)
             except ProtocolError as exc:
+                exc.msg_type = "state"  # a JointState (with its pressures) is the state message
                 reject(exc)
                 return
             with self.decoder._lock:

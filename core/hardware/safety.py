@@ -33,12 +33,13 @@ EventKind = Literal[
     "soft_limit",
     "deadline_miss",
     "controller_stalled",
+    "plan_stale",
     "estop",
     "link_error",
 ]
 #: Events that stop the run (the rest are warnings recorded alongside).
 STOP_KINDS: frozenset[str] = frozenset(
-    {"watchdog", "invalid_state", "joint_limit", "controller_stalled", "estop", "link_error"}
+    {"watchdog", "invalid_state", "joint_limit", "controller_stalled", "plan_stale", "estop", "link_error"}
 )
 
 

@@ -93,14 +93,20 @@ def test_realtime_applies_the_command_after_the_compute_time_and_counts_misses()
     plant = RelaxPlant()
     slow = Recorder(u=(300, 20, 200, 200), sleep_s=0.015)
     res = run_closed_loop(plant, slow, ref, control_dt=0.01, mode="realtime")
-    # every step misses its 10 ms deadline: the previous command holds for the compute time, the new one for the
-    # rest of the second period, so the measurements come every 20 ms
-    assert res.metrics["deadline_misses"] == len(res.t) == 10
-    assert np.allclose(np.diff(res.t), 0.02)
-    first_hold, delay = plant.calls[0]
-    assert np.allclose(first_hold, [8, 8, 8, 8]) and delay >= 0.015
+    # every step misses its 10 ms deadline: the previous command holds for the compute time (rounded up to the
+    # plant's 1 ms), the new one for the rest of the control period it ends in, so the next measurement comes
+    # 2 (or, on a busy machine, more) periods later, as the recorded compute time says, and never sooner
+    assert res.metrics["deadline_misses"] == len(res.t) >= 5
+    delay = np.ceil(res.step_time_s / 1e-3 - 1e-9) * 1e-3
+    periods = np.maximum(1, np.ceil(delay / 0.01 - 1e-9))
+    assert np.allclose(np.diff(res.t), periods[:-1] * 0.01)
+    assert np.all(periods >= 2)
+    first_hold, d0 = plant.calls[0]
+    assert np.allclose(first_hold, [8, 8, 8, 8]) and d0 >= 0.015
     assert np.allclose(plant.calls[1][0], [300, 20, 200, 200])
-    assert plant.calls[0][1] + plant.calls[1][1] == pytest.approx(0.02)
+    assert plant.calls[0][1] + plant.calls[1][1] == pytest.approx(periods[0] * 0.01)
+    # the timing columns: latency = the delay the command took effect after, its state the row's own
+    assert np.allclose(res.latency_s, delay) and np.array_equal(res.state_seq, np.arange(len(res.t)))
 
 
 def test_simulated_mode_ignores_the_compute_time() -> None:

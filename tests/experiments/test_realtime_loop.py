@@ -1,0 +1,165 @@
+"""The real-time loop on a simulated plant in wall-clock time: the asynchronous planner (MuJoCo MPC's), the plan's
+time axis, the stale-plan stop, the warm start's shift, and the synchronous loop's tick skipping.
+
+Bounds are by work (what was computed from what, which input a plan gives for its age), not by wall time, except
+where the point of the test is the rate; there the bound is loose and the synchronous loop's own bound is exact.
+"""
+
+from __future__ import annotations
+
+import time
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from core.control import NEMPC, NEMPCConfig
+from core.experiments.references import StepReference
+from core.experiments.runner import _shift_setter, run_closed_loop
+from core.hardware.realtime import WallClockPlant
+from tests.experiments.conftest import RelaxModel, RelaxPlant
+
+REF = StepReference([[0.3, -0.2], [-0.2, 0.4]], hold_s=0.5)
+
+
+class RampPlanner:
+    """A controller with a plan: u[i] = 100 + 50·i kPa on chamber 1 over the horizon (dt 0.05 s), computed in
+    ``sleep_s``; records the seq-free state it saw (its angle u encodes nothing; the log is by generation)."""
+
+    def __init__(
+        self, sleep_s: float, horizon: int = 4, dt: float = 0.05, stall_after: int | None = None
+    ) -> None:
+        self.config = SimpleNamespace(horizon=horizon, dt=dt)
+        self.sleep_s, self.stall_after = sleep_s, stall_after
+        self.calls = 0
+        u = np.full((horizon, 4), 8.0)
+        u[:, 0] = 100.0 + 50.0 * np.arange(horizon)
+        self.last_plan = SimpleNamespace(u=u, angles=np.zeros((horizon + 1, 2)))
+        self.last_cost = 0.0
+
+    def reset(self, x0: np.ndarray | None = None) -> None:
+        self.calls = 0
+
+    def step(self, x_meas: np.ndarray, x_goal: np.ndarray) -> np.ndarray:
+        self.calls += 1
+        time.sleep(self.sleep_s if self.stall_after is None or self.calls <= self.stall_after else 0.6)
+        return self.last_plan.u[0].copy()
+
+
+def test_async_actuation_runs_every_tick_and_applies_the_plan_for_its_age() -> None:
+    ctrl = RampPlanner(sleep_s=0.12)  # 6 control periods per plan
+    res = run_closed_loop(
+        RelaxPlant(),
+        ctrl,
+        REF,
+        duration_s=1.0,
+        control_dt=0.02,
+        mode="realtime",
+        planning="async",
+        max_plan_age_s=0.6,  # the default is the horizon (0.2 s): a plan is up to 2 compute times old
+    )
+    assert "safety_stop" not in res.meta and res.meta["planning"] == "async"
+    n = len(res.t)
+    assert n + res.metrics["ticks_skipped"] == res.metrics["control_ticks"]  # every tick is accounted for
+    # ... and most were sent, from the first plan (the clock's start) on: a slow planner costs plan age, not
+    # actuation (the synchronous loop manages one step per 0.12 s)
+    assert n >= 0.75 * (1.0 - res.t[0]) / 0.02
+    assert res.metrics["planner_generations"] < n / 3
+    assert res.latency_s is not None and res.plan_age_s is not None and res.state_seq is not None
+    # each tick sends the plan's input for its age: u[floor(age / dt)] (held past the end)
+    idx = np.round((res.u[:, 0] - 100.0) / 50.0)
+    expect = np.minimum(np.floor(res.plan_age_s / 0.05), 3)  # the last input is held past the plan's end
+    near_edge = np.abs(res.plan_age_s / 0.05 - np.round(res.plan_age_s / 0.05)) < 0.04  # within 2 ms
+    assert np.all((idx == expect) | near_edge)
+    assert set(idx) >= {2.0}  # plans older than two of their steps were applied as such
+    # latency includes the compute (0.12 s) and the plan's age; a plan's rows name one state
+    assert np.all(res.latency_s >= 0.12) and np.all(res.latency_s >= res.plan_age_s)
+    assert len(np.unique(res.state_seq)) <= res.metrics["planner_generations"]
+    for key in ("plan_age_p99_ms", "latency_median_ms", "jitter_p99_ms", "deadline_misses"):
+        assert key in res.metrics and np.isfinite(res.metrics[key])
+    cols = res.columns()
+    assert {"plan_age_s", "latency_s", "deadline_miss", "state_seq"} <= set(cols)
+
+
+def test_sync_on_a_wall_clock_plant_skips_ticks_and_never_bursts() -> None:
+    ctrl = RampPlanner(sleep_s=0.05)  # 2.5 periods per step
+    plant = WallClockPlant(RelaxPlant())
+    res = run_closed_loop(plant, ctrl, REF, duration_s=0.6, control_dt=0.02, mode="realtime", planning="sync")
+    n = len(res.t)
+    assert 3 <= n <= 0.6 / 0.05 + 1  # each step takes at least its compute: at most one per 50 ms
+    assert res.deadline_miss.all() and res.metrics["deadline_misses"] == n
+    assert res.metrics["ticks_skipped"] >= 2 * (n - 1)  # a 50 ms step skips at least 2 of the 20 ms ticks
+    assert n + res.metrics["ticks_skipped"] == res.metrics["control_ticks"]
+    # the commands left one per step, each naming the state it was computed from (a new one each step)
+    assert len(plant.command_log) == n and len(np.unique(res.state_seq)) == n
+    assert np.all(np.diff(res.state_seq) > 0)
+    assert res.latency_s is not None and np.all(res.latency_s >= 0.05)
+
+
+def test_a_stale_plan_stops_the_run_holding_the_last_input() -> None:
+    ctrl = RampPlanner(sleep_s=0.01, stall_after=3)  # then one step takes 0.6 s
+    plant = WallClockPlant(RelaxPlant())
+    res = run_closed_loop(
+        plant,
+        ctrl,
+        REF,
+        duration_s=5.0,
+        control_dt=0.02,
+        mode="realtime",
+        planning="async",
+        max_plan_age_s=0.25,
+    )
+    stop = res.meta["safety_stop"]
+    assert stop["kind"] == "plan_stale" and stop["detail"]["age_s"] > 0.25
+    assert 0 < len(res.t) < 5.0 / 0.02
+    # the last command held the last input sent (no jump, no vent on a simulated plant)
+    assert np.allclose(plant.command_log[-1][2], res.u[-1])
+    assert np.all(res.plan_age_s <= 0.25 + 1e-9)
+
+
+def test_async_nempc_tracks_and_its_warm_start_shifts_by_the_elapsed_time() -> None:
+    cfg = NEMPCConfig(population=64, knots=3, control_dt=0.01, seed=0)
+    ctrl = NEMPC(RelaxModel(), cfg)
+    # the shift for the configured period is NEMPC's own; another elapsed time moves the knots by that much
+    setter = _shift_setter(ctrl)
+    assert setter is not None
+    own = ctrl.w_shift.clone()
+    setter(cfg.control_dt)
+    torch.testing.assert_close(ctrl.w_shift, own)
+    setter(0.03)
+    knots = torch.arange(cfg.knots, dtype=torch.float32).repeat(4, 1).T[None]  # (1, K, 4) ramp
+    shifted = torch.einsum("jk,nkc->njc", ctrl.w_shift, knots)[0, :, 0]
+    pos = torch.linspace(0, cfg.horizon - 1, cfg.knots) + 0.03 / cfg.dt
+    spacing = (cfg.horizon - 1) / (cfg.knots - 1)
+    torch.testing.assert_close(shifted, (pos / spacing).clamp(max=cfg.knots - 1))
+    ctrl.w_shift = own
+    res = run_closed_loop(
+        RelaxPlant(),
+        ctrl,
+        REF,
+        duration_s=0.8,
+        control_dt=0.01,
+        mode="realtime",
+        planning="async",
+        max_plan_age_s=1.0,
+    )
+    assert "safety_stop" not in res.meta
+    assert res.x_true is not None and res.meta["scored_on"] == "true"
+    # it tracks (holding 8 kPa the error would stay ≥ 0.36 rad; simulated time: < 0.02; this shared machine's
+    # load shows as plan age, hence the loose bound)
+    assert res.metrics["median_error"] < 0.2
+    assert res.metrics["planner_generations"] >= 10
+
+
+def test_bad_realtime_arguments_name_the_field() -> None:
+    with pytest.raises(ValueError, match="planning"):
+        run_closed_loop(RelaxPlant(), RampPlanner(0), REF, mode="realtime", planning="later")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="planning"):
+        run_closed_loop(RelaxPlant(), RampPlanner(0), REF, planning="async")
+    with pytest.raises(ValueError, match="max_plan_age_s"):
+        run_closed_loop(
+            RelaxPlant(), RampPlanner(0), REF, mode="realtime", planning="async", max_plan_age_s=float("nan")
+        )
+    with pytest.raises(ValueError, match="plant"):
+        WallClockPlant(WallClockPlant(RelaxPlant()))
