@@ -16,7 +16,7 @@ from mcap.reader import make_reader
 from typer.testing import CliRunner
 
 from app.cli.main import cli
-from tests.service.conftest import Server
+from tests.service.conftest import TOKEN, Server
 
 runner = CliRunner()
 CONTROL_DT = 0.02
@@ -116,3 +116,14 @@ def test_the_api_streams_the_experiment_as_an_mcap_download(
     assert anon.status_code == 401 and anon.headers["content-type"].startswith("application/problem+json")
     missing = api.get("/experiments/999999/mcap")
     assert missing.status_code == 404 and "999999" in missing.json()["detail"]
+
+
+def test_the_experiment_page_links_the_download(server: Server, recorded: dict[str, Any]) -> None:
+    rid = recorded["id"]
+    cookies = {"softmpc_token": TOKEN}  # the dashboard's session cookie authenticates the download too
+    page = httpx.get(f"{server.url}/experiments/{rid}", cookies=cookies, timeout=30)
+    assert (
+        page.status_code == 200 and f'id="download-mcap" href="/api/v1/experiments/{rid}/mcap"' in page.text
+    )
+    r = httpx.get(f"{server.url}/api/v1/experiments/{rid}/mcap", cookies=cookies, timeout=30)
+    assert r.status_code == 200 and r.content.startswith(b"\x89MCAP0\r\n")
