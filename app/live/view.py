@@ -1,10 +1,21 @@
-"""The live view of one service process: a viser server, the joint scene, the GUI panel, the frame receiver
-and a render thread that follows the selected experiment at up to 60 Hz (or replays a finished one).
+"""The live view of one service process: a viser server, the frame receiver and a render thread that draws, for
+each connected browser, the experiment that browser follows at up to 60 Hz (or replays a finished one).
 
-The GUI is shared by every connected browser (one lab, one operator view): the experiment selector, status,
-live metrics (tracking error, step time), pressure bars, uPlot plots of θ (u) and φ (v) against the reference
-over the last seconds, a stop button that posts to the service's REST API (``POST /api/v1/jobs/{id}/cancel``,
-as the dashboard does), and replay controls (time slider, play/pause, speed) for finished experiments.
+Selection is per client: viser gives each connected browser its own scene and GUI handles
+(``client.scene``/``client.gui``), so every browser (and every experiment page's iframe) has its own panel and
+its own joint scene. A panel has the experiment selector (default: follow the newest running experiment),
+status, live metrics (tracking error, step time), a colour legend, pressure bars, uPlot plots of θ (u) and φ (v)
+against the reference over the last seconds, a stop button that posts to the service's REST API
+(``POST /api/v1/jobs/{id}/cancel``, as the dashboard does), the e-stop, and replay controls (time slider,
+play/pause, speed) for finished experiments. The less used folders start folded and the panel is narrow, so it
+does not cover the joint in an iframe.
+
+The dashboard's experiment page asks for its experiment with :meth:`LiveView.follow_next` just before it
+loads the iframe: the next browser to connect (within ``FOLLOW_HINT_S``) follows that experiment.
+
+Without any connected browser a hidden panel (its GUI in a hidden folder, its scene under ``/_headless``, drawn
+only while no browser is connected) keeps the same behaviour for tests and tools: ``view.scene``,
+``view.select(...)``, ``view.status_md``… are the newest client's panel, or that one.
 """
 
 from __future__ import annotations
@@ -13,6 +24,7 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -23,7 +35,7 @@ import viser.uplot
 
 from app.live.receiver import FrameReceiver, LiveStream
 from app.live.replay import ApiCatalog, ArtifactCatalog, Catalog, ReplayEntry, Timeseries
-from app.live.scene import JointGeometry, JointScene
+from app.live.scene import LEGEND, JointGeometry, JointScene
 from core.state import P_MAX
 
 log = logging.getLogger(__name__)
@@ -35,6 +47,11 @@ PLOT_WINDOW_S = 10.0
 #: The plots are redrawn at most this often (s), with at most PLOT_POINTS points each: ≈50 KB/s per client.
 PLOT_PERIOD_S = 0.25
 PLOT_POINTS = 250
+#: A follow request (the experiment page's iframe) is given to the next browser that connects within this (s).
+FOLLOW_HINT_S = 20.0
+#: The camera a browser starts with: the joint (≈0.21 m tall, bending up to ≈0.15 m sideways) fills the view.
+CAMERA_POSITION = (0.34, -0.42, 0.30)
+CAMERA_LOOK_AT = (0.0, 0.0, 0.10)
 
 
 @dataclass
@@ -62,8 +79,310 @@ def _tracking_error(frame: dict[str, Any]) -> float:
         return math.nan
 
 
+def _legend_markdown() -> str:
+    """The scene's colours in words (a coloured square per entry; markdown carries no colours of its own)."""
+    squares = {
+        "joint": "🟦",
+        "reference": "🟩",
+        "true": "🟧",
+        "plan:": "🟪",
+        "elite": "🟣",
+        "tip": "🟨",
+        "bellows": "🔵→🔴",
+    }
+    lines = []
+    for _, text in LEGEND:
+        mark = next((m for k, m in squares.items() if text.startswith(k)), "■")
+        lines.append(f"{mark} {text}")
+    return "  \n".join(lines)
+
+
+class _Panel:
+    """One browser's view: its scene, its GUI and what it follows. ``target`` is a viser ``ClientHandle`` (or, for
+    the hidden panel used while no browser is connected, the server itself)."""
+
+    def __init__(self, view: LiveView, target: Any, *, hidden: bool = False) -> None:
+        self.view = view
+        self.target = target
+        self.hidden = hidden
+        self.client_id: int | None = None if hidden else int(target.client_id)
+        if hidden:  # a parent frame that hides the whole scene in any browser that connects later
+            target.scene.add_frame("/_headless", show_axes=False, visible=False)
+        self.scene = JointScene(target, view.geometry, root="/_headless" if hidden else "")
+        self.selected: tuple[str, str] = ("auto", "")
+        self.shown: tuple[str, int] = ("", -1)
+        self.replay: _Replay | None = None
+        self.last_plot = 0.0
+        self.plotted: tuple[str, int] = ("", -1)
+        self.choice_labels: tuple[str, ...] = ()
+        self._build_gui(target.gui)
+
+    # ----- GUI ------------------------------------------------------------------------------------------------
+    def _build_gui(self, gui: Any) -> None:
+        outer = gui.add_folder("(no browser)", visible=False) if self.hidden else None
+        if outer is not None:
+            outer.__enter__()
+        try:
+            self._build(gui)
+        finally:
+            if outer is not None:
+                outer.__exit__(None, None, None)
+
+    def _build(self, gui: Any) -> None:
+        self.selector = gui.add_dropdown("Experiment", options=(AUTO, NONE), initial_value=AUTO)
+        self.refresh = gui.add_button("Refresh list", icon=viser.Icon.REFRESH)
+        self.status_md = gui.add_markdown("**No experiment running.**")
+        self.metrics_md = gui.add_markdown("")
+        self.stop_button = gui.add_button(
+            "Stop experiment", color="red", icon=viser.Icon.PLAYER_STOP, disabled=True
+        )
+        self.stop_md = gui.add_markdown("")
+        self.estop_button = gui.add_button("E-stop", color="red", icon=viser.Icon.ALERT_OCTAGON)
+        with gui.add_folder("Legend", expand_by_default=False):
+            self.legend_md = gui.add_markdown(_legend_markdown())
+        with gui.add_folder("Pressures (kPa)", expand_by_default=False):
+            self.pressure_bars = [
+                gui.add_progress_bar(0.0, color=c) for c in ("red", "orange", "blue", "cyan")
+            ]
+            self.pressure_md = gui.add_markdown("")
+        # Start with two placeholder points: uPlot's x scale stays NaN forever when first built on no data.
+        t0 = np.array([0.0, PLOT_WINDOW_S])
+        nan2 = np.full(2, np.nan)
+        series_u = (
+            viser.uplot.Series(label="t (s)"),
+            viser.uplot.Series(label="θ = u", stroke="#1f77b4", width=2),
+            viser.uplot.Series(label="θ ref", stroke="#2ca02c", width=1, dash=(6.0, 4.0)),
+        )
+        series_v = (
+            viser.uplot.Series(label="t (s)"),
+            viser.uplot.Series(label="φ = v", stroke="#d62728", width=2),
+            viser.uplot.Series(label="φ ref", stroke="#2ca02c", width=1, dash=(6.0, 4.0)),
+        )
+        scales: dict[str, viser.uplot.Scale] = {"x": {"time": False}, "y": {"range": [-1.8, 1.8]}}
+        with gui.add_folder("Angles vs reference (rad)", expand_by_default=False):
+            self.plot_u = gui.add_uplot((t0, nan2, nan2), series_u, title="θ (u)", scales=scales, aspect=2.0)
+            self.plot_v = gui.add_uplot((t0, nan2, nan2), series_v, title="φ (v)", scales=scales, aspect=2.0)
+        with gui.add_folder("Replay", expand_by_default=False):
+            self.replay_md = gui.add_markdown("Select a finished experiment to replay it.")
+            self.slider = gui.add_slider(
+                "Time (s)", min=0.0, max=1.0, step=0.01, initial_value=0.0, disabled=True
+            )
+            self.play_button = gui.add_button("Play / pause", icon=viser.Icon.PLAYER_PLAY, disabled=True)
+            self.speed = gui.add_dropdown("Speed", options=SPEEDS, initial_value="1×")
+
+        self.selector.on_update(self._on_select)
+        self.refresh.on_click(lambda _: self.view._refresh_list(force=True))
+        self.stop_button.on_click(self._on_stop)
+        self.estop_button.on_click(lambda _: self._on_estop())
+        self.slider.on_update(self._on_slider)
+        self.play_button.on_click(self._on_play)
+        self.speed.on_update(self._on_speed)
+
+    def set_choices(self, choices: dict[str, tuple[str, str]]) -> None:
+        labels = tuple(choices)
+        if labels == self.choice_labels:
+            return
+        self.choice_labels = labels
+        label = next((k for k, v in choices.items() if v == self.selected), None)
+        self.selector.options = labels
+        if label is not None and self.selector.value != label:
+            self.selector.value = label  # type: ignore[misc]
+
+    def _on_select(self, event: Any) -> None:
+        if event.client is None:  # the list was refreshed programmatically
+            return
+        self.select(self.view._choice_map.get(self.selector.value, ("none", "")))
+
+    def select(self, choice: tuple[str, str]) -> None:
+        view = self.view
+        with view._lock:
+            if choice == self.selected:
+                return
+            self.selected = choice
+            self.shown = ("", -1)
+            self.plotted = ("", -1)
+            self.replay = None
+            self.scene.reset_trail()
+            if choice[0] == "replay":
+                entry = next((e for e in view._finished if e.experiment_id == choice[1]), None)
+                if entry is not None and view.catalog is not None:
+                    try:
+                        ts = view.catalog.load(entry)
+                    except Exception as exc:  # a missing file, a bad CSV, the API down
+                        self.replay_md.content = f"Cannot replay {entry.label}: {exc}"
+                    else:
+                        self.replay = _Replay(entry, ts, float(ts.t[0]) if len(ts.t) else 0.0)
+                        self.slider.max = max(ts.duration, 0.01)
+                        self.slider.value = 0.0  # type: ignore[misc]
+                        self.replay_md.content = (
+                            f"Replaying **{entry.label}** ({ts.duration:.1f} s, {len(ts.t)} steps)"
+                        )
+            replaying = self.replay is not None
+            self.slider.disabled = not replaying
+            self.play_button.disabled = not replaying
+
+    def _on_stop(self, event: Any) -> None:
+        with self.view._lock:
+            stream = self.current_stream()
+        if stream is None or stream.ended:
+            return
+        self.stop_md.content = self.view.cancel_job(stream.job_id)
+
+    def _on_estop(self) -> None:
+        self.stop_md.content = self.view.estop()
+
+    def _on_slider(self, event: Any) -> None:
+        if event.client is None:  # our own playback moved it
+            return
+        self.seek(float(self.slider.value))
+
+    def seek(self, t: float) -> None:
+        with self.view._lock:
+            if self.replay is not None:
+                self.replay.cursor = float(self.replay.ts.t[0]) + t
+                self.shown = ("", -1)
+
+    def play(self, playing: bool | None = None, speed: float | None = None) -> None:
+        with self.view._lock:
+            r = self.replay
+            if r is None:
+                return
+            if speed is not None:
+                r.speed = speed
+            if playing is None:
+                want = r.playing if speed is not None else not r.playing
+            else:
+                want = playing
+            if want and r.cursor >= r.ts.t[-1]:
+                r.cursor = float(r.ts.t[0])  # play again from the start
+                self.scene.reset_trail()
+            r.playing = want
+
+    def _on_play(self, event: Any) -> None:
+        self.play()
+
+    def _on_speed(self, event: Any) -> None:
+        self.play(speed=float(self.speed.value.rstrip("×")))
+
+    # ----- drawing --------------------------------------------------------------------------------------------
+    def current_stream(self) -> LiveStream | None:
+        receiver = self.view.receiver
+        if receiver is None:
+            return None
+        kind, eid = self.selected
+        if kind == "live":
+            return receiver.get(eid)
+        if kind == "auto":
+            running = [s for s in receiver.snapshot() if s.state() == "running" and s.frame is not None]
+            if running:
+                return running[0]
+            # Nothing running: stay on the experiment last shown, so its final frame is drawn and kept.
+            return receiver.get(self.shown[0]) if self.shown[0] else None
+        return None
+
+    def tick(self, dt: float, now: float) -> None:
+        if self.replay is not None:
+            self._tick_replay(dt)
+        else:
+            self._tick_live(now)
+
+    def _tick_live(self, now: float) -> None:
+        stream = self.current_stream()
+        if stream is None:
+            self.stop_button.disabled = True
+            if self.selected[0] == "auto":
+                _set_text(self.status_md, "**No experiment running.** The view follows the newest one.")
+            elif self.selected[0] == "live":
+                _set_text(self.status_md, f"Waiting for experiment **{self.selected[1]}** to stream…")
+            elif self.selected[0] == "none":
+                _set_text(self.status_md, "No experiment selected.")
+            return
+        state = stream.state()
+        self.stop_button.disabled = state != "running"
+        key = (stream.experiment_id, stream.version)
+        if key != self.shown and stream.frame is not None:
+            if self.shown[0] != stream.experiment_id:
+                self.scene.reset_trail()
+            self.shown = key
+            self._draw(stream.frame)
+        if stream.frame is not None:
+            t = float(stream.frame.get("t", math.nan))
+            following = "following the newest · " if self.selected[0] == "auto" else ""
+            _set_text(
+                self.status_md,
+                f"**{stream.experiment_id}** {stream.label} · {state} · t = {t:.2f} s · {following}"
+                f"{self.view._rate():.0f} Hz drawn · {stream.received} frames, "
+                f"{stream.dropped_by_sender} coalesced",
+            )
+        plot_key = (stream.experiment_id, stream.version)
+        if now - self.last_plot > PLOT_PERIOD_S and plot_key != self.plotted:
+            self.last_plot = now
+            self.plotted = plot_key
+            h = stream.history_arrays(PLOT_WINDOW_S)
+            self._plot(h[:, 0], h[:, 1], h[:, 2], h[:, 3], h[:, 4])
+
+    def _tick_replay(self, dt: float) -> None:
+        r = self.replay
+        assert r is not None
+        t0, t_end = float(r.ts.t[0]), float(r.ts.t[-1])
+        if r.playing:
+            r.cursor = min(r.cursor + dt * r.speed, t_end)
+            if r.cursor >= t_end:
+                r.playing = False
+            self.slider.value = round(r.cursor - t0, 2)  # type: ignore[misc]
+        i = r.ts.index_at(r.cursor)
+        self.stop_button.disabled = True
+        _set_text(
+            self.status_md,
+            f"**Replay {r.entry.label}** · t = {r.cursor - t0:.2f} / {t_end - t0:.2f} s · "
+            f"{'playing' if r.playing else 'paused'} at {r.speed:g}×",
+        )
+        key = (f"replay:{r.entry.experiment_id}", i)
+        if key == self.shown:
+            return
+        self.shown = key
+        self._draw(r.ts.frame(i))
+        now = time.monotonic()
+        if r.playing and now - self.last_plot < PLOT_PERIOD_S:
+            return
+        self.last_plot = now
+        lo = r.ts.index_at(r.cursor - PLOT_WINDOW_S)
+        q = r.ts.x_meas[lo : i + 1, 6:8]
+        ref = r.ts.ref[lo : i + 1]
+        tt = r.ts.t[lo : i + 1] - t0
+        self._plot(tt, q[:, 0], q[:, 1], ref[:, 0], ref[:, 1])
+
+    def _draw(self, frame: dict[str, Any]) -> None:
+        self.scene.show_frame(frame)
+        self.view._drawn()
+        x = np.asarray(frame["x_meas"], dtype=float)
+        for bar, p in zip(self.pressure_bars, x[:4], strict=True):
+            bar.value = float(np.clip(p / P_MAX * 100.0, 0.0, 100.0))  # type: ignore[misc]
+        _set_text(self.pressure_md, " · ".join(f"p{i + 1} {p:.0f}" for i, p in enumerate(x[:4])))
+        metrics = dict(frame.get("metrics") or {})
+        err = _tracking_error(frame)
+        parts = [f"tracking error **{err:.3f} rad**"]
+        if "step_time_ms" in metrics:
+            parts.append(f"step time **{float(metrics['step_time_ms']):.1f} ms**")
+        for k, v in metrics.items():
+            if k not in ("step_time_ms", "tracking_error", "step") and isinstance(v, int | float):
+                parts.append(f"{k} {float(v):.3g}")
+        _set_text(self.metrics_md, " · ".join(parts))
+
+    def _plot(
+        self, t: np.ndarray, u: np.ndarray, v: np.ndarray, u_ref: np.ndarray, v_ref: np.ndarray
+    ) -> None:
+        if len(t) > PLOT_POINTS:  # decimate, keeping the newest sample
+            idx = np.linspace(0, len(t) - 1, PLOT_POINTS).round().astype(int)
+            t, u, v, u_ref, v_ref = t[idx], u[idx], v[idx], u_ref[idx], v_ref[idx]
+        c = np.ascontiguousarray
+        self.plot_u.data = (c(t, dtype=np.float64), c(u, dtype=np.float64), c(u_ref, dtype=np.float64))
+        self.plot_v.data = (c(t, dtype=np.float64), c(v, dtype=np.float64), c(v_ref, dtype=np.float64))
+
+
 class LiveView:
-    """Owns the viser server and everything drawn on it. ``start()`` once, ``stop()`` at shutdown.
+    """Owns the viser server and one :class:`_Panel` per connected browser. ``start()`` once, ``stop()`` at
+    shutdown.
 
     host/port: where viser listens (keep it on loopback: browsers reach it through the service's /viser/ relay,
     which checks the token). ``catalog`` lists finished experiments; ``cancel`` posts a job cancellation
@@ -93,22 +412,19 @@ class LiveView:
         self.rate_hz = rate_hz
         self.geometry = geometry
         self.server: viser.ViserServer | None = None
-        self.scene: JointScene | None = None
         self.receiver: FrameReceiver | None = None
         self._lock = threading.RLock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._choice_map: dict[str, tuple[str, str]] = {}
-        self._selected: tuple[str, str] = ("auto", "")
-        self._shown: tuple[str, int] = ("", -1)
-        self._replay: _Replay | None = None
         self._finished: list[ReplayEntry] = []
         self._last_list = 0.0
         self._last_catalog = -1e9
         self._catalog_busy = threading.Event()
-        self._last_plot = 0.0
-        self._plotted: tuple[str, int] = ("", -1)
         self._rate_t: list[float] = []
+        self._headless: _Panel | None = None
+        self._panels: dict[int, _Panel] = {}
+        self._hints: deque[tuple[float, str]] = deque(maxlen=32)
         self.frames_drawn = 0
 
     # ----- life cycle -----------------------------------------------------------------------------------------
@@ -127,11 +443,14 @@ class LiveView:
         self.server = viser.ViserServer(
             host=self._host, port=self._req_port, label="softmpc live", verbose=False
         )
-        self.scene = JointScene(self.server, self.geometry)
-        # Frame the joint (≈0.2 m tall) rather than viser's default metre-scale view.
-        self.server.initial_camera.position = (0.42, -0.52, 0.36)
-        self.server.initial_camera.look_at = (0.0, 0.0, 0.11)
-        self._build_gui(self.server)
+        self.server.scene.set_up_direction("+z")
+        # Frame the joint (≈0.2 m tall) rather than viser's default metre-scale view; a narrow panel.
+        self.server.initial_camera.position = CAMERA_POSITION
+        self.server.initial_camera.look_at = CAMERA_LOOK_AT
+        self.server.gui.configure_theme(control_width="small", dark_mode=False)
+        self._headless = _Panel(self, self.server, hidden=True)
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
         self.receiver = FrameReceiver(self._receiver_host, self._receiver_port)
         self._thread = threading.Thread(target=self._run, name="live-render", daemon=True)
         self._thread.start()
@@ -156,104 +475,100 @@ class LiveView:
         if self.server is not None:
             self.server.stop()
 
-    # ----- GUI ------------------------------------------------------------------------------------------------
-    def _build_gui(self, server: viser.ViserServer) -> None:
-        gui = server.gui
-        gui.configure_theme(control_width="large", dark_mode=False)
-        self.selector = gui.add_dropdown("Experiment", options=(AUTO, NONE), initial_value=AUTO)
-        self.refresh = gui.add_button("Refresh list", icon=viser.Icon.REFRESH)
-        self.status_md = gui.add_markdown("**No experiment running.**")
-        self.metrics_md = gui.add_markdown("")
-        self.stop_button = gui.add_button(
-            "Stop experiment", color="red", icon=viser.Icon.PLAYER_STOP, disabled=True
-        )
-        self.stop_md = gui.add_markdown("")
-        self.estop_button = gui.add_button(
-            "E-stop (vent all hardware)", color="red", icon=viser.Icon.ALERT_OCTAGON
-        )
-        with gui.add_folder("Pressures (kPa)"):
-            self.pressure_bars = [
-                gui.add_progress_bar(0.0, color=c) for c in ("red", "orange", "blue", "cyan")
-            ]
-            self.pressure_md = gui.add_markdown("")
-        # Start with two placeholder points: uPlot's x scale stays NaN forever when first built on no data.
-        t0 = np.array([0.0, PLOT_WINDOW_S])
-        nan2 = np.full(2, np.nan)
-        series_u = (
-            viser.uplot.Series(label="t (s)"),
-            viser.uplot.Series(label="θ = u", stroke="#1f77b4", width=2),
-            viser.uplot.Series(label="θ ref", stroke="#2ca02c", width=1, dash=(6.0, 4.0)),
-        )
-        series_v = (
-            viser.uplot.Series(label="t (s)"),
-            viser.uplot.Series(label="φ = v", stroke="#d62728", width=2),
-            viser.uplot.Series(label="φ ref", stroke="#2ca02c", width=1, dash=(6.0, 4.0)),
-        )
-        scales: dict[str, viser.uplot.Scale] = {"x": {"time": False}, "y": {"range": [-1.8, 1.8]}}
-        with gui.add_folder("Angles vs reference (rad)"):
-            self.plot_u = gui.add_uplot((t0, nan2, nan2), series_u, title="θ (u)", scales=scales, aspect=2.0)
-            self.plot_v = gui.add_uplot((t0, nan2, nan2), series_v, title="φ (v)", scales=scales, aspect=2.0)
-        with gui.add_folder("Replay"):
-            self.replay_md = gui.add_markdown("Select a finished experiment to replay it.")
-            self.slider = gui.add_slider(
-                "Time (s)", min=0.0, max=1.0, step=0.01, initial_value=0.0, disabled=True
-            )
-            self.play_button = gui.add_button("Play / pause", icon=viser.Icon.PLAYER_PLAY, disabled=True)
-            self.speed = gui.add_dropdown("Speed", options=SPEEDS, initial_value="1×")
+    # ----- clients --------------------------------------------------------------------------------------------
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        client.camera.position = CAMERA_POSITION
+        client.camera.look_at = CAMERA_LOOK_AT
+        panel = _Panel(self, client)
+        with self._lock:
+            self._panels[panel.client_id or 0] = panel
+            panel.set_choices(self._choice_map)
+            hint = self._take_hint()
+        if hint is not None:
+            panel.select(self._choice_for(hint))
 
-        self.selector.on_update(self._on_select)
-        self.refresh.on_click(lambda _: self._refresh_list(force=True))
-        self.stop_button.on_click(self._on_stop)
-        self.estop_button.on_click(lambda _: self._on_estop())
-        self.slider.on_update(self._on_slider)
-        self.play_button.on_click(self._on_play)
-        self.speed.on_update(self._on_speed)
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            self._panels.pop(int(client.client_id), None)
 
-    def _on_select(self, event: Any) -> None:
-        if event.client is None:  # the list was refreshed programmatically
-            return
-        self.select(self._choice_map.get(self.selector.value, ("none", "")))
+    def follow_next(self, experiment_id: str) -> None:
+        """The next browser to connect (within ``FOLLOW_HINT_S``) follows experiment ``experiment_id`` (live while
+        it streams, else its replay): the dashboard's experiment page calls this just before loading its iframe."""
+        with self._lock:
+            self._hints.append((time.monotonic(), str(experiment_id)))
+
+    def _take_hint(self) -> str | None:
+        now = time.monotonic()
+        while self._hints:
+            t, eid = self._hints.popleft()
+            if now - t <= FOLLOW_HINT_S:
+                return eid
+        return None
+
+    def _choice_for(self, experiment_id: str) -> tuple[str, str]:
+        """Live while the receiver knows the stream (or none is finished with that id), else its replay."""
+        if self.receiver is not None and self.receiver.get(experiment_id) is not None:
+            return ("live", experiment_id)
+        replay = next(
+            (e for e in self._finished if e.experiment_id.rsplit("/", 1)[-1] == experiment_id), None
+        )
+        return ("replay", replay.experiment_id) if replay is not None else ("live", experiment_id)
+
+    def panels(self) -> dict[int, _Panel]:
+        """The connected browsers' panels by viser client id (for tests and tools)."""
+        with self._lock:
+            return dict(self._panels)
+
+    def _primary(self) -> _Panel:
+        """The newest connected browser's panel, else the hidden one."""
+        with self._lock:
+            if self._panels:
+                return self._panels[max(self._panels)]
+        assert self._headless is not None, "LiveView not started"
+        return self._headless
+
+    def _active(self) -> list[_Panel]:
+        with self._lock:
+            panels = list(self._panels.values())
+        if not panels and self._headless is not None:
+            return [self._headless]
+        return panels
+
+    # The newest browser's handles (or the hidden panel's), as tests and tools address "the" view.
+    scene = property(lambda self: self._primary().scene)
+    selector = property(lambda self: self._primary().selector)
+    status_md = property(lambda self: self._primary().status_md)
+    metrics_md = property(lambda self: self._primary().metrics_md)
+    legend_md = property(lambda self: self._primary().legend_md)
+    stop_button = property(lambda self: self._primary().stop_button)
+    stop_md = property(lambda self: self._primary().stop_md)
+    estop_button = property(lambda self: self._primary().estop_button)
+    pressure_bars = property(lambda self: self._primary().pressure_bars)
+    plot_u = property(lambda self: self._primary().plot_u)
+    plot_v = property(lambda self: self._primary().plot_v)
+    replay_md = property(lambda self: self._primary().replay_md)
+    slider = property(lambda self: self._primary().slider)
+    play_button = property(lambda self: self._primary().play_button)
+    speed = property(lambda self: self._primary().speed)
 
     def select(self, choice: tuple[str, str]) -> None:
-        """Follow ``("auto", "")``, a live stream ``("live", id)``, a replay ``("replay", id)`` or ``("none", "")``."""
-        with self._lock:
-            if choice == self._selected:
-                return
-            self._selected = choice
-            self._shown = ("", -1)
-            self._replay = None
-            if self.scene is not None:
-                self.scene.reset_trail()
-            if choice[0] == "replay":
-                entry = next((e for e in self._finished if e.experiment_id == choice[1]), None)
-                if entry is not None and self.catalog is not None:
-                    try:
-                        ts = self.catalog.load(entry)
-                    except Exception as exc:  # a missing file, a bad CSV, the API down
-                        self.replay_md.content = f"Cannot replay {entry.label}: {exc}"
-                    else:
-                        self._replay = _Replay(entry, ts, float(ts.t[0]) if len(ts.t) else 0.0)
-                        self.slider.max = max(ts.duration, 0.01)
-                        self.slider.value = 0.0  # type: ignore[misc]
-                        self.replay_md.content = (
-                            f"Replaying **{entry.label}** ({ts.duration:.1f} s, {len(ts.t)} steps)"
-                        )
-            replaying = self._replay is not None
-            self.slider.disabled = not replaying
-            self.play_button.disabled = not replaying
+        """Make the newest browser (or the hidden panel) follow ``("auto", "")``, a live stream ``("live", id)``,
+        a replay ``("replay", id)`` or ``("none", "")``. Other browsers keep what they follow."""
+        self._primary().select(choice)
 
-    def _on_stop(self, event: Any) -> None:
-        with self._lock:
-            stream = self._current_stream()
-        if stream is None or stream.ended:
-            return
-        self.stop_md.content = self.cancel_job(stream.job_id)
+    def seek(self, t: float) -> None:
+        """Move the (newest browser's) replay to ``t`` seconds from the experiment's start."""
+        self._primary().seek(t)
 
-    def _on_estop(self) -> None:
-        self.stop_md.content = self.estop()
+    def play(self, playing: bool | None = None, speed: float | None = None) -> None:
+        """Set the replay's speed (×) and play / pause it; ``playing=None`` toggles, unless only a speed is given
+        (then it keeps playing or paused)."""
+        self._primary().play(playing, speed)
 
+    # ----- actions --------------------------------------------------------------------------------------------
     def estop(self) -> str:
-        """The e-stop through the REST API (``POST /api/v1/estop``), as the dashboard's button does."""
+        """The e-stop through the REST API (``POST /api/v1/estop``), as the dashboard's button does: it vents
+        every hardware run and cancels every simulated experiment."""
         if not self.api_base:
             return "E-stop: the service's API address is unknown."
         import httpx
@@ -270,13 +585,19 @@ class LiveView:
             return f"E-stop failed: {exc}"
         if not r.is_success:
             return f"E-stop failed: HTTP {r.status_code}"
-        runs = r.json().get("runs", [])
+        body = r.json()
+        runs = body.get("runs", [])
+        cancelled = body.get("cancelled", [])
         acked = sum(1 for x in runs if x.get("acknowledged"))
-        return (
+        parts = [
             f"E-stop sent: {acked}/{len(runs)} hardware runs confirmed vented."
             if runs
             else "E-stop sent: no hardware run is active."
-        )
+        ]
+        if cancelled:
+            names = ", ".join(str(c.get("name") or c.get("job_id")) for c in cancelled)
+            parts.append(f"Cancelled {len(cancelled)} simulated experiment(s): {names}.")
+        return " ".join(parts)
 
     def cancel_job(self, job_id: str) -> str:
         """Ask the service to cancel ``job_id`` (through the REST API unless ``cancel`` was given)."""
@@ -293,43 +614,6 @@ class LiveView:
             return f"Stop failed: {exc}"
         return f"Stop requested for job {job_id}." if r.is_success else f"Stop failed: HTTP {r.status_code}"
 
-    def _on_slider(self, event: Any) -> None:
-        if event.client is None:  # our own playback moved it
-            return
-        self.seek(float(self.slider.value))
-
-    def seek(self, t: float) -> None:
-        """Move the replay to ``t`` seconds from the experiment's start (the time slider)."""
-        with self._lock:
-            if self._replay is not None:
-                self._replay.cursor = float(self._replay.ts.t[0]) + t
-                self._shown = ("", -1)
-
-    def play(self, playing: bool | None = None, speed: float | None = None) -> None:
-        """Set the replay's speed (×) and play / pause it; ``playing=None`` toggles, unless only a speed is given
-        (then it keeps playing or paused)."""
-        with self._lock:
-            r = self._replay
-            if r is None:
-                return
-            if speed is not None:
-                r.speed = speed
-            if playing is None:
-                want = r.playing if speed is not None else not r.playing
-            else:
-                want = playing
-            if want and r.cursor >= r.ts.t[-1]:
-                r.cursor = float(r.ts.t[0])  # play again from the start
-                if self.scene is not None:
-                    self.scene.reset_trail()
-            r.playing = want
-
-    def _on_play(self, event: Any) -> None:
-        self.play()
-
-    def _on_speed(self, event: Any) -> None:
-        self.play(speed=float(self.speed.value.rstrip("×")))
-
     # ----- the render thread --------------------------------------------------------------------------------
     def _run(self) -> None:
         period = 1.0 / self.rate_hz
@@ -343,121 +627,26 @@ class LiveView:
                 log.exception("live view tick failed")
 
     def _current_stream(self) -> LiveStream | None:
-        if self.receiver is None:
-            return None
-        kind, eid = self._selected
-        if kind == "live":
-            return self.receiver.get(eid)
-        if kind == "auto":
-            running = [s for s in self.receiver.snapshot() if s.state() == "running" and s.frame is not None]
-            if running:
-                return running[0]
-            # Nothing running: stay on the experiment last shown, so its final frame is drawn and kept.
-            return self.receiver.get(self._shown[0]) if self._shown[0] else None
-        return None
+        return self._primary().current_stream()
 
     def tick(self, dt: float) -> None:
-        """One render step: refresh the list (1 Hz), draw a new frame if there is one, update plots (10 Hz)."""
+        """One render step: refresh the list (1 Hz), then for each browser draw a new frame of what it follows
+        if there is one and update its plots (≤ 4 Hz)."""
         now = time.monotonic()
         if now - self._last_list > 1.0:
             self._refresh_list()
-        with self._lock:
-            if self._replay is not None:
-                self._tick_replay(dt)
-            else:
-                self._tick_live(now)
+        for panel in self._active():
+            with self._lock:
+                if panel.client_id is not None and panel.client_id not in self._panels:
+                    continue  # disconnected meanwhile
+                try:
+                    panel.tick(dt, now)
+                except Exception:  # one browser's failure (e.g. it just went away) must not stop the others
+                    log.debug("live view: a panel's tick failed", exc_info=True)
 
-    def _tick_live(self, now: float) -> None:
-        stream = self._current_stream()
-        if stream is None:
-            self.stop_button.disabled = True
-            if self._selected[0] == "auto":
-                _set_text(self.status_md, "**No experiment running.** The view follows the newest one.")
-            elif self._selected[0] == "none":
-                _set_text(self.status_md, "No experiment selected.")
-            return
-        state = stream.state()
-        self.stop_button.disabled = state != "running"
-        key = (stream.experiment_id, stream.version)
-        if key != self._shown and stream.frame is not None:
-            if self._shown[0] != stream.experiment_id and self.scene is not None:
-                self.scene.reset_trail()
-            self._shown = key
-            self._draw(stream.frame)
-        if stream.frame is not None:
-            t = float(stream.frame.get("t", math.nan))
-            _set_text(
-                self.status_md,
-                f"**{stream.experiment_id}** {stream.label} · {state} · t = {t:.2f} s · "
-                f"{self._rate():.0f} Hz drawn · {stream.received} frames, {stream.dropped_by_sender} coalesced",
-            )
-        plot_key = (stream.experiment_id, stream.version)
-        if now - self._last_plot > PLOT_PERIOD_S and plot_key != self._plotted:
-            self._last_plot = now
-            self._plotted = plot_key
-            h = stream.history_arrays(PLOT_WINDOW_S)
-            self._plot(h[:, 0], h[:, 1], h[:, 2], h[:, 3], h[:, 4])
-
-    def _tick_replay(self, dt: float) -> None:
-        r = self._replay
-        assert r is not None
-        t0, t_end = float(r.ts.t[0]), float(r.ts.t[-1])
-        if r.playing:
-            r.cursor = min(r.cursor + dt * r.speed, t_end)
-            if r.cursor >= t_end:
-                r.playing = False
-            self.slider.value = round(r.cursor - t0, 2)  # type: ignore[misc]
-        i = r.ts.index_at(r.cursor)
-        self.stop_button.disabled = True
-        _set_text(
-            self.status_md,
-            f"**Replay {r.entry.label}** · t = {r.cursor - t0:.2f} / {t_end - t0:.2f} s · "
-            f"{'playing' if r.playing else 'paused'} at {r.speed:g}×",
-        )
-        key = (f"replay:{r.entry.experiment_id}", i)
-        if key == self._shown:
-            return
-        self._shown = key
-        self._draw(r.ts.frame(i))
-        now = time.monotonic()
-        if r.playing and now - self._last_plot < PLOT_PERIOD_S:
-            return
-        self._last_plot = now
-        lo = r.ts.index_at(r.cursor - PLOT_WINDOW_S)
-        q = r.ts.x_meas[lo : i + 1, 6:8]
-        ref = r.ts.ref[lo : i + 1]
-        tt = r.ts.t[lo : i + 1] - t0
-        self._plot(tt, q[:, 0], q[:, 1], ref[:, 0], ref[:, 1])
-
-    def _draw(self, frame: dict[str, Any]) -> None:
-        if self.scene is None:
-            return
-        self.scene.show_frame(frame)
+    def _drawn(self) -> None:
         self.frames_drawn += 1
         self._rate_t.append(time.monotonic())
-        x = np.asarray(frame["x_meas"], dtype=float)
-        for bar, p in zip(self.pressure_bars, x[:4], strict=True):
-            bar.value = float(np.clip(p / P_MAX * 100.0, 0.0, 100.0))  # type: ignore[misc]
-        _set_text(self.pressure_md, " · ".join(f"p{i + 1} {p:.0f}" for i, p in enumerate(x[:4])))
-        metrics = dict(frame.get("metrics") or {})
-        err = _tracking_error(frame)
-        parts = [f"tracking error **{err:.3f} rad**"]
-        if "step_time_ms" in metrics:
-            parts.append(f"step time **{float(metrics['step_time_ms']):.1f} ms**")
-        for k, v in metrics.items():
-            if k not in ("step_time_ms", "tracking_error", "step") and isinstance(v, int | float):
-                parts.append(f"{k} {float(v):.3g}")
-        _set_text(self.metrics_md, " · ".join(parts))
-
-    def _plot(
-        self, t: np.ndarray, u: np.ndarray, v: np.ndarray, u_ref: np.ndarray, v_ref: np.ndarray
-    ) -> None:
-        if len(t) > PLOT_POINTS:  # decimate, keeping the newest sample
-            idx = np.linspace(0, len(t) - 1, PLOT_POINTS).round().astype(int)
-            t, u, v, u_ref, v_ref = t[idx], u[idx], v[idx], u_ref[idx], v_ref[idx]
-        c = np.ascontiguousarray
-        self.plot_u.data = (c(t, dtype=np.float64), c(u, dtype=np.float64), c(u_ref, dtype=np.float64))
-        self.plot_v.data = (c(t, dtype=np.float64), c(v, dtype=np.float64), c(v_ref, dtype=np.float64))
 
     def _rate(self) -> float:
         now = time.monotonic()
@@ -483,13 +672,13 @@ class LiveView:
         for e in self._finished:
             choices[f"replay: {e.label}"] = ("replay", e.experiment_id)
         with self._lock:
-            current = self._selected
-            if tuple(choices) != tuple(self._choice_map):
-                self._choice_map = choices
-                label = next((k for k, v in choices.items() if v == current), None)
-                self.selector.options = tuple(choices)
-                if label is not None and self.selector.value != label:
-                    self.selector.value = label  # type: ignore[misc]
+            self._choice_map = choices
+            panels = [*self._panels.values(), *([self._headless] if self._headless else [])]
+            for panel in panels:
+                try:
+                    panel.set_choices(choices)
+                except Exception:
+                    log.debug("live view: updating a panel's list failed", exc_info=True)
 
     def _list_finished(self) -> None:
         try:

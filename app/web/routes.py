@@ -227,6 +227,20 @@ def _new_form_for(kind: str) -> tuple[str, str] | None:
     }.get(kind)
 
 
+@router.post("/live/follow", status_code=204)
+def live_follow(request: Request, experiment: str) -> Response:
+    """The next live-view browser to connect follows ``experiment`` (the experiment page calls this just before
+    it loads its /viser/ iframe; selection is per browser). 204 also when the live view is off."""
+    if not logged_in(request):
+        raise HTTPException(401, "log in first")
+    if not experiment.isdigit() or len(experiment) > 18:
+        raise HTTPException(422, "experiment: an experiment id")
+    live = getattr(request.app.state, "live", None)
+    if live is not None and hasattr(live, "follow_next"):
+        live.follow_next(experiment)
+    return Response(status_code=204)
+
+
 # ------------------------------------------------------------------------ sweeps and experiment batches
 # Server-rendered from the same detail the REST API gives (app/api/routes/scale.py); plots are inline SVG.
 

@@ -23,6 +23,7 @@ from app.live.publisher import ENV_ADDRESS, FramePublisher
 from core.physics import kinematics as kin
 
 from .conftest import decode_window, running_service, short_run, tip_positions
+from .test_end_to_end import CAMERA
 
 PROTOCOL = Subprotocol(f"viser-v{viser.__version__}")
 
@@ -59,6 +60,7 @@ async def _collect_tips(
     tips: list[tuple[float, ...]] = []
     async with websockets.connect(ws_url(base), subprotocols=[PROTOCOL], max_size=None) as ws:
         assert ws.subprotocol == PROTOCOL
+        await ws.send(CAMERA)  # a browser announces its camera: viser then counts it as a client (its own view)
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline and not finished(tips):
             try:

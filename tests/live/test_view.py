@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -113,3 +114,81 @@ def test_replay_with_slider_play_and_speed(view: LiveView, finished: tuple[Path,
     np.testing.assert_allclose(view.plot_u.data[1], result.x_meas[:, 6], atol=1e-5)
     np.testing.assert_allclose(view.plot_u.data[2], result.ref[:, 0], atol=1e-5)
     assert view.stop_button.disabled  # a replay has nothing to stop
+
+
+# ------------------------------------------------------------------------------ per-browser selection
+
+CHROMIUM = Path("/usr/bin/chromium")
+TIP_JS = """() => {
+  const m = window.__viserMutable;
+  const node = m && m.nodeRefFromName && m.nodeRefFromName["/joint/tip"];
+  return node ? [node.position.x, node.position.y, node.position.z] : null;
+}"""
+
+
+@pytest.mark.browser
+def test_each_browser_follows_its_own_experiment(service: tuple[Any, str]) -> None:
+    """Issue 18 item 5: the selection was shared by every browser (one pick and every viewer, every experiment
+    page's iframe, stopped following). Now a browser that loads the view follows the newest run, and the one an
+    experiment page opens (POST /live/follow, then the iframe) follows that page's run, both at once."""
+    import os
+
+    import httpx
+
+    if not CHROMIUM.is_file():
+        if os.environ.get("CI"):
+            pytest.fail(f"{CHROMIUM} missing in CI (apt-get install -y chromium)")
+        pytest.skip(f"{CHROMIUM} not installed")
+    from playwright.sync_api import sync_playwright
+
+    from tests.browser.conftest import FLAGS
+
+    app, base = service
+    view = app.state.live
+    a = FramePublisher(view.receiver_address, "701", max_rate_hz=100, label="run a")
+    b = FramePublisher(view.receiver_address, "702", max_rate_hz=100, label="run b")
+    stop = threading.Event()
+
+    def stream() -> None:
+        t = 0.0
+        while not stop.is_set():
+            a(frame(t, 0.6, 0.0))
+            if t > 0.1:  # b starts later: it is the newest
+                b(frame(t, -0.5, 0.3))
+            t += 0.02
+            time.sleep(0.04)
+
+    worker = threading.Thread(target=stream, daemon=True)
+    worker.start()
+    tip_a = kin.tip_position(np.array([0.6, 0.0]), H)
+    tip_b = kin.tip_position(np.array([-0.5, 0.3]), H)
+
+    def shows(page: Any, tip: np.ndarray) -> bool:
+        pos = page.evaluate(TIP_JS)
+        return pos is not None and bool(np.allclose(pos, tip, atol=1e-4))
+
+    try:
+        assert wait(lambda: view.receiver.get("702") is not None, 20)
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=FLAGS, headless=True)
+            try:
+                first = browser.new_page(viewport={"width": 900, "height": 600})
+                first.goto(f"{base}/viser/")
+                first.wait_for_function(TIP_JS, timeout=60_000)
+                assert wait(lambda: shows(first, tip_b), 30)  # auto: the newest running run
+                # An experiment page for run a: it asks for its run, then loads its iframe.
+                assert httpx.post(f"{base}/live/follow", params={"experiment": "701"}).status_code == 204
+                second = browser.new_page(viewport={"width": 900, "height": 600})
+                second.goto(f"{base}/viser/")
+                second.wait_for_function(TIP_JS, timeout=60_000)
+                assert wait(lambda: shows(second, tip_a), 30)
+                time.sleep(0.5)
+                assert shows(first, tip_b), "the first browser was switched by the second one's choice"
+                assert sorted(p.selected for p in view.panels().values()) == [("auto", ""), ("live", "701")]
+            finally:
+                browser.close()
+    finally:
+        stop.set()
+        worker.join(timeout=5)
+        a.close()
+        b.close()

@@ -77,7 +77,12 @@ function updateStatus() {
   if (live) {
     live.hidden = status !== "running";
     const frame = document.getElementById("live-frame");
-    if (status === "running" && frame.getAttribute("src") === "about:blank") frame.src = "/viser/";
+    if (status === "running" && frame.getAttribute("src") === "about:blank") {
+      // Selection is per browser: ask the view to make the next one to connect (this iframe) follow this run.
+      // Fire and forget: the iframe connects seconds later, once viser's client has loaded.
+      fetch(`/live/follow?experiment=${encodeURIComponent(id)}`, { method: "POST", credentials: "same-origin", keepalive: true }).catch(() => {});
+      frame.src = "/viser/";
+    }
     if (status !== "running" && frame.getAttribute("src") !== "about:blank") frame.src = "about:blank";
   }
   const err = plainError(record?.error || job?.error);
