@@ -390,17 +390,17 @@ def colored_noise(
     n, k, c = shape
     if beta == 0 or k < 2:
         return torch.randn(shape, generator=generator, device=device)
-    f = torch.fft.rfftfreq(k, device=device)
+    m = 2 * k  # drawn over twice the length and cropped: not forced periodic over the K knots
+    f = torch.fft.rfftfreq(m, device=device)
     f[0] = f[1]  # the DC term gets the lowest frequency's amplitude (as the colorednoise package does)
     amp = f ** (-beta / 2.0)
     re = torch.randn(n, c, f.numel(), generator=generator, device=device)
     im = torch.randn(n, c, f.numel(), generator=generator, device=device)
     im[..., 0] = 0.0
-    mult = torch.full_like(amp, 4.0)  # Var x_n = (Σ_m w_m amp_m²) / K², w = 1 at DC and Nyquist, 4 between
+    im[..., -1] = 0.0  # m is even: the Nyquist term is real
+    mult = torch.full_like(amp, 4.0)  # Var x_j = (Σ_f w_f amp_f²) / m², w = 1 at DC and Nyquist, 4 between
     mult[0] = 1.0
-    if k % 2 == 0:
-        im[..., -1] = 0.0
-        mult[-1] = 1.0
-    sd = ((mult * amp * amp).sum() / (k * k)).sqrt()
-    x = torch.fft.irfft(torch.complex(re * amp, im * amp), n=k, dim=-1) / sd  # (N, 4, K), unit variance
+    mult[-1] = 1.0
+    sd = ((mult * amp * amp).sum() / (m * m)).sqrt()
+    x = torch.fft.irfft(torch.complex(re * amp, im * amp), n=m, dim=-1)[..., :k] / sd  # (N, 4, K)
     return x.transpose(1, 2).contiguous()

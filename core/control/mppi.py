@@ -1,0 +1,112 @@
+"""MPPI (Williams et al. 2017, information-theoretic MPC), in pytorch_mppi's formulation, over knots.
+
+The nominal knot sequence U (K, 4) kPa; per :meth:`MPPI.step`, all on the model's device (one host copy):
+1. warm start: U shifted forward by ``control_dt`` (the tail holds the last knot; pytorch_mppi rolls by one step
+   and fills the tail with ``u_init``: the same when ``control_dt == dt`` up to that tail);
+2. ε ~ N(0, σ² I) per knot and input (``noise_smoothing`` α > 0: an AR(1) filter along the knots, so the sampled
+   sequences are smooth, SMPPI-like; the variance per knot stays σ²);
+3. v = clip(U + ε) to the input bounds *before* the rollout, and ε ← v − U (pytorch_mppi's bounded noise);
+4. S = J(v) (Eq. 7 + state-bound penalty, non-finite → +∞), plus with ``control_cost`` pytorch_mppi's / Williams'
+   λ Σ_k U_kᵀ Σ⁻¹ ε_k (off by default: with absolute pressures as inputs it pulls U toward 0 kPa);
+5. w = exp(−(S − min S)/λ) / Σ exp(…) (a +∞ cost weighs exactly 0); U ← U + Σᵢ wᵢ εᵢ — a convex combination of
+   clipped samples, so U never leaves the bounds; the first input of U is applied.
+If no sample is finite, U stays and the last input is held. ``last_plan`` / ``last_cost`` are the lowest-cost
+sample's (the weighted mean that is applied is not rolled out again).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+import torch
+from pydantic import Field, model_validator
+
+from core.control.sampling import SamplingConfig, SamplingPlanner, StepModel, gaussian
+from core.state import N_INPUT
+
+
+class MPPIConfig(SamplingConfig):
+    """Settings of MPPI (the shared fields: :class:`~core.control.sampling.SamplingConfig`)."""
+
+    planner: Literal["mppi"] = Field("mppi", description="The planner kind (the planner spec's key).")
+    samples: int = Field(
+        1500, ge=2, le=200_000, description="Sampled sequences per step (K in pytorch_mppi)."
+    )
+    sigma: float = Field(20.0, ge=0, le=400, description="Noise std per knot and input (kPa): Σ = σ²·I.")
+    temperature: float = Field(
+        1.0, gt=0, le=1e9, description="λ: the cost scale of the exponential weighting (smaller = greedier)."
+    )
+    noise_smoothing: float = Field(
+        0.0, ge=0, lt=1, description="AR(1) coefficient of the noise along the knots (0 = white; SMPPI-like)."
+    )
+    control_cost: bool = Field(
+        False, description="Add the original λ·Uᵀ Σ⁻¹ ε control cost to each sample's cost (pytorch_mppi's)."
+    )
+
+    @model_validator(mode="after")
+    def _check_mppi(self) -> MPPIConfig:
+        if self.control_cost and self.sigma <= 0:
+            raise ValueError("sigma: must be > 0 with control_cost")
+        return self
+
+
+class MPPI(SamplingPlanner):
+    """MPPI over a batched one-step model; ``nominal`` (K, 4) kPa is its state across steps."""
+
+    config: MPPIConfig
+
+    def __init__(
+        self, model: StepModel, config: MPPIConfig | None = None, device: str | torch.device | None = None
+    ) -> None:
+        cfg = config or MPPIConfig()
+        super().__init__(model, cfg, device)
+        self.nominal = torch.empty(cfg.knots, N_INPUT, device=self.device)
+        #: (N,) the weights of the last step's samples (for inspection and the effective sample size).
+        self.weights: torch.Tensor | None = None
+        self.reset()
+
+    def reset(self, x0: np.ndarray | torch.Tensor | None = None) -> None:
+        """Generator reseeded; the nominal holds x0's pressures (clipped; else u_min) over the horizon."""
+        self._reset_common(x0)
+        self.nominal = self.u_prev.expand(self.config.knots, N_INPUT).clone()
+        self.weights = None
+
+    def rollouts_per_step(self) -> int:
+        """``samples``."""
+        return self.config.samples
+
+    @property
+    def effective_samples(self) -> float:
+        """1 / Σ wᵢ² of the last step (nan before the first): how many samples the update really averaged."""
+        return float("nan") if self.weights is None else float(1.0 / (self.weights**2).sum())
+
+    @torch.no_grad()
+    def step(self, x_meas: np.ndarray | torch.Tensor, x_goal: np.ndarray | torch.Tensor) -> np.ndarray:
+        """One step; returns the input to apply now, (4,) kPa. x_meas: (8,); x_goal: (8,) or (T, 8)."""
+        cfg = self.config
+        x0, goal = self._inputs(x_meas, x_goal)
+        if self.generation > 0:
+            self.nominal = self.shift(self.nominal)
+        shape = (cfg.samples, cfg.knots, N_INPUT)
+        eps = cfg.sigma * gaussian(self.generator, shape, self.device, cfg.noise_smoothing)
+        cand = self._clip(self.nominal + eps)
+        eps = cand - self.nominal
+        u_seq, x, cost = self._evaluate(x0, goal, cand, self._past_or_none(x0))
+        if cfg.control_cost:
+            lam_inv_sigma = cfg.temperature / cfg.sigma**2
+            cost = cost + lam_inv_sigma * (self.nominal * eps).sum(dim=(1, 2))
+        finite = torch.isfinite(cost)
+        order = torch.argsort(cost)  # +inf (incl. former NaN) sorts last
+        best = order[0]
+        beta = cost[best]
+        any_finite = torch.isfinite(beta)
+        shifted = torch.where(finite, cost - torch.where(any_finite, beta, 0.0), float("inf"))
+        w = torch.exp(-shifted / cfg.temperature)  # exp(−inf) = 0 exactly
+        w = w / w.sum().clamp_min(1e-30)  # ≥ 1 (the best sample's weight is exp(0)) when any is finite
+        updated = self.nominal + torch.einsum("n,nkc->kc", w, eps)
+        self.nominal = torch.where(any_finite, self._clip(updated), self.nominal)
+        self.weights = w
+        u_now = torch.where(any_finite, self.w_interp[0] @ self.nominal, self.u_prev)
+        self._keep(x, u_seq, cost, order, best)
+        return self._apply(u_now)  # the one host copy per step
