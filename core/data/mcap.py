@@ -224,6 +224,9 @@ def _obj(props: dict[str, Any], required: Sequence[str] = (), title: str | None 
 
 NUM = {"type": "number"}
 NUMS = {"type": "array", "items": NUM}
+#: softmpc.* values: null where the recorded value is not finite (JSON has no NaN)
+VAL = {"type": ["number", "null"]}
+VALS = {"type": "array", "items": VAL}
 TIME = _obj(
     {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0}}, title="time"
 )
@@ -231,7 +234,7 @@ VEC3 = _obj({"x": NUM, "y": NUM, "z": NUM}, ("x", "y", "z"), "foxglove.Vector3")
 QUAT = _obj({"x": NUM, "y": NUM, "z": NUM, "w": NUM}, ("x", "y", "z", "w"), "foxglove.Quaternion")
 COLOR = _obj({"r": NUM, "g": NUM, "b": NUM, "a": NUM}, ("r", "g", "b", "a"), "foxglove.Color")
 POSE = _obj({"position": VEC3, "orientation": QUAT}, ("position", "orientation"), "foxglove.Pose")
-STATE_OBJ = _obj({n: NUM for n in STATE_NAMES}, STATE_NAMES)
+STATE_OBJ = _obj({n: VAL for n in STATE_NAMES}, STATE_NAMES)
 FRAME_TRANSFORM = _obj(
     {
         "timestamp": TIME,
@@ -285,38 +288,38 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         ("timestamp", "t", "measured"),
     ),
     "softmpc.Command": _obj(
-        {"timestamp": TIME, "t": NUM, **{n: NUM for n in INPUT_NAMES}, "pressures_kpa": NUMS},
+        {"timestamp": TIME, "t": NUM, **{n: VAL for n in INPUT_NAMES}, "pressures_kpa": VALS},
         ("timestamp", "t", *INPUT_NAMES),
     ),
     "softmpc.Reference": _obj(
-        {"timestamp": TIME, "t": NUM, "u": NUM, "v": NUM}, ("timestamp", "t", "u", "v")
+        {"timestamp": TIME, "t": NUM, "u": VAL, "v": VAL}, ("timestamp", "t", "u", "v")
     ),
     "softmpc.Plan": _obj(
         {
             "timestamp": TIME,
             "t": NUM,
-            "dt": NUM,
-            "u": NUMS,
-            "v": NUMS,
-            "u_end": NUM,
-            "v_end": NUM,
-            "cost": NUM,
+            "dt": VAL,
+            "u": VALS,
+            "v": VALS,
+            "u_end": VAL,
+            "v_end": VAL,
+            "cost": VAL,
         },
         ("timestamp", "t", "u_end", "v_end"),
     ),
     "softmpc.Timing": _obj(
-        {"timestamp": TIME, "t": NUM, "step_time_ms": NUM, "deadline_miss": {"type": "boolean"}},
+        {"timestamp": TIME, "t": NUM, "step_time_ms": VAL, "deadline_miss": {"type": "boolean"}},
         ("timestamp", "t"),
     ),
     "softmpc.Metrics": _obj(
-        {"timestamp": TIME, "t": NUM, "tracking_error": NUM, "mean_error": NUM, "cost": NUM},
+        {"timestamp": TIME, "t": NUM, "tracking_error": VAL, "mean_error": VAL, "cost": VAL},
         ("timestamp", "t", "tracking_error", "mean_error"),
     ),
     "softmpc.Summary": _obj(
         {"timestamp": TIME, "t": NUM, "metrics": {"type": "object"}}, ("timestamp", "metrics")
     ),
     "softmpc.Event": _obj(
-        {"timestamp": TIME, "t": NUM, "kind": {"type": "string"}, "value": NUM, "detail": {"type": "object"}},
+        {"timestamp": TIME, "t": NUM, "kind": {"type": "string"}, "value": VAL, "detail": {"type": "object"}},
         ("timestamp", "t", "kind"),
     ),
     "softmpc.Extra": _obj({"timestamp": TIME, "t": NUM}, ("timestamp", "t")),
@@ -633,7 +636,9 @@ def _write(
             suffix = topic[len(prefix) :]
             cid = channel(topic, suffix)
             s = stats.setdefault(topic, TopicStats(start_ns=log_ns, end_ns=log_ns))
-            writer.add_message(cid, log_ns, json.dumps(msg, separators=(",", ":")).encode(), log_ns, s.count)
+            writer.add_message(
+                cid, log_ns, json.dumps(msg, separators=(",", ":"), allow_nan=False).encode(), log_ns, s.count
+            )
             s.count += 1
             s.start_ns, s.end_ns = min(s.start_ns, log_ns), max(s.end_ns, log_ns)
         if exp.result_json:

@@ -233,3 +233,22 @@ def test_wall_clock_epoch_shifts_every_log_time(tmp_path: Path) -> None:
     assert by_topic["/state"][0][0] == plan.epoch_ns
     assert by_topic["/state"][-1][0] == plan.epoch_ns + round(_result().t[-1] * 1e9)
     assert by_topic["/state"][0][1]["timestamp"] == {"sec": 1767323045, "nsec": 123456000}
+
+
+def test_every_message_is_valid_against_its_channel_schema(tmp_path: Path) -> None:
+    jsonschema = pytest.importorskip("jsonschema")
+    res = _result()
+    res.cost[3] = np.nan  # a non-finite value becomes null, which the schema allows (JSON has no NaN)
+    swap = np.zeros(N)
+    swap[4] = 1.0
+    src = _write_experiment_dir(res, tmp_path / "exp", {"model_swap": swap, "residual": np.ones(N)})
+    reader = make_reader(io.BytesIO(_bytes(load_experiments(src))))
+    checked: dict[str, int] = {}
+    for schema, channel, msg in reader.iter_messages():
+        assert schema is not None
+        body = json.loads(msg.data)
+        jsonschema.validate(body, json.loads(schema.data))
+        checked[channel.topic] = checked.get(channel.topic, 0) + 1
+    assert checked["/events"] == 1 and checked["/extra"] == N and len(checked) == len(STEP_TOPICS) + 3
+    plan3 = [json.loads(m.data) for _s, c, m in reader.iter_messages(topics=["/plan"])][3]
+    assert plan3["cost"] is None
