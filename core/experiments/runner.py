@@ -402,7 +402,7 @@ def run_closed_loop(
     (plant default when None); seed: the plant's seed; stop: set it to end the run early (the result covers the
     steps done). Real-time only (see the module doc): planning: ``"sync"`` or ``"async"``; wall_clock: step a
     simulated plant in wall-clock time (a :class:`WallClockPlant`; default: only for ``"async"``);
-    max_plan_age_s: the asynchronous loop's stale-plan bound (default: the plan's horizon T·dt, at least two
+    max_plan_age_s: the asynchronous loop's stale-plan bound (default: the plan's horizon T·dt, at least five
     control periods); deadline_slack_s: a command leaving later than its tick + this is a deadline miss (default:
     one control period); first_plan_timeout_s: how long the asynchronous loop waits for the first plan (the
     warm-up) before it starts its clock.
@@ -427,7 +427,7 @@ def run_closed_loop(
     horizon = int(getattr(cfg, "horizon", 1))
     model_dt = float(getattr(cfg, "dt", control_dt))
     slack = float(control_dt if deadline_slack_s is None else deadline_slack_s)
-    max_age = float(max(horizon * model_dt, 2 * control_dt) if max_plan_age_s is None else max_plan_age_s)
+    max_age = float(max(horizon * model_dt, 5 * control_dt) if max_plan_age_s is None else max_plan_age_s)
     n_max = math.floor(duration / control_dt + 1e-9)
 
     wrapped: WallClockPlant | None = None

@@ -530,6 +530,8 @@ class HardwarePlant(Plant):
             if not self._stopped.is_set():  # a stop may land while filtering: never send past it
                 self._u = res.u
                 self._answer_seq = int(state_seq)  # keepalive re-sends name the same state
+                self._send(res.u)
+                now = self._last_send
                 recv = self._recv_times.get(int(state_seq))
                 if recv is not None:
                     self._latencies.append(now - recv)
@@ -541,8 +543,6 @@ class HardwarePlant(Plant):
                 self._last_cmd = now
                 self._hold_until = now + max(float(hold_s), 0.0)
                 self.command_log.append((now, self._latest_t(), res.u.copy()))
-                self._send(res.u)
-                now = self._last_send
         self._raise_if_stopped()
         return Sent(res.u.copy(), now)
 
