@@ -2,30 +2,22 @@
 
 Engine-free like :mod:`core.data.fanout`: :func:`run_batch` maps :func:`run_item` over the items with any
 ``map_items`` (serial here; Ray tasks in ``app.jobs.ray_executor``) and :func:`aggregate` reduces the rows to one
-table with the mean, standard deviation and a 95 % confidence interval (Student t) of each metric per group. The
-paper reports one robot and one run; a batch reports many.
+table with the mean, standard deviation and a 95 % confidence interval (:mod:`core.experiments.stats`: a seeded
+bootstrap for non-negative metrics, none when n < 3) of each metric per group. The paper reports one robot and
+one run; a batch reports many.
 """
 
 from __future__ import annotations
 
 import itertools
-import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-#: Two-sided 95 % Student t quantiles t_{0.975, df} for df = 1..30 (beyond: 1.96).
-_T95 = (
-    12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
-    2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042,
-)  # fmt: skip
+from core.experiments import stats as _stats
 
-
-def t95(df: int) -> float:
-    """t_{0.975, df} (df ≥ 1)."""
-    if df < 1:
-        raise ValueError("df: must be >= 1")
-    return _T95[df - 1] if df <= len(_T95) else 1.96
+#: t_{0.975, df} (re-exported; the intervals are :mod:`core.experiments.stats`'s).
+t95 = _stats.t95
 
 
 @dataclass(frozen=True)
@@ -100,10 +92,10 @@ def run_item(
 def aggregate(
     rows: Sequence[dict[str, Any]], by: Sequence[str], metrics: Sequence[str]
 ) -> list[dict[str, Any]]:
-    """Group ``rows`` by the ``by`` fields; per metric: n, mean, std (ddof 1), ci95 = [mean ∓ t·std/√n].
+    """Group ``rows`` by the ``by`` fields; per metric: n, mean, std (ddof 1) and ci95 (:func:`summarize`).
 
     Non-finite values are left out of a metric's statistics (its n says how many counted). With n = 1 the std
-    and the interval are NaN.
+    is NaN; with n < 3 the interval is NaN and ``ci_note`` says why.
     """
     groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
     for r in rows:
@@ -118,15 +110,12 @@ def aggregate(
     return table
 
 
-def summarize(values: Iterable[Any]) -> dict[str, Any]:
-    """n, mean, std (ddof 1) and ci95 = [mean ∓ t·std/√n] of the finite numbers among ``values`` (others are
-    left out; n counts the ones used). n = 1: std and interval NaN; n = 0: all NaN."""
-    vals = [float(v) for v in values if isinstance(v, int | float) and math.isfinite(v)]
-    n = len(vals)
-    mean = sum(vals) / n if n else math.nan
-    std = math.sqrt(sum((v - mean) ** 2 for v in vals) / (n - 1)) if n > 1 else math.nan
-    half = t95(n - 1) * std / math.sqrt(n) if n > 1 else math.nan
-    return {"n": n, "mean": mean, "std": std, "ci95": [mean - half, mean + half]}
+def summarize(values: Iterable[Any], *, nonnegative: bool | None = None, seed: int = 0) -> dict[str, Any]:
+    """n, mean, std (ddof 1) and the 95 % interval of the finite numbers among ``values``
+    (:func:`core.experiments.stats.summarize`: a seeded bootstrap for a non-negative statistic — by default when
+    every value is ≥ 0, as errors and ITAE are —, Student t for a signed one, and no interval, ``ci_note`` saying
+    so, when n < 3)."""
+    return _stats.summarize(values, nonnegative=nonnegative, seed=seed)
 
 
 MapItems = Callable[[Callable[[BatchItem], dict[str, Any]], list[BatchItem]], list[dict[str, Any]]]

@@ -5,7 +5,8 @@ once per (seed, rig ``instance_seed``) combination, each into ``OUT/seed-S_insta
 the default robot), and aggregates the Table 2 statistics of every experiment (``rig_surrogate``,
 ``rig_combined``, …) and the improvement of the combined model over the surrogate, ``1 − combined/surrogate`` per
 combination, into ``OUT/aggregate.json`` and ``OUT/aggregate.md``: n, mean, std (ddof 1) and the 95 % CI of the
-mean (Student t; :func:`core.experiments.batch.summarize`).
+mean (:mod:`core.experiments.stats`: a seeded bootstrap for the non-negative Table 2 statistics, Student t for the
+signed improvement; no interval, and ``ci_note`` saying so, when n < 3).
 
 Engine-free like :mod:`core.experiments.batch`: ``map_items`` maps :func:`run_combination` over the
 combinations (serially by default; the CLI passes ``app.jobs.ray_executor.ray_map`` for Ray). Each combination
@@ -24,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from core.experiments.batch import aggregate
+from core.experiments.stats import TOO_FEW, summarize
 from core.progress import ProgressCallback, ProgressEvent, sub_callback
 from core.version import code_revision
 
@@ -118,16 +120,16 @@ def improvement(row: dict[str, Any], stat: str) -> float:
 
 
 def aggregate_rows(rows: Sequence[dict[str, Any]], stats: Sequence[str] = STATS) -> dict[str, Any]:
-    """``{"experiments": {name: {stat: {n, mean, std, ci95}}}, "improvement": {stat: {...}}}`` over ``rows``
-    (one per combination, as :func:`run_combination` returns them), with :func:`core.experiments.batch.aggregate`.
-    """
+    """``{"experiments": {name: {stat: {n, mean, std, ci95, ci_method, ci_note}}}, "improvement": {stat: {...}}}``
+    over ``rows`` (one per combination, as :func:`run_combination` returns them): the experiments' statistics
+    (non-negative: bootstrap) with :func:`core.experiments.batch.aggregate`, the improvement (signed: Student t)
+    with :func:`core.experiments.stats.summarize`."""
     long: list[dict[str, Any]] = []
     for r in rows:
         for name, m in r["experiments"].items():
             long.append({"experiment": name, **{s: m.get(s) for s in stats}})
-        long.append({"experiment": "__improvement__", **{s: improvement(r, s) for s in stats}})
     table = {g["experiment"]: {s: g[s] for s in stats} for g in aggregate(long, ["experiment"], stats)}
-    imp = table.pop("__improvement__", {})
+    imp = {s: summarize((improvement(r, s) for r in rows), nonnegative=False) for s in stats} if rows else {}
     return {"experiments": table, "improvement": imp}
 
 
@@ -209,16 +211,16 @@ def aggregate_markdown(result: dict[str, Any]) -> str:
         lines += ["**Smoke preset: tiny data, models and runs — these numbers mean nothing.**", ""]
     lines += [
         "Mean over the combinations, standard deviation (ddof 1) and the 95 % confidence interval of the mean "
-        "(Student t). Errors in rad, ITAE in rad·s².",
+        "(errors and ITAE, never negative: a seeded bootstrap; the improvement: Student t; none when n < 3). "
+        "Errors in rad, ITAE in rad·s².",
         "",
         "| experiment | statistic | n | mean | std | 95 % CI |",
         "|---|---|---|---|---|---|",
     ]
     for name, stats in result["experiments"].items():
         for s, v in stats.items():
-            lo, hi = v["ci95"]
             lines.append(
-                f"| {name} | {s} | {v['n']} | {_fmt(v['mean'])} | {_fmt(v['std'])} | [{_fmt(lo)}, {_fmt(hi)}] |"
+                f"| {name} | {s} | {v['n']} | {_fmt(v['mean'])} | {_fmt(v['std'])} | {_ci(v, _fmt)} |"
             )
     if result["improvement"]:
         lines += [
@@ -230,10 +232,7 @@ def aggregate_markdown(result: dict[str, Any]) -> str:
             "|---|---|---|---|---|",
         ]
         for s, v in result["improvement"].items():
-            lo, hi = v["ci95"]
-            lines.append(
-                f"| {s} | {v['n']} | {_pct(v['mean'])} | {_pct(v['std'])} | [{_pct(lo)}, {_pct(hi)}] |"
-            )
+            lines.append(f"| {s} | {v['n']} | {_pct(v['mean'])} | {_pct(v['std'])} | {_ci(v, _pct)} |")
     lines += ["", "| combination | directory | wall time (s) |", "|---|---|---|"]
     for r in result["combinations"]:
         inst = "default" if r["instance_seed"] is None else r["instance_seed"]
@@ -243,3 +242,11 @@ def aggregate_markdown(result: dict[str, Any]) -> str:
 
 def _pct(v: Any) -> str:
     return f"{100 * v:.1f} %" if isinstance(v, int | float) and math.isfinite(v) else "—"
+
+
+def _ci(v: dict[str, Any], fmt: Callable[[Any], str]) -> str:
+    """A statistic's 95 % CI cell: ``[lo, hi]`` or the reason there is none."""
+    lo, hi = v["ci95"]
+    if not all(isinstance(x, int | float) and math.isfinite(x) for x in (lo, hi)):
+        return str(v.get("ci_note") or TOO_FEW) if v.get("n", 0) < 3 else "—"
+    return f"[{fmt(lo)}, {fmt(hi)}]"

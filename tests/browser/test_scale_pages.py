@@ -127,7 +127,7 @@ def test_sweep_and_batch_pages_show_trials_plots_and_the_aggregate(
     g = batch["table"][0]
     assert first[:3] == ["small", "default robot", "itae"] and first[3] == "2"
     assert first[4] == f"{g['itae']['mean']:.4g}" and first[5] == f"{g['itae']['std']:.4g}"
-    assert first[6] == f"[{g['itae']['ci95'][0]:.4g}, {g['itae']['ci95'][1]:.4g}]"
+    assert "n < 3" in g["itae"]["ci_note"] and first[6] == "—"  # n = 2: too few for an interval
     assert pg.locator("#rows tbody tr").count() == 4
     pg.screenshot(path=str(shots / "batch-detail.png"), full_page=True)
     pg.goto("/batches")

@@ -35,10 +35,10 @@ def test_aggregate_of_three_combinations_by_hand() -> None:
     ]
     agg = aggregate_rows(rows)
     s = agg["experiments"]["rig_surrogate"]["mean_error"]
-    # values 2, 4, 3: mean 3, std 1 (ddof 1), half-width t_{0.975,2} · 1/√3 = 4.303 / 1.7320508 = 2.484338
+    # values 2, 4, 3: mean 3, std 1 (ddof 1); an error is never negative: the seeded bootstrap interval, which at
+    # n = 3 spans the values (core.experiments.stats; the t-interval was 3 ∓ 2.484338)
     assert s["n"] == 3 and math.isclose(s["mean"], 3.0) and math.isclose(s["std"], 1.0)
-    assert math.isclose(s["ci95"][0], 3.0 - 2.484338, rel_tol=1e-6)
-    assert math.isclose(s["ci95"][1], 3.0 + 2.484338, rel_tol=1e-6)
+    assert s["ci_method"] == "bootstrap" and s["ci95"] == pytest.approx([2.0, 4.0])
     # improvement of the mean error per combination: 1 − 1/2 = 0.5, 1 − 1/4 = 0.75, 1 − 1.5/3 = 0.5
     # mean 0.583333, std √((2 · 0.083333² + 0.166667²) / 2) = 0.144338, half 4.303 · 0.144338 / √3 = 0.358583
     imp = agg["improvement"]["mean_error"]
@@ -111,7 +111,7 @@ def test_smoke_fanout_of_two_rig_instances_writes_each_run_and_the_aggregate(tmp
             vals = [r["experiments"][name][stat] for r in runs]
             s = agg["experiments"][name][stat]
             assert s["n"] == 2 and math.isclose(s["mean"], sum(vals) / 2, rel_tol=1e-12)
-            assert s["ci95"][0] <= min(vals) and s["ci95"][1] >= max(vals)
+            assert s["ci95"] == [None, None] and "n < 3" in s["ci_note"]  # two runs: no interval
     for stat in ("mean_error", "median_error", "itae"):
         per_run = [r["improvement"][stat] for r in runs]  # reproduce's own 1 − combined/surrogate
         assert math.isclose(agg["improvement"][stat]["mean"], sum(per_run) / 2, rel_tol=1e-9, abs_tol=1e-12)

@@ -12,6 +12,12 @@ import pytest
 ray = pytest.importorskip("ray")
 
 TERMINAL = {"succeeded", "failed", "cancelled", "lost"}
+#: How long a test waits for a job before it calls the job hung. The tests are bound by work (small jobs, no timed
+#: assertions); this is only a safety net, generous enough to hold with the machine at twice the load of a
+#: whole-suite run (the slowest job here, a 4-trial sweep, took ~150 s under load; CI stops at 90 min).
+JOB_DEADLINE_S = 900.0
+#: The same for a condition that follows a job's end (its Ray tasks gone after a cancel).
+AFTERMATH_S = 120.0
 
 
 @pytest.fixture(scope="session")
@@ -49,7 +55,7 @@ def supervisor(tmp_path: Path, ray_address: str) -> Iterator[Any]:
     db.dispose()
 
 
-def wait_job(sup: Any, job_id: int, timeout: float = 60.0, on_poll: Any = None) -> Any:
+def wait_job(sup: Any, job_id: int, timeout: float = JOB_DEADLINE_S, on_poll: Any = None) -> Any:
     """Poll the job until it is terminal; returns (status, error). Never accepts a job left running."""
     from app.db.models import Job
 

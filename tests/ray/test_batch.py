@@ -11,12 +11,12 @@ from hypothesis import strategies as st
 
 from app.jobs import store
 from core.experiments.batch import aggregate, expand, t95
-from tests.ray.conftest import wait_job
+from tests.ray.conftest import JOB_DEADLINE_S, wait_job
 
 finite = st.floats(-1e3, 1e3, allow_nan=False)
 
 
-@given(st.lists(finite, min_size=2, max_size=40))
+@given(st.lists(finite, min_size=1, max_size=40))
 @settings(max_examples=80, deadline=None)
 def test_aggregate_mean_std_and_interval(values: list[float]) -> None:
     rows = [{"g": "a", "m": v} for v in values]
@@ -26,10 +26,17 @@ def test_aggregate_mean_std_and_interval(values: list[float]) -> None:
     assert s["n"] == n and row["runs"] == n
     assert min(values) - 1e-9 <= s["mean"] <= max(values) + 1e-9
     lo, hi = s["ci95"]
-    assert math.isclose(hi - s["mean"], s["mean"] - lo, rel_tol=1e-9, abs_tol=1e-9)
-    assert math.isclose(hi - lo, 2 * t95(n - 1) * s["std"] / math.sqrt(n), rel_tol=1e-9, abs_tol=1e-9)
+    if n < 3:  # too few for an interval, and it says so
+        assert math.isnan(lo) and math.isnan(hi) and s["ci_method"] is None and "n < 3" in s["ci_note"]
+    elif min(values) >= 0:  # a non-negative statistic (errors, ITAE): a bootstrap, never below zero
+        assert s["ci_method"] == "bootstrap" and min(values) <= lo <= hi <= max(values)
+    else:  # signed: Student t
+        assert s["ci_method"] == "t"
+        assert math.isclose(hi - s["mean"], s["mean"] - lo, rel_tol=1e-9, abs_tol=1e-9)
+        assert math.isclose(hi - lo, 2 * t95(n - 1) * s["std"] / math.sqrt(n), rel_tol=1e-9, abs_tol=1e-9)
     shifted = aggregate([{"g": "a", "m": v + 10.0} for v in values], ["g"], ["m"])[0]["m"]
-    assert math.isclose(shifted["std"], s["std"], rel_tol=1e-6, abs_tol=1e-6)
+    if n > 1:
+        assert math.isclose(shifted["std"], s["std"], rel_tol=1e-6, abs_tol=1e-6)
 
 
 def test_aggregate_groups_skips_non_finite_and_single_runs_have_no_interval() -> None:
@@ -59,7 +66,7 @@ def test_batch_job_on_ray_fans_out_and_aggregates(supervisor: Any) -> None:
     with supervisor.db.write() as s:
         job_id = int(store.enqueue(s, "experiment_batch", params).id)
     supervisor.wake()
-    status, error = wait_job(supervisor, job_id, timeout=120)
+    status, error = wait_job(supervisor, job_id, timeout=JOB_DEADLINE_S)
     assert status == "succeeded", error
     out = json.loads((supervisor.data_dir / "artifacts" / "jobs" / str(job_id) / "batch.json").read_text())
     rows, table = out["rows"], out["table"]
@@ -69,5 +76,4 @@ def test_batch_job_on_ray_fans_out_and_aggregates(supervisor: Any) -> None:
     for g in table:
         vals = [r["itae"] for r in rows if r["instance_seed"] == g["instance_seed"]]
         assert math.isclose(g["itae"]["mean"], sum(vals) / 2)
-        lo, hi = g["itae"]["ci95"]
-        assert lo <= min(vals) and hi >= max(vals)
+        assert "n < 3" in g["itae"]["ci_note"] and g["itae"]["ci95"] == [None, None]  # two runs: no interval

@@ -11,6 +11,7 @@ from typing import Any
 import httpx
 import pytest
 
+from tests.ray.conftest import JOB_DEADLINE_S
 from tests.service.conftest import Server, wait_job
 
 TOKEN = "scale-token"
@@ -42,7 +43,7 @@ def test_sweep_and_batch_through_rest_run_to_success_with_their_trials_and_table
     ds = api.post("/datasets", json={"plant": "analytical", "runs": 4, "duration_s": 3.0, "seed": 0})
     assert ds.status_code == 202, ds.text
     ds_id = ds.json()["id"]
-    assert wait_job(api, ds.json()["job_id"])["status"] == "succeeded"
+    assert wait_job(api, ds.json()["job_id"], timeout=JOB_DEADLINE_S)["status"] == "succeeded"
 
     r = api.post("/sweeps", json={"dataset_id": ds_id, "trials": 4, "concurrency": 2, "population": 64,
                                   "max_generation_ms": 1e4})  # fmt: skip
@@ -58,7 +59,7 @@ def test_sweep_and_batch_through_rest_run_to_success_with_their_trials_and_table
     batch_id = b.json()["id"]
     assert b.json()["job"]["params"]["controllers"] == {"small": {"population": 32, "control_dt": 0.02}}
 
-    assert wait_job(api, sweep_id, timeout=150)["status"] == "succeeded"
+    assert wait_job(api, sweep_id, timeout=JOB_DEADLINE_S)["status"] == "succeeded"
     sweep = api.get(f"/sweeps/{sweep_id}").json()
     trials = sweep["trials"]
     assert len(trials) == 4 and sweep["summary"]["trials"] == 4
@@ -78,7 +79,7 @@ def test_sweep_and_batch_through_rest_run_to_success_with_their_trials_and_table
     assert [s["id"] for s in listing["items"]] == [sweep_id] and listing["total"] == 1
     assert listing["items"][0]["summary"]["best_model_id"] == best[0]["model_id"]
 
-    assert wait_job(api, batch_id, timeout=120)["status"] == "succeeded"
+    assert wait_job(api, batch_id, timeout=JOB_DEADLINE_S)["status"] == "succeeded"
     batch = api.get(f"/experiment-batches/{batch_id}").json()
     rows, table = batch["rows"], batch["table"]
     assert {(r["seed"], r["instance_seed"]) for r in rows} == {(0, None), (0, 5), (1, None), (1, 5)}
@@ -88,8 +89,7 @@ def test_sweep_and_batch_through_rest_run_to_success_with_their_trials_and_table
         vals = [r["itae"] for r in rows if r["instance_seed"] == g["instance_seed"]]
         assert g["label"] == "small" and g["itae"]["n"] == 2
         assert math.isclose(g["itae"]["mean"], sum(vals) / 2)
-        lo, hi = g["itae"]["ci95"]
-        assert lo <= min(vals) and hi >= max(vals)
+        assert g["itae"]["ci95"] == [None, None] and "n < 3" in g["itae"]["ci_note"]  # two runs: no interval
     assert [x["id"] for x in api.get("/experiment-batches").json()["items"]] == [batch_id]
 
 

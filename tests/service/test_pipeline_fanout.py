@@ -36,8 +36,9 @@ def test_a_pipeline_fans_out_over_seeds_and_instances(server: Server, api: httpx
     assert job["status"] == "succeeded", job
     rec = api.get(f"/pipelines/{rec['id']}").json()
     assert rec["metrics"]["combinations"] == 2
-    lo, hi = rec["metrics"]["improvement.itae.ci95"]
-    assert lo <= rec["metrics"]["improvement.itae"] <= hi
+    # two combinations: too few for an interval (core.experiments.stats)
+    assert rec["metrics"]["improvement.itae.ci95"] == [None, None]
+    assert isinstance(rec["metrics"]["improvement.itae"], float)
     agg = api.get(f"/pipelines/{rec['id']}/artifacts/aggregate.json").json()
     assert [c["dir"] for c in agg["combinations"]] == ["seed-0_instance-default", "seed-0_instance-3"]
     per_run = [c["experiments"]["rig_combined"]["itae"] for c in agg["combinations"]]
