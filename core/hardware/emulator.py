@@ -211,8 +211,8 @@ class RobotEmulator:
         )
 
     def _publish(self, msg: StateMsg, now: float) -> None:
+        t_pub = time.monotonic()  # as it leaves: the command answering it can only arrive later
         delivered = self.link.publish(msg)
-        t_pub = time.monotonic()
         key = msg.seq
         epoch = getattr(self.link, "epoch", None)
         if epoch is not None:

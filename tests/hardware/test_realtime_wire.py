@@ -320,3 +320,57 @@ def test_nothing_ordinary_reaches_the_robot_after_an_estop(robot: RawRobot, regi
     assert len(after) >= 3  # the two vents, then the re-sends and close()'s
     assert all(c.get("estop") is True and c["p_ref"] == SAFE for c in after)
     assert robot.estop and robot.applied == SAFE
+
+
+class GenController:
+    """Commands p1 = 8 + (its generation mod 390) kPa after computing ``sleep_s``: a command names its generation."""
+
+    def __init__(self, sleep_s: float) -> None:
+        self.sleep_s, self.gen = sleep_s, 0
+
+    def reset(self, x0: np.ndarray | None = None) -> None:
+        self.gen = 0
+
+    def step(self, x_meas: np.ndarray, x_goal: np.ndarray) -> np.ndarray:
+        self.gen += 1
+        time.sleep(self.sleep_s)
+        return np.array([8.0 + self.gen % 390, 8.0, 8.0, 8.0])
+
+
+@pytest.mark.parametrize("kind", ["udp", "ros2"])
+def test_async_against_the_emulator_agrees_with_its_log(kind: str, emulator, registry: Path) -> None:
+    """The same over the project's transports (ROS 2 names the state by its stamp, not a seq)."""
+    em, transport = emulator(kind, f"rt_{kind}")
+    plant = hardware(transport, registry, watchdog_s=1.0)
+    try:
+        res = run_closed_loop(
+            plant,
+            GenController(0.045),
+            REF,
+            duration_s=1.2,
+            control_dt=0.02,
+            mode="realtime",
+            planning="async",
+            max_plan_age_s=0.5,
+        )
+    finally:
+        plant.close()
+    assert "safety_stop" not in res.meta
+    n = len(res.t)
+    assert n >= 0.75 * (1.2 - res.t[0]) / 0.02
+    assert res.latency_s is not None and res.state_seq is not None
+    gens = np.round(res.u[:, 0] - 8.0).astype(int)
+    first_row = {g: i for i, g in reversed(list(enumerate(gens)))}
+    got: dict[int, dict[str, Any]] = {}
+    for r in em.received:
+        g = round(r["p_ref"][0] - 8.0)
+        if g in first_row and g not in got and not r["estop"]:
+            got[g] = r
+    assert set(got) == set(first_row)  # every plan's first command arrived
+    for g, i in first_row.items():
+        r = got[g]
+        if kind == "udp":
+            assert r["state_seq"] == res.state_seq[i]  # it names the state its plan was computed from
+        # the emulator's latency (state published → command arrived) contains the lab's (arrival → send)
+        assert r["latency_s"] is not None and r["latency_s"] >= res.latency_s[i] - 1e-6
+        assert res.latency_s[i] >= 0.045
