@@ -133,6 +133,16 @@ def _plan_dt(controller: Any) -> float | None:
     return None
 
 
+def save_plan(plan: np.ndarray, directory: str | Path) -> Path:
+    """Save an experiment's predicted angles (N, T+1, 2) rad as ``directory/plan.npy`` (float32) for the export."""
+    plan = np.asarray(plan)
+    if plan.ndim != 3 or plan.shape[2] != 2:
+        raise ExportError(f"plan: shape {plan.shape} is not (N, T+1, 2)")
+    path = Path(directory) / PLAN_FILE
+    np.save(path, plan.astype(np.float32))
+    return path
+
+
 def load_experiment_dir(path: str | Path, name: str | None = None) -> RecordedExperiment:
     """One experiment's artifact directory (``timeseries.parquet`` or ``.csv``, ``result.json``, ``plan.npy``)."""
     path = Path(path)

@@ -19,6 +19,7 @@ from core.data.mcap import (
     iter_mcap,
     load_experiments,
     prepare_export,
+    save_plan,
     tip_quaternion,
     write_mcap,
 )
@@ -57,7 +58,7 @@ def _write_experiment_dir(
     cols = {**res.columns(), **(extra or {})}
     pq.write_table(pa.table(cols), out / "timeseries.parquet")
     (out / "result.json").write_text(json.dumps({"metrics": res.metrics, "meta": res.meta}))
-    np.save(out / "plan.npy", res.plan.astype(np.float32))
+    save_plan(res.plan, out)
     return out
 
 
