@@ -99,6 +99,7 @@ def _save(ctx: JobContext, result: Any) -> None:
     pq.write_table(pa.table(cols), ctx.artifact_dir / "timeseries.parquet", compression="zstd")
     result.write_csv(ctx.artifact_dir / "timeseries.csv")
     from core.data.mcap import save_plan
+
     save_plan(result.plan, ctx.artifact_dir)  # the whole predicted path per step, for the MCAP export
     meta = {"metrics": result.metrics, "meta": result.meta}
     (ctx.artifact_dir / "result.json").write_text(json.dumps(meta, indent=2, default=str))
