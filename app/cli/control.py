@@ -161,6 +161,9 @@ def register(cli: typer.Typer) -> None:
                 )
             the_plant.close()
             res.write_csv(rec.artifact_dir / "timeseries.csv")
+            from core.data.mcap import save_plan
+
+            save_plan(res.plan, rec.artifact_dir)  # the whole predicted path per step, for the MCAP export
             (rec.artifact_dir / "result.json").write_text(
                 json.dumps({"metrics": res.metrics, "meta": res.meta}, indent=2, default=str)
             )
