@@ -13,6 +13,10 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 #: The repository root (web/ and migrations/ live here).
 ROOT = Path(os.environ.get("SOFTMPC_ROOT") or Path(__file__).resolve().parent.parent)
 LOOPBACK = {"127.0.0.1", "localhost", "::1"}
+#: Bind addresses that mean "every interface" (any Host name may then reach the service).
+WILDCARD = {"0.0.0.0", "::", ""}
+#: Shortest API token accepted when binding beyond loopback (where the token is the only defence).
+MIN_TOKEN_LENGTH = 16
 
 
 class Settings(BaseSettings):
@@ -29,7 +33,17 @@ class Settings(BaseSettings):
     viser_port: int = Field(
         8080, ge=0, le=65535, description="Port of the viser live view (0: any free port)"
     )
-    api_token: str | None = Field(None, description="Bearer token; required when binding beyond loopback")
+    api_token: str | None = Field(
+        None,
+        max_length=4096,
+        description=f"Bearer token; required (at least {MIN_TOKEN_LENGTH} characters) when binding beyond loopback",
+    )
+    allowed_hosts: str = Field(
+        "",
+        max_length=4096,
+        description="Comma-separated extra Host names the service answers to (besides the bind address and "
+        "loopback; a wildcard bind answers any Host unless this is set): a request for any other Host gets 421",
+    )
     device: Literal["cpu", "cuda", "auto"] = Field("auto", description="Tensor device for jobs")
     workers: int = Field(
         default_factory=lambda: os.cpu_count() or 1, ge=1, le=64, description="Concurrent jobs"
@@ -38,6 +52,9 @@ class Settings(BaseSettings):
     migrate_on_start: bool = Field(True, description="Upgrade the database schema to head at start")
     heartbeat_s: float = Field(2.0, gt=0, le=60, description="Worker heartbeat period (s)")
     lease_s: float = Field(15.0, gt=0, le=600, description="A job whose heartbeat is older than this is lost")
+    max_event_streams: int = Field(
+        32, ge=1, le=1000, description="Server-sent event streams open at once (429 beyond)"
+    )
     jobs_paused: bool = Field(False, description="Queue jobs but start none (maintenance, API fuzzing)")
     executor: Literal["local", "ray"] = Field(
         "local",
@@ -49,6 +66,10 @@ class Settings(BaseSettings):
         description="With executor=ray: an existing Ray cluster's address (host:port of its GCS, or 'auto'); "
         "unset: the service starts a local Ray",
     )
+    paper_dir: Path = Field(
+        ROOT.parent / "shared" / "data" / "dlmpc",
+        description='The paper\'s published networks (a model or learned plant {"kind": "paper"} loads them)',
+    )
     ray_num_cpus: int | None = Field(
         None, ge=1, le=1024, description="CPUs of the local Ray the service starts (unset: all cores)"
     )
@@ -59,7 +80,22 @@ class Settings(BaseSettings):
             raise ValueError(
                 f"SOFTMPC_API_TOKEN is required when binding to {self.host!r} (anything but loopback)"
             )
+        if self.host not in LOOPBACK and self.api_token and len(self.api_token) < MIN_TOKEN_LENGTH:
+            raise ValueError(
+                f"SOFTMPC_API_TOKEN must be at least {MIN_TOKEN_LENGTH} characters when binding to {self.host!r}"
+            )
         return self
+
+    @property
+    def host_names(self) -> set[str] | None:
+        """Host names (lower case, no port) a request may name; None: any (a wildcard bind, no allowed_hosts)."""
+        extra = {h.strip().lower() for h in self.allowed_hosts.split(",") if h.strip()}
+        if self.host in WILDCARD and not extra:
+            return None
+        names = LOOPBACK | extra
+        if self.host not in WILDCARD:
+            names.add(self.host.lower())
+        return names
 
     @property
     def resolved_data_dir(self) -> Path:

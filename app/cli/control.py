@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -61,20 +62,92 @@ def _int_list(option: str, text: str, *, allow_default: bool) -> list[int | None
     return out
 
 
-def load_model(spec: str, device: str, dlmpc_dir: Path) -> Any:
-    """A controller model from ``spec``: ``dlmpc:surrogate`` | ``dlmpc:combined`` (the paper's networks),
-    ``analytical`` (the batched analytical model) or a bundle directory."""
-    if spec in ("dlmpc:surrogate", "dlmpc:combined"):
-        from core.learning.dlmpc import load_dlmpc
+def experiment_spec_from_options(
+    spec_file: Path | None,
+    plant: str | None,
+    model: str | None,
+    reference: str | None,
+    planner: str | None,
+    duration: float | None,
+    mode: str | None,
+    preview: bool | None,
+    seed: int | None,
+) -> Any:
+    """The :class:`~core.experiments.spec.ExperimentSpec` of ``--spec FILE`` with the convenience flags on top
+    (each flag replaces its field). Exits 2 with one line naming the field on bad input."""
+    from core.experiments.spec import ExperimentSpec
+    from core.learning.loader import parse_model_text
 
-        return load_dlmpc(dlmpc_dir, with_error=spec.endswith("combined"), device=device)
-    if spec == "analytical":
-        from core.physics.model import AnalyticalStepModel
+    data: dict[str, Any] = {}
+    if spec_file is not None:
+        try:
+            text = spec_file.read_text()
+        except OSError as exc:
+            fail(f"--spec: cannot read {spec_file}: {exc.strerror}")
+        data = parse_json("--spec", text)
+        if not isinstance(data, dict):
+            fail("--spec: must be a JSON object (an ExperimentSpec)")
+    for option, key, value in (("--plant", "plant", plant), ("--reference", "reference", reference),
+                               ("--planner", "planner", planner)):  # fmt: skip
+        if value is not None:
+            obj = parse_json(option, value)
+            if not isinstance(obj, dict):
+                fail(f"{option}: must be a JSON object")
+            data[key] = obj
+    if model is not None:
+        data["model"] = (
+            parse_json("--model", model) if model.lstrip().startswith("{") else parse_model_text(model)
+        )
+    for key, val in (("duration_s", duration), ("mode", mode), ("preview", preview), ("seed", seed)):
+        if val is not None:
+            data[key] = val
+    try:
+        return ExperimentSpec.model_validate(data)
+    except ValidationError as exc:
+        fail(spec_error(exc))
 
-        return AnalyticalStepModel().to(device)
-    from core.learning.bundle import load_bundle
 
-    return load_bundle(spec, device=device)
+#: The flag that sets each top-level field of an ExperimentSpec.
+SPEC_OPTIONS = {"plant": "--plant", "model": "--model", "planner": "--planner", "reference": "--reference",
+                "duration_s": "--duration", "mode": "--mode", "preview": "--preview", "seed": "--seed"}  # fmt: skip
+
+
+def spec_error(exc: ValidationError) -> str:
+    """One line naming the flag and the field: ``--planner: population: Input should be ...``. A discriminated
+    union's tag (``rig``, ``nempc``, ``paper``, ...) is left out of the field's path."""
+    err = exc.errors()[0]
+    loc = [str(p) for p in err["loc"]]
+    if len(loc) >= 2 and isinstance(err.get("input"), object):
+        head, rest = loc[0], loc[1:]
+        if rest and rest[0] in SPEC_TAGS:
+            rest = rest[1:]
+        where = ".".join(r for r in rest if not _PYDANTIC_TAG.match(r)) or "value"
+        if head in SPEC_OPTIONS:
+            return f"{SPEC_OPTIONS[head]}: {where}: {err['msg']}"
+    return f"{'.'.join(loc) or 'value'}: {err['msg']}"
+
+
+_PYDANTIC_TAG = re.compile(r"^(constrained-|function-|tuple\[|list\[|dict\[|(int|float|str|bool)$)")
+
+#: The tags of the spec's discriminated unions (plant, model, planner and reference kinds).
+SPEC_TAGS = {"analytical", "rig", "learned", "hardware", "record", "bundle", "paper", "nempc", "mppi", "cem",
+             "predictive_sampling", "ps", "steps", "random_steps", "sine", "ramp", "function-after[_check()]"}  # fmt: skip
+
+
+def _record_resolver(rec: Any) -> Any:
+    """Resolve a model record id to its bundle directory in the CLI's database."""
+
+    def resolve(model_id: int) -> Path:
+        from app.db.models import Model
+
+        with rec.db.read() as s:
+            m = s.get(Model, model_id)
+            if m is None or m.status != "succeeded" or not m.artifact_dir:
+                raise ValueError(f"model.id: model {model_id} is not a succeeded model")
+            path = Path(m.artifact_dir)
+            return (path if path.is_absolute() else rec.data_dir / path).resolve()
+
+    return resolve
 
 
 def register(cli: typer.Typer) -> None:
@@ -82,21 +155,37 @@ def register(cli: typer.Typer) -> None:
 
     @cli.command("experiment")
     def experiment(
-        plant: str = typer.Option('{"plant": "analytical"}', help="Plant spec JSON (make_plant)."),
-        model: str = typer.Option(
-            "dlmpc:surrogate", help="dlmpc:surrogate | dlmpc:combined | analytical | a bundle directory."
+        spec: Path | None = typer.Option(
+            None,
+            "--spec",
+            help="An ExperimentSpec as a JSON file (docs/spec.md); the flags below override it.",
         ),
-        reference: str = typer.Option(
-            '{"kind": "random_steps", "n": 4, "hold_s": 4.0}', help="Reference spec JSON (steps, sine, ramp)."
+        plant: str | None = typer.Option(
+            None, help='Plant spec JSON, e.g. {"plant": "rig", "instance_seed": 3} (default: the rig).'
         ),
-        controller: str = typer.Option("{}", help="NEMPCConfig fields as JSON."),
+        model: str | None = typer.Option(
+            None,
+            help="analytical | paper:surrogate | paper:combined | record:ID | a bundle directory | ModelRef JSON "
+            "(default: analytical).",
+        ),
+        reference: str | None = typer.Option(
+            None, help='Reference spec JSON, e.g. {"kind": "random_steps", "n": 4, "hold_s": 4.0}.'
+        ),
+        planner: str | None = typer.Option(
+            None,
+            "--planner",
+            "--controller",
+            help='Planner spec JSON, e.g. {"planner": "nempc", "population": 400}.',
+        ),
         duration: float | None = typer.Option(None, help="Seconds (default: the reference's duration)."),
-        mode: str = typer.Option("simulated", help="simulated | realtime."),
-        preview: bool = typer.Option(False, help="Preview the reference along the horizon."),
-        seed: int = typer.Option(0, help="Plant seed (the controller's seed is in --controller)."),
+        mode: str | None = typer.Option(None, help="simulated | realtime (default: realtime for a robot)."),
+        preview: bool | None = typer.Option(None, "--preview/--no-preview", help="Preview the reference."),
+        seed: int | None = typer.Option(None, help="Plant seed (the planner's seed is in --planner)."),
         device: str = typer.Option("cpu", help="cpu | cuda."),
         threads: int | None = typer.Option(1, help="torch CPU threads."),
-        dlmpc_dir: Path = typer.Option(DEFAULT_DLMPC, help="The paper's networks (for dlmpc:*)."),
+        paper_dir: Path = typer.Option(
+            DEFAULT_DLMPC, "--paper-dir", "--dlmpc-dir", help="The paper's networks (for paper:*)."
+        ),
         out: Path | None = typer.Option(
             None, help="Write timeseries.csv and result.json here (default: the record's artifact directory)."
         ),
@@ -104,62 +193,28 @@ def register(cli: typer.Typer) -> None:
             None, "--data-dir", help="records database and artifacts [env SOFTMPC_DATA_DIR, default ./var]"
         ),
     ) -> None:
-        """Run one closed-loop experiment, record it; print its metrics as one JSON line."""
+        """Run one closed-loop experiment (an ExperimentSpec), record it; print its metrics as one JSON line."""
         import torch
 
-        from core.control import NEMPC, NEMPCConfig
-        from core.experiments.references import make_reference
-        from core.experiments.reproduce import build_plant
-        from core.experiments.runner import run_closed_loop
+        from app.db.recording import record
+        from core.experiments.run import run_experiment
+        from core.plants.registry import PlantContext
 
-        if mode not in ("simulated", "realtime"):
-            fail(f"--mode: {mode!r} is not simulated or realtime")
-        if duration is not None and duration <= 0:
-            fail("--duration: must be > 0")
-        try:
-            cfg = NEMPCConfig(**parse_json("--controller", controller, {}))
-        except ValidationError as exc:
-            fail(f"--controller: {_first_error(exc)}")
-        except TypeError as exc:
-            fail(f"--controller: {exc}")
-        try:
-            ref = make_reference(parse_json("--reference", reference))
-        except ValidationError as exc:
-            fail(f"--reference: {_first_error(exc)}")
-        pspec = parse_json("--plant", plant)
-        if not isinstance(pspec, dict):
-            fail("--plant: must be a JSON object")
+        the_spec = experiment_spec_from_options(spec, plant, model, reference, planner, duration, mode, preview,
+                                                seed)  # fmt: skip
+        if device not in ("cpu", "cuda") and not device.startswith("cuda:"):
+            fail(f"--device: {device!r} is not cpu or cuda")
         if threads is not None:
             torch.set_num_threads(threads)
-        try:
-            the_plant = build_plant(pspec)
-        except (ValueError, KeyError, ValidationError) as exc:
-            fail(f"--plant: {exc}".splitlines()[0])
-        try:
-            net = load_model(model, device, dlmpc_dir)
-        except (FileNotFoundError, ValueError) as exc:
-            fail(f"--model: {exc}")
-        from app.db.recording import record
-
-        ctrl = NEMPC(net, cfg, device)
-        params = {"plant": pspec, "model": model, "reference": parse_json("--reference", reference),
-                  "controller": cfg.model_dump(mode="json"), "duration_s": duration, "mode": mode,
-                  "preview": preview, "seed": seed, "device": device}  # fmt: skip
-        with record("experiment", params=params, seed=seed, data_dir=data_dir, artifact_dir=out,
-                    name=f"{pspec.get('plant', 'plant')}-{model}") as rec:  # fmt: skip
+        params = the_spec.model_dump(mode="json")
+        with record("experiment", params=params, seed=the_spec.seed, data_dir=data_dir, artifact_dir=out,
+                    name=the_spec.label()) as rec:  # fmt: skip
+            context = PlantContext(resolve_record=_record_resolver(rec), paper_dir=paper_dir)
             with _progress_bar("experiment") as cb:
-                res = run_closed_loop(
-                    the_plant,
-                    ctrl,
-                    ref,
-                    duration_s=duration,
-                    control_dt=cfg.control_dt,
-                    mode=mode,  # type: ignore[arg-type]
-                    preview=preview,
-                    seed=seed,
-                    progress=cb,
-                )
-            the_plant.close()
+                try:
+                    res = run_experiment(the_spec, progress=cb, device=device, context=context)
+                except (FileNotFoundError, ValueError) as exc:
+                    fail(str(exc).splitlines()[0])
             res.write_csv(rec.artifact_dir / "timeseries.csv")
             from core.data.mcap import save_plan
 
@@ -167,7 +222,9 @@ def register(cli: typer.Typer) -> None:
             (rec.artifact_dir / "result.json").write_text(
                 json.dumps({"metrics": res.metrics, "meta": res.meta}, indent=2, default=str)
             )
-            rec.set(plant=str(pspec.get("plant", "")))
+            rec.set(plant=the_spec.plant.plant)
+            if the_spec.model.kind == "record":
+                rec.set(model_id=the_spec.model.id)
             rec.set_metrics(res.metrics)
         typer.echo(json.dumps(res.metrics))
 
@@ -179,7 +236,8 @@ def register(cli: typer.Typer) -> None:
         device: str = typer.Option("cpu", help="cpu | cuda."),
         rig: str | None = typer.Option(
             None,
-            help='Rig overrides JSON, e.g. {"instance_seed": 7}, or {"plant": "learned", "dlmpc_dir": DIR}.',
+            help='The plant standing for the rig: RigConfig overrides JSON, e.g. {"instance_seed": 7}, or a plant '
+            'spec, e.g. {"plant": "learned", "model": {"kind": "paper"}} (docs/spec.md).',
         ),
         threads: int | None = typer.Option(1, help="torch CPU threads (1 is fastest on a shared machine)."),
         figures: bool = typer.Option(True, help="Write figures/*.png."),
@@ -216,6 +274,7 @@ def register(cli: typer.Typer) -> None:
         With --seeds and/or --instances: one reproduce per (seed, instance) into OUT/seed-S_instance-I/, and
         OUT/aggregate.json + aggregate.md with n, mean, std and 95 % CI per experiment and statistic."""
         from core.experiments.reproduce import EXPERIMENT_PRESETS, reproduce
+        from core.plants.registry import PlantContext
 
         if error_history is not None and not 1 <= error_history <= 10:
             fail("--error-history: must be in 1..10")
@@ -232,7 +291,7 @@ def register(cli: typer.Typer) -> None:
         if rig_over is not None and not isinstance(rig_over, dict):
             fail("--rig: must be a JSON object")
         from app.db.recording import record
-        from app.jobs.kinds import pipeline_metrics
+        from app.jobs.kinds.pipeline import pipeline_metrics
 
         params = {"preset": preset, "seed": seed, "device": device, "rig": rig_over, "hybrid": hybrid,
                   "error_history": error_history, "surrogate": str(surrogate) if surrogate else None,
@@ -254,6 +313,7 @@ def register(cli: typer.Typer) -> None:
                         error_history=error_history,
                         surrogate_bundle=surrogate,
                         experiments=tuple(only.split(",")) if only else None,
+                        context=PlantContext(paper_dir=DEFAULT_DLMPC),
                     )
                 except ValidationError as exc:
                     fail(f"--rig: {_first_error(exc)}")

@@ -36,12 +36,14 @@ def _transport(
 
 
 def make_plant_from_spec(spec: dict[str, Any]) -> Any:
-    """A plant for the emulator (any kind but "hardware"): :func:`core.plants.factory.make_plant`."""
-    from core.plants.factory import make_plant
+    """A plant for the emulator (any kind but "hardware"): :func:`core.experiments.spec.build_plant`; a learned
+    plant's ``{"kind": "paper"}`` model loads from the paper's networks beside the checkout."""
+    from app.cli.control import DEFAULT_DLMPC
+    from core.experiments.spec import PlantContext, build_plant
 
     if spec.get("plant") == "hardware":
         raise ValueError("the emulator serves a simulated plant, not 'hardware'")
-    return make_plant(spec)
+    return build_plant(spec, PlantContext(paper_dir=DEFAULT_DLMPC))
 
 
 def register(cli: typer.Typer) -> None:

@@ -216,7 +216,8 @@ def train_error_cmd(
     """Train the error network N_err on rig runs on top of a frozen base (Algorithm 2), write and record a bundle."""
     from pydantic import ValidationError
 
-    from core.learning.bundle import base_reference, load_bundle
+    from core.learning.bundle import base_reference
+    from core.learning.loader import load_model
     from core.learning.networks import StepModel
     from core.learning.train import train_error
 
@@ -224,17 +225,15 @@ def train_error_cmd(
     _check_history(history)
     base_model: Any
     if base == "analytical":
-        from core.physics.model import AnalyticalStepModel
-        from core.physics.params import JointParams
-
         try:
-            base_model = AnalyticalStepModel(JointParams(**(parse_json("--params", params) or {})))
+            ref = _model_ref({"kind": "analytical", "params": parse_json("--params", params) or {}})
         except (ValidationError, TypeError) as exc:
             fail(f"--params: {exc}".splitlines()[0])
+        base_model = load_model(ref)
     else:
         bp = Path(base)
         try:
-            base_model = load_bundle(bp)
+            base_model = load_model(_model_ref({"kind": "bundle", "path": str(bp)}))
         except (FileNotFoundError, ValueError, KeyError) as exc:
             fail(f"--base: {exc}")
         if not isinstance(base_model, StepModel) or base_model.kind != "surrogate":
@@ -277,21 +276,29 @@ EVAL_SIGNALS: dict[str, dict[str, Any]] = {
 }
 
 
+def _model_ref(data: dict[str, Any]) -> Any:
+    """A :data:`core.learning.loader.ModelRef` from its JSON (raises pydantic's ValidationError)."""
+    from pydantic import TypeAdapter
+
+    from core.learning.loader import ModelRef
+
+    return TypeAdapter(ModelRef).validate_python(data)
+
+
 def _load_models(spec: str, guards_ablation: bool) -> dict[str, Any]:
-    from core.learning.bundle import load_bundle
+    from core.learning.loader import load_model, parse_model_text
     from core.learning.networks import StepModel
 
     models: dict[str, Any] = {}
     for item in (s.strip() for s in spec.split(",") if s.strip()):
         name, _, path = item.partition("=") if "=" in item else (None, "", item)
-        if path == "analytical":
-            from core.physics.model import AnalyticalStepModel
-
-            models[name or "analytical"] = AnalyticalStepModel()
+        ref = _model_ref(parse_model_text(path))
+        if ref.kind == "analytical":
+            models[name or "analytical"] = load_model(ref)
             continue
         p = Path(path)
         try:
-            m = load_bundle(p)
+            m = load_model(ref)
         except (FileNotFoundError, ValueError, KeyError) as exc:
             fail(f"--models: {exc}")
         label = name or (m.kind if isinstance(m, StepModel) else p.name)

@@ -18,7 +18,7 @@ import sys
 import threading
 import time
 import traceback
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -29,6 +29,7 @@ from app.db.base import json_safe, utcnow
 from app.db.engine import Database
 from app.db.models import RECORD_CLASSES, Job, JobEvent, MetricPoint
 from app.jobs import store
+from app.jobs.context import JobCancelled, JobContext
 from core.progress import ProgressEvent
 from core.version import __version__, code_revision
 
@@ -37,10 +38,6 @@ EXIT_FENCED = 75
 #: Progress events are sent at most this often (the last one always).
 PROGRESS_MIN_INTERVAL_S = 0.25
 FLUSH_INTERVAL_S = 0.5
-
-
-class JobCancelled(Exception):
-    """Raised inside the job when a cancel (SIGTERM from the supervisor) arrives."""
 
 
 @dataclass(frozen=True)
@@ -58,59 +55,6 @@ class WorkerSpec:
     #: "local" or "ray" (Settings.executor) and the Ray cluster's address (see app/jobs/ray_executor.py).
     executor: str = "local"
     ray_address: str | None = None
-
-
-@dataclass
-class JobContext:
-    """What a job kind sees: its parameters, where to write, and how to report.
-
-    ``artifact_dir`` (created) is ``<data_dir>/artifacts/<type>s/<record id>`` (``jobs/<job id>`` without a
-    record). ``progress`` is a :data:`core.progress.ProgressCallback` that also raises :class:`JobCancelled`
-    once a cancel has arrived. ``metric(name, step, value)`` adds a point to the record's metric series.
-    """
-
-    job_id: int
-    attempt: int
-    kind: str
-    params: dict[str, Any]
-    record_type: str | None
-    record_id: int | None
-    data_dir: Path
-    artifact_dir: Path
-    device: str
-    db: Database
-    log: logging.Logger
-    _reporter: _Reporter
-    cancelled: threading.Event = field(default_factory=threading.Event)
-    #: The kind stops by itself when ``cancelled`` is set (saving what it has) instead of being interrupted.
-    soft_cancel: bool = False
-    #: "local" or "ray": where the kind's fan-out work runs (app/jobs/ray_executor.py).
-    executor: str = "local"
-    ray_address: str | None = None
-
-    def progress(self, ev: ProgressEvent) -> None:
-        if self.cancelled.is_set() and not self.soft_cancel:
-            raise JobCancelled("cancelled")
-        self._reporter.progress(ev)
-
-    def metric(self, name: str, step: float, value: float) -> None:
-        """A point of series ``name`` of this job's record (of the job itself, type "job", without one)."""
-        if self.record_type is not None and self.record_id is not None:
-            owner = (self.record_type, self.record_id)
-        else:
-            owner = ("job", self.job_id)
-        self._reporter.metric(*owner, name, float(step), float(value))
-
-    def metrics(self, name: str, points: list[tuple[float, float]]) -> None:
-        for step, value in points:
-            self.metric(name, step, value)
-
-    def flush(self) -> None:
-        self._reporter.flush()
-
-    def relative(self, path: Path) -> str:
-        """``path`` relative to the data directory (how records store artifact locations)."""
-        return str(path.resolve().relative_to(self.data_dir))
 
 
 class _Reporter:

@@ -19,10 +19,10 @@ from typing import Any
 import numpy as np
 
 from core.data.format import Dataset, Run
-from core.data.generate import DEFAULT_SIGNALS, _plant_spec, dataset_metadata, run_seeds
+from core.data.generate import DEFAULT_SIGNALS, dataset_metadata, plant_spec, run_seeds
 from core.progress import ProgressCallback, ProgressTracker
 from core.signals import make_signal
-from core.state import DT_SIM, default_x0
+from core.state import DT_SIM
 
 
 @dataclass(frozen=True)
@@ -75,7 +75,7 @@ def plan_chunks(
     """The chunk specs of a dataset of ``runs`` runs split ``chunks`` ways (validates like generate_dataset)."""
     if not duration_s > 0:
         raise ValueError("duration_s: must be > 0")
-    spec = _plant_spec(plant, rig)
+    spec = plant_spec(plant, rig).model_dump(mode="json")
     seeds = run_seeds(seed, runs)
     sig = signal if signal is not None else DEFAULT_SIGNALS[spec["plant"]]
     return [
@@ -87,31 +87,16 @@ def plan_chunks(
 def generate_chunk(chunk: ChunkSpec) -> ChunkResult:
     """Simulate the runs of one chunk, exactly as :func:`core.data.generate.generate_dataset` does them."""
     t0 = time.perf_counter()
-    spec, kind, n = chunk.spec, chunk.spec["plant"], len(chunk.seeds)
+    spec, n = chunk.spec, len(chunk.seeds)
     dt = DT_SIM
     n_steps = round(chunk.duration_s / dt)
     t = dt * np.arange(n_steps + 1)
     signals = [make_signal(chunk.signal, chunk.duration_s, s) for s in chunk.seeds]
     u = np.stack([sg(t) for sg in signals])
     names = [f"run_{chunk.first + i:03d}" for i in range(n)]
-    extra: dict[str, Any] = {}
-    if kind == "analytical":
-        from core.physics.params import JointParams
-        from core.physics.simulate import SEGMENT_S, WARMUP_S, simulate_segmented
-
-        params = JointParams(**spec.get("params", {}))
-        states = simulate_segmented(params, np.tile(default_x0(), (n, 1)), u[:, :-1], dt)
-        runs = [Run(t, u[i], states[i], states[i], names[i]) for i in range(n)]
-        plant_meta: dict[str, Any] = {"kind": "analytical", "params": params.model_dump(), "dt_sim": dt}
-        extra["integrator"] = {"method": "rk4", "segment_s": SEGMENT_S, "warmup_s": WARMUP_S}
-    else:
-        from core.plants.rig import RigConfig, simulate_rig_runs
-
-        cfg = RigConfig(**{k: v for k, v in spec.items() if k != "plant"})
-        sim = simulate_rig_runs(cfg, u, dt, list(chunk.seeds))
-        runs = [Run(t, u[i], sim.x_meas[i], sim.x_true[i], names[i]) for i in range(n)]
-        plant_meta = sim.describe
-        extra["sensor"] = sim.sensor_stats
+    sim = plant_spec(spec).simulate_runs(u, dt, list(chunk.seeds))
+    runs = [Run(t, u[i], sim.x_meas[i], sim.x_true[i], names[i]) for i in range(n)]
+    plant_meta, extra = sim.plant, dict(sim.extra)
     return ChunkResult(chunk.first, runs, plant_meta, signals[0].spec, extra, time.perf_counter() - t0)
 
 

@@ -15,9 +15,9 @@ from typing import Any
 import numpy as np
 
 from core.data.format import Dataset, Run
-from core.progress import ProgressCallback, ProgressTracker, sub_callback
+from core.progress import ProgressCallback, ProgressTracker
 from core.signals import make_signal
-from core.state import DT_SIM, INPUT_NAMES, STATE_NAMES, STATE_UNITS, default_x0
+from core.state import DT_SIM, INPUT_NAMES, STATE_NAMES, STATE_UNITS
 from core.version import code_revision
 
 #: The default command signal per plant kind. The rig's follows the hardware data behind the paper's error
@@ -33,16 +33,28 @@ def run_seeds(seed: int, runs: int) -> list[int]:
     return [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(runs)]
 
 
-def _plant_spec(plant: str | dict[str, Any], rig: dict[str, Any] | None) -> dict[str, Any]:
-    spec: dict[str, Any] = {"plant": plant} if isinstance(plant, str) else dict(plant)
-    kind = spec.get("plant")
-    if kind not in ("analytical", "rig"):
-        raise ValueError(f"plant: datasets come from 'analytical' or 'rig', not {kind!r}")
+def plant_spec(plant: str | dict[str, Any] | Any, rig: dict[str, Any] | None = None) -> Any:
+    """The typed plant spec (:mod:`core.plants.registry`) of a dataset: ``plant`` a kind, a spec dict or a spec,
+    ``rig`` RigConfig overrides (a rig only). Only plants that simulate batched runs (``simulate_runs``: the
+    analytical model and the rig) make datasets here; a robot's runs are collected (``core.hardware.collect``)."""
+    from pydantic import BaseModel
+
+    from core.plants.registry import validate_plant_spec
+
+    if isinstance(plant, str):
+        spec: dict[str, Any] = {"plant": plant}
+    elif isinstance(plant, BaseModel):
+        spec = plant.model_dump()
+    else:
+        spec = dict(plant)
     if rig:
-        if kind != "rig":
+        if spec.get("plant") != "rig":
             raise ValueError("rig: options given for a non-rig plant")
         spec = {**spec, **rig}
-    return spec
+    typed = validate_plant_spec(spec)
+    if not callable(getattr(typed, "simulate_runs", None)):
+        raise ValueError(f"plant: datasets are simulated on 'analytical' or 'rig', not {spec.get('plant')!r}")
+    return typed
 
 
 def generate_dataset(
@@ -64,37 +76,20 @@ def generate_dataset(
         raise ValueError("runs: must be >= 1")
     if not duration_s > 0:
         raise ValueError("duration_s: must be > 0")
-    spec = _plant_spec(plant, rig)
-    kind = spec["plant"]
+    spec = plant_spec(plant, rig)
     dt = DT_SIM
     n_steps = round(duration_s / dt)
     t = dt * np.arange(n_steps + 1)
     seeds = run_seeds(seed, runs)
-    sig_spec = signal if signal is not None else DEFAULT_SIGNALS[kind]
+    sig_spec = signal if signal is not None else DEFAULT_SIGNALS[spec.plant]
     signals = [make_signal(sig_spec, duration_s, s) for s in seeds]
     u = np.stack([sg(t) for sg in signals])  # (R, N + 1, 4): the command in effect at each grid time
     t0 = time.perf_counter()
-    extra: dict[str, Any] = {}
-    if kind == "analytical":
-        from core.physics.params import JointParams
-        from core.physics.simulate import SEGMENT_S, WARMUP_S, simulate_segmented
-
-        params = JointParams(**spec.get("params", {}))
-        x0 = np.tile(default_x0(), (runs, 1))
-        states = simulate_segmented(params, x0, u[:, :-1], dt, progress=progress)
-        run_list = [Run(t, u[i], states[i], states[i], f"run_{i:03d}") for i in range(runs)]
-        plant_meta: dict[str, Any] = {"kind": "analytical", "params": params.model_dump(), "dt_sim": dt}
-        extra["integrator"] = {"method": "rk4", "segment_s": SEGMENT_S, "warmup_s": WARMUP_S}
-    else:
-        from core.plants.rig import RigConfig, simulate_rig_runs
-
-        cfg = RigConfig(**{k: v for k, v in spec.items() if k != "plant"})
-        tracker = ProgressTracker(1.0, progress)
-        sim = simulate_rig_runs(cfg, u, dt, seeds, progress=sub_callback(progress, 0.0, 0.98))
-        run_list = [Run(t, u[i], sim.x_meas[i], sim.x_true[i], f"run_{i:03d}") for i in range(runs)]
-        tracker.update(1.0, "resampled")
-        plant_meta = sim.describe
-        extra["sensor"] = sim.sensor_stats
+    tracker = ProgressTracker(1.0, progress)
+    sim = spec.simulate_runs(u, dt, seeds, progress=progress)
+    run_list = [Run(t, u[i], sim.x_meas[i], sim.x_true[i], f"run_{i:03d}") for i in range(runs)]
+    tracker.update(1.0, "simulated")
+    plant_meta, extra = sim.plant, dict(sim.extra)
     meta = dataset_metadata(
         plant_meta, signals[0].spec, seed, seeds, duration_s, time.perf_counter() - t0, **extra
     )

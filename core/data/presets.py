@@ -8,6 +8,11 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
+#: The preset names, everywhere (datasets, training, planners, reproduce, the API): see core.experiments.presets.
+PresetName = Literal["smoke", "quick", "paper"]
+
 DATASET_PRESETS: dict[str, dict[str, tuple[int, float]]] = {
     "smoke": {"analytical": (2, 4.0), "rig": (2, 4.0)},
     "quick": {"analytical": (6, 120.0), "rig": (4, 60.0)},

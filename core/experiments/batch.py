@@ -12,6 +12,7 @@ from __future__ import annotations
 import itertools
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 from core.experiments import stats as _stats
@@ -44,42 +45,37 @@ def expand(
     ]
 
 
+def item_spec(item: BatchItem, base: dict[str, Any]) -> Any:
+    """The :class:`~core.experiments.spec.ExperimentSpec` of one item: ``base`` (a spec as JSON) with the item's
+    plant seed, rig instance (a rig plant only) and planner overrides."""
+    from core.experiments.spec import ExperimentSpec
+
+    data = dict(base)
+    plant = dict(data.get("plant") or {"plant": "rig"})
+    if plant.get("plant", "rig") == "rig" and item.instance_seed is not None:
+        plant["instance_seed"] = item.instance_seed
+    data["plant"] = plant
+    planner = dict(data.get("planner") or {})
+    if item.controller.get("planner", planner.get("planner", "nempc")) != planner.get("planner", "nempc"):
+        planner = {}  # another planner kind: its own settings only
+    data["planner"] = {**planner, **item.controller}
+    data["seed"] = item.seed
+    return ExperimentSpec.model_validate(data)
+
+
 def run_item(
-    item: BatchItem,
-    *,
-    plant: str = "rig",
-    model_dir: str | None = None,
-    reference: dict[str, Any] | None = None,
-    duration_s: float | None = None,
-    device: str = "cpu",
+    item: BatchItem, *, base: dict[str, Any], device: str = "cpu", model_dir: str | None = None
 ) -> dict[str, Any]:
-    """Run one experiment; returns the item's fields and the experiment's scalar metrics (a table row)."""
-    from core.control.config import NEMPCConfig
-    from core.control.nempc import NEMPC
-    from core.experiments.references import make_reference
-    from core.experiments.runner import run_closed_loop
-    from core.plants.factory import make_plant
+    """Run one experiment of the batch (:func:`core.experiments.run.run_experiment`); returns the item's fields
+    and the experiment's scalar metrics (a table row). model_dir: the bundle a recorded model resolved to (the
+    caller resolves record ids; a Ray task has no database)."""
+    from core.experiments.run import run_experiment
+    from core.plants.registry import PlantContext
 
-    if model_dir is None:
-        from core.physics.model import AnalyticalStepModel
-
-        model: Any = AnalyticalStepModel()
-    else:
-        from core.learning.bundle import load_bundle
-
-        model = load_bundle(model_dir, device=device)
-    cfg = NEMPCConfig.model_validate(item.controller)
-    spec: dict[str, Any] = {"plant": plant}
-    if plant == "rig":
-        spec.update(seed=item.seed, instance_seed=item.instance_seed)
-    result = run_closed_loop(
-        make_plant(spec),
-        NEMPC(model, cfg, device),
-        make_reference(reference or {"kind": "random_steps"}),
-        duration_s=duration_s,
-        control_dt=cfg.control_dt,
-        seed=item.seed,
-        name=f"batch-{item.label}-{item.seed}-{item.instance_seed}",
+    spec = item_spec(item, base)
+    context = PlantContext(resolve_record=(lambda _id: Path(model_dir)) if model_dir else None)
+    result = run_experiment(
+        spec, device=device, context=context, name=f"batch-{item.label}-{item.seed}-{item.instance_seed}"
     )
     metrics = {
         k: float(v)

@@ -49,13 +49,10 @@ def bench_model(
     kind: Literal["surrogate", "combined", "analytical"], device: torch.device, dlmpc_dir: Path | None = None
 ) -> Any:
     """The paper-size model to benchmark: the published N_sim (+ N_err), or the batched analytical model."""
-    if kind == "analytical":
-        from core.physics.model import AnalyticalStepModel
+    from core.learning.loader import AnalyticalModelRef, PaperModelRef, load_model
 
-        return AnalyticalStepModel().to(device)
-    from core.learning.dlmpc import load_dlmpc
-
-    return load_dlmpc(dlmpc_dir or DEFAULT_DLMPC_DIR, with_error=kind == "combined", device=device)
+    ref = AnalyticalModelRef() if kind == "analytical" else PaperModelRef(net=kind)
+    return load_model(ref, device=str(device), paper_dir=dlmpc_dir or DEFAULT_DLMPC_DIR)
 
 
 def bench_nempc(

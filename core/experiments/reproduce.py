@@ -1,6 +1,6 @@
 """``softmpc reproduce``: the whole method from data to the paper's Table 2 in one call.
 
-Stages (progress fractions in brackets):
+``reproduce()`` runs the stages in order, each a function a reader can follow (progress fractions in brackets):
 1. datasets [0–0.15]: analytical runs (for N_sim) and rig runs (for N_err), plus held-out evaluation runs;
 2. N_sim [0.15–0.40] on the analytical runs; N_err [0.40–0.55] on the rig runs on top of N_sim (the combined
    model, Eq. 9); analytical + N_err [0.55–0.62] (the hybrid, beyond the paper); with ``error_history`` k > 1,
@@ -16,31 +16,40 @@ Stages (progress fractions in brackets):
    each with ``rig_combined``);
 5. ``results.json``, ``timeseries/<experiment>.csv``, ``table2.md``, ``figures/*.png``, bundles and datasets.
 
-``rig`` overrides go to every use of the rig (data and experiments); ``{"plant": "learned", "dlmpc_dir": DIR}``
-puts the learned-model plant (the paper's real-robot networks) in the rig's place.
+Stage functions: :func:`stage_data` (1), :func:`stage_train` (2), :func:`stage_checks` (3),
+:func:`run_experiments` (4: every experiment an :class:`~core.experiments.spec.ExperimentSpec` through
+:func:`~core.experiments.run.run_experiment`), :func:`stage_report` (5). The sizes, training configs, planner and
+references come from one :class:`~core.experiments.presets.Preset`.
+
+``rig`` is the plant standing for the rig in data and experiments: RigConfig overrides (``{"instance_seed": 7}``)
+or any plant spec (``{"plant": "learned", "model": {"kind": "paper"}}``: the paper's real-robot networks).
 """
 
 from __future__ import annotations
 
 import json
-import math
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
 
-from core.control import NEMPC, NEMPCConfig
+from core.control import NEMPCConfig
 from core.data.format import Dataset, Run
-from core.experiments.references import RampReference, Reference, SineReference, random_steps
-from core.experiments.runner import ExperimentResult, run_closed_loop
+from core.experiments.presets import PRESETS, Preset, PresetName, get_preset
+from core.experiments.references import ReferenceSpec, make_reference
+from core.experiments.runner import ExperimentResult
 from core.plants.base import Plant
+from core.plants.registry import PlantContext
 from core.progress import ProgressCallback, ProgressEvent, sub_callback
 from core.version import code_revision
 
-PresetName = Literal["smoke", "quick", "paper"]
+#: Earlier name of :data:`core.experiments.presets.PRESETS` (scripts import it from here).
+EXPERIMENT_PRESETS = PRESETS
+#: Earlier name of :class:`core.experiments.presets.Preset`.
+ExperimentPreset = Preset
 
 #: The paper's Table 2 (hardware): surrogate vs combined.
 PAPER_TABLE2: dict[str, dict[str, float]] = {
@@ -49,116 +58,52 @@ PAPER_TABLE2: dict[str, dict[str, float]] = {
 }
 
 
-class ExperimentPreset(BaseModel):
-    """Closed-loop settings of a reproduce preset (the same controller for every model)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    population: int = Field(ge=8)
-    horizon: int = Field(5, ge=1)
-    knots: int = Field(1, ge=1)
-    control_dt: float = Field(gt=0)
-    n_steps: int = Field(ge=1, description="Random step targets in the step reference.")
-    hold_s: float = Field(gt=0, description="Hold time of each step (s).")
-    step_bound: float = Field(1.0, gt=0, description="Step targets uniform in ±bound rad.")
-    wave_s: float = Field(gt=0, description="Duration of the sine and ramp references (s).")
-    eval_runs: int = Field(
-        2,
-        ge=0,
-        description="Held-out runs per plant for the open-loop checks (0: score on the training runs).",
-    )
-    eval_s: float = Field(gt=0, description="Duration of each held-out run (s).")
-    hybrid: bool = True
-    hybrid_dt_sim: float = Field(
-        0.005, gt=0, le=0.02, description="RK4 step (s) of the analytical base inside the hybrid model."
-    )
-    error_history: int = Field(
-        1,
-        ge=1,
-        le=10,
-        description="k > 1: also train N_err on the last k states (beyond the paper) and compare it open loop "
-        "with the paper's N_err (k = 1) in results.json's variants.",
-    )
-    meaningless: bool = False
-
-
-EXPERIMENT_PRESETS: dict[str, ExperimentPreset] = {
-    "smoke": ExperimentPreset(
-        population=48,
-        control_dt=0.02,
-        n_steps=2,
-        hold_s=1.0,
-        wave_s=2.0,
-        eval_runs=0,
-        eval_s=3.0,
-        hybrid=False,
-        error_history=3,
-        meaningless=True,
-    ),
-    "quick": ExperimentPreset(
-        population=400,
-        control_dt=0.02,
-        n_steps=8,
-        hold_s=4.0,
-        wave_s=20.0,
-        eval_s=30.0,
-        hybrid=False,
-        error_history=5,
-    ),
-    "paper": ExperimentPreset(
-        population=1500, control_dt=0.01, n_steps=12, hold_s=4.0, wave_s=40.0, eval_s=60.0, error_history=3
-    ),
-}
-
-
 def rig_spec(rig: dict[str, Any] | None) -> dict[str, Any]:
-    """The plant spec that stands for the rig: ``{"plant": "rig", **overrides}`` or a given learned/other plant."""
+    """The plant spec that stands for the rig: ``{"plant": "rig", **overrides}`` or a given plant spec (a learned
+    plant, a robot), validated (:data:`core.experiments.spec.PlantSpec`) and returned as JSON."""
+    from pydantic import TypeAdapter
+
+    from core.experiments.spec import PlantSpec
+
     rig = dict(rig or {})
-    if "plant" in rig:
-        return rig
-    return {"plant": "rig", **rig}
+    if "plant" not in rig:
+        rig = {"plant": "rig", **rig}
+    typed: Any = TypeAdapter(PlantSpec).validate_python(rig)
+    out: dict[str, Any] = typed.model_dump(mode="json")
+    return out
 
 
-def build_plant(spec: dict[str, Any]) -> Plant:
-    """``core.plants.factory.make_plant(spec)``: a plant from its spec (the analytical plant without it)."""
-    try:
-        from core.plants.factory import make_plant
-    except ImportError:
-        if spec.get("plant") == "analytical":
-            from core.physics.params import JointParams
-            from core.plants.analytical import AnalyticalPlant
+def build_plant(spec: dict[str, Any], context: PlantContext | None = None) -> Plant:
+    """The plant of a plant spec (:func:`core.experiments.spec.build_plant`, the one factory)."""
+    from core.experiments.spec import build_plant as build
 
-            return AnalyticalPlant(JointParams(**spec.get("params", {})), record=False)
-        if spec.get("plant") == "rig":
-            from core.plants.rig import RigConfig, RigPlant
-
-            return RigPlant(RigConfig(**{k: v for k, v in spec.items() if k != "plant"}))
-        raise
-    return make_plant(spec)
+    plant: Plant = build(spec, context)
+    return plant
 
 
 def make_dataset(
-    spec: dict[str, Any], runs: int, duration_s: float, seed: int, progress: ProgressCallback | None = None
+    spec: dict[str, Any],
+    runs: int,
+    duration_s: float,
+    seed: int,
+    progress: ProgressCallback | None = None,
+    context: PlantContext | None = None,
 ) -> Dataset:
     """Runs from any plant spec: :func:`core.data.generate.generate_dataset` for the analytical model and the
     rig; for other plants (the learned plant) the rig's default command signal, held per plant step, logged on
-    the plant's own grid with measured and true states."""
+    the plant's own grid with measured and true states; a robot's are collected (its spec's ``collect_runs``)."""
     from core.data.generate import DEFAULT_SIGNALS, generate_dataset, run_seeds
-
-    if spec.get("plant") in ("analytical", "rig"):
-        return generate_dataset(spec, runs, duration_s, seed, progress=progress)
-    if spec.get("plant") == "hardware":  # a real robot: square waves, robot timestamps, resampled to 1 ms
-        from core.hardware.collect import collect_dataset
-        from core.hardware.plant import HardwarePlant
-
-        robot = HardwarePlant({k: v for k, v in spec.items() if k != "plant"})
-        try:
-            return collect_dataset(robot, runs, duration_s, seed, progress=progress)
-        finally:
-            robot.close()
+    from core.plants.registry import validate_plant_spec
     from core.signals import make_signal
 
-    plant = build_plant(spec)
+    typed: Any = validate_plant_spec(spec)
+    if callable(getattr(typed, "simulate_runs", None)):  # the analytical model, the rig: batched
+        return generate_dataset(typed, runs, duration_s, seed, progress=progress)
+    if callable(getattr(typed, "collect_runs", None)):  # a robot: square waves, its timestamps, 1 ms grid
+        collected: Dataset = typed.collect_runs(runs, duration_s, seed, progress=progress, context=context)
+        return collected
+
+    plant = build_plant(spec, context)
     out: list[Run] = []
     seeds = run_seeds(seed, runs)
     try:
@@ -186,49 +131,54 @@ def make_dataset(
     return Dataset(out, meta)
 
 
+#: Where reproduce saves each model (under ``out/models``).
+MODEL_DIRS = {
+    "surrogate": "surrogate",
+    "combined": "combined",
+    "hybrid": "hybrid",
+    "history": "combined_history",
+}
+
+
 def _stage(progress: ProgressCallback | None, frac: float, msg: str) -> None:
     if progress is not None:
         progress(ProgressEvent(frac, msg))
 
 
-def _controller_config(p: ExperimentPreset, seed: int) -> NEMPCConfig:
-    return NEMPCConfig(
-        population=p.population, horizon=p.horizon, knots=p.knots, control_dt=p.control_dt, seed=seed
-    )
+def _controller_config(p: Preset, seed: int) -> NEMPCConfig:
+    return p.planner_for(seed)
 
 
 def _experiment(
     name: str,
     plant_spec: dict[str, Any],
     model: Any,
-    reference: Reference,
-    p: ExperimentPreset,
+    reference: ReferenceSpec,
+    p: Preset,
     seed: int,
     device: str,
     *,
     preview: bool = False,
     progress: ProgressCallback | None = None,
+    model_ref: dict[str, Any] | None = None,
+    context: PlantContext | None = None,
 ) -> ExperimentResult:
-    plant = build_plant(plant_spec)
-    try:
-        control_dt = p.control_dt
-        if plant.dt > control_dt + 1e-12:  # e.g. the learned plant steps at 0.02 s
-            control_dt = math.ceil(plant.dt / control_dt - 1e-9) * control_dt
-        cfg = _controller_config(p, seed).model_copy(update={"control_dt": control_dt})
-        ctrl = NEMPC(model, cfg, device)
-        return run_closed_loop(
-            plant,
-            ctrl,
-            reference,
-            control_dt=control_dt,
-            preview=preview,
-            seed=seed,
-            name=name,
-            progress=progress,
-            mode="realtime" if plant.kind == "hardware" else "simulated",  # a robot runs on the wall clock
-        )
-    finally:
-        plant.close()
+    """One closed-loop experiment of the preset (:func:`core.experiments.run.run_experiment`); ``model`` is the
+    model already in memory, ``model_ref`` where it is saved (recorded in the spec)."""
+    from core.experiments.run import run_experiment
+    from core.experiments.spec import ExperimentSpec
+
+    spec = ExperimentSpec.model_validate(
+        {
+            "plant": plant_spec,
+            "model": model_ref or {"kind": "analytical"},
+            "planner": _controller_config(p, seed).model_dump(),
+            "reference": reference.model_dump(),
+            "preview": preview,
+            "seed": seed,
+        }
+    )
+    return run_experiment(spec, model=model, device=device, progress=progress, name=name, context=context)
 
 
 def _model_size(model: Any) -> int:
@@ -254,19 +204,15 @@ def _eval_time_ms(model: Any, population: int, device: str, repeats: int = 5) ->
     return float(np.median(times) * 1e3)
 
 
-def references(p: ExperimentPreset, seed: int) -> dict[str, Reference]:
-    """The preset's references: seeded random steps, sines and ramps (triangle waves)."""
-    return {
-        "steps": random_steps(p.n_steps, p.hold_s, seed, p.step_bound),
-        "sine": SineReference((0.6, 0.6), (0.1, 0.15), p.wave_s, phase=(0.0, math.pi / 2)),
-        "ramp": RampReference((0.6, 0.6), (p.wave_s / 2, p.wave_s / 1.5), p.wave_s),
-    }
+def references(p: Preset, seed: int) -> dict[str, ReferenceSpec]:
+    """The preset's references (:meth:`Preset.references`)."""
+    return p.references(seed)
 
 
 def run_experiments(
     models: dict[str, Any],
     spec_rig: dict[str, Any],
-    p: ExperimentPreset,
+    p: Preset,
     seed: int,
     device: str,
     out: Path | None,
@@ -274,7 +220,8 @@ def run_experiments(
     *,
     span: tuple[float, float] = (0.0, 1.0),
     only: tuple[str, ...] | None = None,
-) -> tuple[dict[str, Any], dict[str, ExperimentResult], dict[str, Reference]]:
+    context: PlantContext | None = None,
+) -> tuple[dict[str, Any], dict[str, ExperimentResult], dict[str, ReferenceSpec]]:
     """The closed-loop experiments with one controller setting for every model.
 
     models: {"surrogate", "combined", "hybrid" (or None)} one-step models; spec_rig: the plant standing for the
@@ -290,45 +237,276 @@ def run_experiments(
         models.get("history"),
     )
     spec_analytical: dict[str, Any] = {"plant": "analytical"}
-    plan: list[tuple[str, dict[str, Any], Any, Reference, bool]] = [
-        ("sim_surrogate", spec_analytical, sur, steps, False),
-        ("rig_surrogate", spec_rig, sur, steps, False),
-        ("rig_combined", spec_rig, comb, steps, False),
-        ("rig_combined_sine", spec_rig, comb, sine, False),
-        ("rig_combined_ramp", spec_rig, comb, ramp, False),
-        ("rig_combined_sine_preview", spec_rig, comb, sine, True),
-        ("rig_combined_ramp_preview", spec_rig, comb, ramp, True),
+    plan: list[tuple[str, dict[str, Any], str, ReferenceSpec, bool]] = [
+        ("sim_surrogate", spec_analytical, "surrogate", steps, False),
+        ("rig_surrogate", spec_rig, "surrogate", steps, False),
+        ("rig_combined", spec_rig, "combined", steps, False),
+        ("rig_combined_sine", spec_rig, "combined", sine, False),
+        ("rig_combined_ramp", spec_rig, "combined", ramp, False),
+        ("rig_combined_sine_preview", spec_rig, "combined", sine, True),
+        ("rig_combined_ramp_preview", spec_rig, "combined", ramp, True),
     ]
     if hyb is not None:
-        plan.append(("rig_hybrid", spec_rig, hyb, steps, False))
+        plan.append(("rig_hybrid", spec_rig, "hybrid", steps, False))
     if hist is not None:
-        plan.append(("rig_history", spec_rig, hist, steps, False))
+        plan.append(("rig_history", spec_rig, "history", steps, False))
     if only is not None:
         plan = [e for e in plan if e[0] in only]
-    weights = np.array([ref.duration for *_, ref, _ in plan] or [1.0])
+    in_memory = {"surrogate": sur, "combined": comb, "hybrid": hyb, "history": hist}
+    weights = np.array([make_reference(ref).duration for *_, ref, _ in plan] or [1.0])
     lo, hi = span
     bounds = lo + (hi - lo) * np.concatenate([[0.0], np.cumsum(weights) / weights.sum()])
     experiments: dict[str, Any] = {}
     results: dict[str, ExperimentResult] = {}
-    for i, (name, pspec, model, ref, preview) in enumerate(plan):
+    for i, (name, pspec, key, ref, preview) in enumerate(plan):
         t0 = time.perf_counter()
         _stage(progress, float(bounds[i]), f"experiment {name}")
+        bundle = Path(out or ".") / "models" / MODEL_DIRS[key]
         res = _experiment(
             name,
             pspec,
-            model,
+            in_memory[key],
             ref,
             p,
             seed,
             device,
             preview=preview,
             progress=sub_callback(progress, float(bounds[i]), float(bounds[i + 1])),
+            model_ref={"kind": "bundle", "path": str(bundle)},
+            context=context,
         )
         if out is not None:
             res.write_csv(Path(out) / "timeseries" / f"{name}.csv")
         results[name] = res
         experiments[name] = {**res.metrics, "wall_s": time.perf_counter() - t0, "preview": preview}
     return experiments, results, refs
+
+
+@dataclass
+class Data:
+    """Stage 1's output: the training runs (``analytical`` None when N_sim is reused) and the held-out runs."""
+
+    analytical: Dataset | None
+    rig: Dataset
+    eval_analytical: Dataset
+    eval_rig: Dataset
+
+
+@dataclass
+class Models:
+    """Stage 2's output: the trained one-step models (on the device) and their training metrics."""
+
+    surrogate: Any
+    combined: Any
+    hybrid: Any | None
+    history: Any | None
+    surrogate_metrics: dict[str, Any]
+    error_metrics: dict[str, Any]
+
+    def by_role(self) -> dict[str, Any]:
+        return {"surrogate": self.surrogate, "combined": self.combined, "hybrid": self.hybrid,
+                "history": self.history}  # fmt: skip
+
+
+@dataclass
+class ReproduceRun:
+    """What one reproduce is: its preset, seed, device, plant standing for the rig, output and progress."""
+
+    p: Preset
+    seed: int
+    device: str
+    spec_rig: dict[str, Any]
+    out: Path
+    progress: ProgressCallback | None
+    context: PlantContext | None = None
+    wall: dict[str, float] = field(default_factory=dict)
+
+
+def stage_data(r: ReproduceRun, *, reuse_surrogate: bool) -> Data:
+    """1. datasets [0–0.15]: analytical runs (for N_sim) and rig runs (for N_err), plus held-out runs."""
+    t0 = time.perf_counter()
+    p, seed, progress = r.p, r.seed, r.progress
+    spec_analytical: dict[str, Any] = {"plant": "analytical"}
+    n_a, d_a = p.datasets["analytical"]
+    n_r, d_r = p.datasets["rig"]
+    _stage(progress, 0.0, "datasets: analytical")
+    ds_a = (
+        None
+        if reuse_surrogate
+        else make_dataset(spec_analytical, n_a, d_a, seed, sub_callback(progress, 0.0, 0.06))
+    )
+    _stage(progress, 0.06, "datasets: rig")
+    ds_r = make_dataset(r.spec_rig, n_r, d_r, seed + 1, sub_callback(progress, 0.06, 0.12), r.context)
+    if p.eval_runs > 0:
+        ev_a = make_dataset(spec_analytical, p.eval_runs, p.eval_s, seed + 1000)
+        ev_r = make_dataset(r.spec_rig, p.eval_runs, p.eval_s, seed + 1001, context=r.context)
+    else:  # smoke: the open-loop checks score the training runs
+        ev_a = ds_a if ds_a is not None else make_dataset(spec_analytical, 1, p.eval_s, seed + 1000)
+        ev_r = ds_r
+    from core.data.format import save_dataset
+
+    for name, ds in (("analytical", ds_a), ("rig", ds_r), ("eval_analytical", ev_a), ("eval_rig", ev_r)):
+        if ds is not None and (p.eval_runs > 0 or not name.startswith("eval")):
+            save_dataset(ds, r.out / "datasets" / name)
+    r.wall["datasets_s"] = time.perf_counter() - t0
+    return Data(ds_a, ds_r, ev_a, ev_r)
+
+
+def stage_train(r: ReproduceRun, data: Data, surrogate_bundle: str | Path | None) -> Models:
+    """2. N_sim [0.15–0.40] on the analytical runs; N_err [0.40–0.55] on the rig runs on top of N_sim (the combined
+    model, Eq. 9); analytical + N_err [0.55–0.62] (the hybrid); the state-history N_err when ``error_history`` > 1.
+    Every model is saved as a bundle under ``out/models`` (:data:`MODEL_DIRS`)."""
+    from core.learning.bundle import load_bundle, save_bundle
+    from core.learning.train import train_error, train_surrogate
+    from core.physics.model import AnalyticalStepModel
+
+    p, seed, device, progress, models_dir = r.p, r.seed, r.device, r.progress, r.out / "models"
+    t0 = time.perf_counter()
+    sim_model: Any
+    if data.analytical is not None:
+        _stage(progress, 0.15, "training N_sim")
+        tr_sim = train_surrogate(
+            data.analytical,
+            preset=p.name,
+            seed=seed,
+            device=device,
+            progress=sub_callback(progress, 0.15, 0.4),
+        )
+        sim_model, sim_metrics = tr_sim.model, tr_sim.metrics
+        save_bundle(
+            sim_model, models_dir / MODEL_DIRS["surrogate"], {**tr_sim.metadata, "metrics": sim_metrics}
+        )
+    else:
+        sim_model = load_bundle(Path(str(surrogate_bundle)))
+        sim_metrics = {
+            "reused_bundle": str(surrogate_bundle),
+            **getattr(sim_model, "metadata", {}).get("metrics", {}),
+        }
+    surrogate = sim_model.to(device).eval()
+    r.wall["train_surrogate_s"] = time.perf_counter() - t0
+
+    def train(role: str, base: Any, lo: float, hi: float, message: str, **kw: Any) -> Any:
+        t1 = time.perf_counter()
+        _stage(progress, lo, message)
+        tr = train_error(data.rig, base, preset=p.name, seed=seed, device=device,
+                         progress=sub_callback(progress, lo, hi), **kw)  # fmt: skip
+        save_bundle(tr.model, models_dir / MODEL_DIRS[role], {**tr.metadata, "metrics": tr.metrics})
+        r.wall[
+            {"combined": "train_error_s", "hybrid": "train_hybrid_s", "history": "train_error_history_s"}[
+                role
+            ]
+        ] = time.perf_counter() - t1
+        return tr
+
+    tr_err = train("combined", sim_model, 0.4, 0.55, "training N_err (combined)")
+    hybrid = history = None
+    if p.hybrid:  # 4 RK4 steps per 0.02 s inside: 5x cheaper in NEMPC
+        base = AnalyticalStepModel(dt_sim=p.hybrid_dt_sim)
+        hi = 0.60 if p.error_history > 1 else 0.62
+        hybrid = train("hybrid", base, 0.55, hi, "training N_err on the analytical model (hybrid)").model
+        hybrid = hybrid.to(device).eval()
+    if p.error_history > 1:
+        lo = 0.60 if p.hybrid else 0.55
+        msg = f"training N_err with the last {p.error_history} states (variant)"
+        history = (
+            train("history", sim_model, lo, 0.62, msg, state_history=p.error_history).model.to(device).eval()
+        )
+    return Models(surrogate, tr_err.model.to(device).eval(), hybrid, history, sim_metrics, tr_err.metrics)
+
+
+def stage_checks(r: ReproduceRun, data: Data, m: Models) -> tuple[dict[str, Any], dict[str, Any]]:
+    """3. open-loop model checks: 2 s angle MAE against the analytical model and the rig; ``variants``: the
+    paper's combined model against each beyond-the-paper variant on the held-out rig runs."""
+    from core.learning.evaluate import rollout_angle_mae
+    from core.physics.model import AnalyticalStepModel
+
+    t0 = time.perf_counter()
+    _stage(r.progress, 0.62, "open-loop model checks")
+    ev_a, ev_r = data.eval_analytical.runs, data.eval_rig.runs
+    horizon_s = min(2.0, min(run.t[-1] for run in ev_r) / 2)
+    checks: dict[str, Any] = {
+        "surrogate_vs_analytical_angle_mae_2s": rollout_angle_mae(m.surrogate, ev_a, horizon_s),
+        "surrogate_vs_rig_angle_mae_2s": rollout_angle_mae(m.surrogate, ev_r, horizon_s),
+        "combined_vs_rig_angle_mae_2s": rollout_angle_mae(m.combined, ev_r, horizon_s),
+        "analytical_vs_rig_angle_mae_2s": rollout_angle_mae(AnalyticalStepModel(), ev_r, horizon_s),
+        "horizon_s": horizon_s,
+        "surrogate_params": _model_size(m.surrogate),
+        "combined_params": _model_size(m.combined),
+        "surrogate_train": m.surrogate_metrics,
+        "error_train": m.error_metrics,
+    }
+    if m.hybrid is not None:
+        checks["hybrid_vs_rig_angle_mae_2s"] = rollout_angle_mae(m.hybrid, ev_r, horizon_s)
+    variant_models: dict[str, Any] = {"paper": m.combined, "no_guards": m.combined.with_guards(False)}
+    if m.hybrid is not None:
+        variant_models["hybrid"] = m.hybrid
+    if m.history is not None:
+        variant_models[f"history_{r.p.error_history}"] = m.history
+    variants = _variants(variant_models, ev_r, horizon_s)
+    r.wall["model_checks_s"] = time.perf_counter() - t0
+    return checks, variants
+
+
+def stage_report(
+    r: ReproduceRun, m: Models, ran: dict[str, Any], refs: dict[str, ReferenceSpec], checks: dict[str, Any],
+    variants: dict[str, Any], t_all: float,
+) -> dict[str, Any]:  # fmt: skip
+    """5. ``results.json`` and ``table2.md``: Table 2, the improvements, the model checks and the timing."""
+    p = r.p
+
+    def improvement(a: str, b: str) -> dict[str, float]:
+        if a not in ran or b not in ran:
+            return {}
+        ma, mb = ran[a], ran[b]
+        keys = ("mean_error", "median_error", "std_error", "itae")
+        return {k: 1.0 - mb[k] / ma[k] if ma[k] > 0 else float("nan") for k in keys}
+
+    timing = {
+        "surrogate_eval_ms": _eval_time_ms(m.surrogate, p.population, r.device),
+        "combined_eval_ms": _eval_time_ms(m.combined, p.population, r.device),
+        "population": p.population,
+        "threads": torch.get_num_threads(),
+        **r.wall,
+        "total_s": time.perf_counter() - t_all,
+    }
+    result: dict[str, Any] = {
+        "preset": p.name,
+        "seed": r.seed,
+        "device": r.device,
+        "rig": r.spec_rig,
+        "meaningless": p.meaningless,
+        "note": "smoke preset: tiny data, models and runs; the numbers mean nothing" if p.meaningless else "",
+        "controller": _controller_config(p, r.seed).model_dump(mode="json"),
+        "experiment_preset": p.model_dump(mode="json", include=PRESET_SUMMARY),
+        "references": {k: make_reference(ref).describe() for k, ref in refs.items()},
+        "experiments": ran,
+        "improvement": improvement("rig_surrogate", "rig_combined"),
+        # beyond the paper, closed loop on the same step reference: each variant against the paper's N_err
+        "improvement_variants": {
+            name: improvement("rig_combined", f"rig_{name}")
+            for name in ("hybrid", "history")
+            if f"rig_{name}" in ran
+        },
+        "improvement_preview": {
+            "sine": improvement("rig_combined_sine", "rig_combined_sine_preview"),
+            "ramp": improvement("rig_combined_ramp", "rig_combined_ramp_preview"),
+        },
+        "models": checks,
+        "variants": variants,
+        "timing": timing,
+        "paper_table2": PAPER_TABLE2,
+        "code_revision": code_revision(),
+    }
+    if m.hybrid is not None:
+        result["improvement_hybrid"] = improvement("rig_surrogate", "rig_hybrid")
+    (r.out / "results.json").write_text(json.dumps(result, indent=2, default=_json_default))
+    (r.out / "table2.md").write_text(table2_markdown(result))
+    return result
+
+
+#: The preset fields results.json records under ``experiment_preset`` (beside the planner under ``controller``).
+PRESET_SUMMARY = {"name", "n_steps", "hold_s", "step_bound", "wave_s", "eval_runs", "eval_s", "hybrid",
+                  "hybrid_dt_sim", "error_history", "meaningless"}  # fmt: skip
 
 
 def reproduce(
@@ -345,227 +523,51 @@ def reproduce(
     surrogate_bundle: str | Path | None = None,
     experiments: tuple[str, ...] | None = None,
     error_history: int | None = None,
+    context: PlantContext | None = None,
 ) -> dict[str, Any]:
     """Run the pipeline (module docstring) and return the content of ``out/results.json``.
 
-    threads: torch CPU threads (1 by default: on a shared 2-core machine one thread avoids OpenMP spin
-    contention and was 5–15× faster per generation here; None keeps torch's setting). hybrid: train and run
-    the analytical + N_err model (None: the preset's choice; its training is the slowest stage on a CPU).
-    surrogate_bundle: reuse this N_sim bundle (skips the analytical training data and N_sim's training);
-    experiments: run only these closed-loop experiments (names as in the module docstring).
-    error_history: k > 1 also trains the state-history N_err variant (None: the preset's choice; 1: off).
+    rig: the plant standing for the rig (a plant spec, or RigConfig overrides); threads: torch CPU threads (1 by
+    default: on a shared 2-core machine one thread avoids OpenMP spin contention; None keeps torch's setting);
+    hybrid: train and run the analytical + N_err model (None: the preset's choice); surrogate_bundle: reuse this
+    N_sim bundle (skips the analytical data and N_sim's training); experiments: run only these closed-loop
+    experiments; error_history: k > 1 also trains the state-history N_err (None: the preset's choice; 1: off);
+    context: where a plant spec's references resolve (the paper's networks, record ids, a robot's registry).
     """
-    from core.data.format import save_dataset
-    from core.data.presets import DATASET_PRESETS
-    from core.learning.bundle import load_bundle, save_bundle
-    from core.learning.evaluate import rollout_angle_mae
-    from core.learning.train import train_error, train_surrogate
-    from core.physics.model import AnalyticalStepModel
-
-    if preset not in EXPERIMENT_PRESETS:
-        raise ValueError(f"preset: {preset!r} is not one of {sorted(EXPERIMENT_PRESETS)}")
+    p = get_preset(preset)
+    if hybrid is not None:
+        p = p.with_(hybrid=hybrid)
+    if error_history is not None:
+        p = p.with_(error_history=error_history)
     old_threads = torch.get_num_threads()
     if threads is not None and device == "cpu":
         torch.set_num_threads(threads)
     t_all = time.perf_counter()
-    out = Path(out)
-    (out / "timeseries").mkdir(parents=True, exist_ok=True)
-    p = EXPERIMENT_PRESETS[preset]
-    if hybrid is not None:
-        p = p.model_copy(update={"hybrid": hybrid})
-    if error_history is not None:
-        p = ExperimentPreset.model_validate({**p.model_dump(), "error_history": error_history})
-    spec_rig = rig_spec(rig)
-    spec_analytical: dict[str, Any] = {"plant": "analytical"}
-    wall: dict[str, float] = {}
+    r = ReproduceRun(p, seed, device, rig_spec(rig), Path(out), progress, context)
+    (r.out / "timeseries").mkdir(parents=True, exist_ok=True)
     try:
-        # 1. datasets ---------------------------------------------------------------------------------
-        t0 = time.perf_counter()
-        n_a, d_a = DATASET_PRESETS[preset]["analytical"]
-        n_r, d_r = DATASET_PRESETS[preset]["rig"]
-        _stage(progress, 0.0, "datasets: analytical")
-        ds_a = (
-            make_dataset(spec_analytical, n_a, d_a, seed, sub_callback(progress, 0.0, 0.06))
-            if surrogate_bundle is None
-            else None
-        )
-        _stage(progress, 0.06, "datasets: rig")
-        ds_r = make_dataset(spec_rig, n_r, d_r, seed + 1, sub_callback(progress, 0.06, 0.12))
-        if p.eval_runs > 0:
-            ev_a = make_dataset(spec_analytical, p.eval_runs, p.eval_s, seed + 1000)
-            ev_r = make_dataset(spec_rig, p.eval_runs, p.eval_s, seed + 1001)
-        else:  # smoke: the open-loop checks score the training runs
-            ev_a = ds_a if ds_a is not None else make_dataset(spec_analytical, 1, p.eval_s, seed + 1000)
-            ev_r = ds_r
-        for name, ds in (("analytical", ds_a), ("rig", ds_r), ("eval_analytical", ev_a), ("eval_rig", ev_r)):
-            if ds is not None and (p.eval_runs > 0 or not name.startswith("eval")):
-                save_dataset(ds, out / "datasets" / name)
-        wall["datasets_s"] = time.perf_counter() - t0
-
-        # 2. models -----------------------------------------------------------------------------------
-        t0 = time.perf_counter()
-        sim_model: Any
-        if ds_a is not None:
-            _stage(progress, 0.15, "training N_sim")
-            tr_sim = train_surrogate(
-                ds_a, preset=preset, seed=seed, device=device, progress=sub_callback(progress, 0.15, 0.4)
-            )
-            sim_model, sim_metrics = tr_sim.model, tr_sim.metrics
-            save_bundle(sim_model, out / "models" / "surrogate", {**tr_sim.metadata, "metrics": sim_metrics})
-        else:
-            sim_model = load_bundle(Path(str(surrogate_bundle)))
-            sim_metrics = {
-                "reused_bundle": str(surrogate_bundle),
-                **getattr(sim_model, "metadata", {}).get("metrics", {}),
-            }
-        surrogate = sim_model.to(device).eval()
-        wall["train_surrogate_s"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        _stage(progress, 0.4, "training N_err (combined)")
-        tr_err = train_error(
-            ds_r,
-            sim_model,
-            preset=preset,
-            seed=seed,
-            device=device,
-            progress=sub_callback(progress, 0.4, 0.55),
-        )
-        combined = tr_err.model.to(device).eval()
-        save_bundle(tr_err.model, out / "models" / "combined", {**tr_err.metadata, "metrics": tr_err.metrics})
-        wall["train_error_s"] = time.perf_counter() - t0
-        analytical_model = AnalyticalStepModel()
-        hybrid_base = AnalyticalStepModel(
-            dt_sim=p.hybrid_dt_sim
-        )  # 4 RK4 steps per 0.02 s: 5x cheaper in NEMPC
-        hybrid_model = None
-        if p.hybrid:
-            t0 = time.perf_counter()
-            _stage(progress, 0.55, "training N_err on the analytical model (hybrid)")
-            tr_h = train_error(
-                ds_r,
-                hybrid_base,
-                preset=preset,
-                seed=seed,
-                device=device,
-                progress=sub_callback(progress, 0.55, 0.60 if p.error_history > 1 else 0.62),
-            )
-            hybrid_model = tr_h.model.to(device).eval()
-            save_bundle(tr_h.model, out / "models" / "hybrid", {**tr_h.metadata, "metrics": tr_h.metrics})
-            wall["train_hybrid_s"] = time.perf_counter() - t0
-        history_model = None
-        if p.error_history > 1:
-            t0 = time.perf_counter()
-            lo = 0.60 if p.hybrid else 0.55
-            _stage(progress, lo, f"training N_err with the last {p.error_history} states (variant)")
-            tr_k = train_error(
-                ds_r,
-                sim_model,
-                preset=preset,
-                seed=seed,
-                device=device,
-                progress=sub_callback(progress, lo, 0.62),
-                state_history=p.error_history,
-            )
-            history_model = tr_k.model.to(device).eval()
-            save_bundle(
-                tr_k.model, out / "models" / "combined_history", {**tr_k.metadata, "metrics": tr_k.metrics}
-            )
-            wall["train_error_history_s"] = time.perf_counter() - t0
-
-        # 3. open-loop checks -------------------------------------------------------------------------
-        t0 = time.perf_counter()
-        _stage(progress, 0.62, "open-loop model checks")
-        horizon_s = min(2.0, min(r.t[-1] for r in ev_r.runs) / 2)
-        models_metrics: dict[str, Any] = {
-            "surrogate_vs_analytical_angle_mae_2s": rollout_angle_mae(surrogate, ev_a.runs, horizon_s),
-            "surrogate_vs_rig_angle_mae_2s": rollout_angle_mae(surrogate, ev_r.runs, horizon_s),
-            "combined_vs_rig_angle_mae_2s": rollout_angle_mae(combined, ev_r.runs, horizon_s),
-            "analytical_vs_rig_angle_mae_2s": rollout_angle_mae(analytical_model, ev_r.runs, horizon_s),
-            "horizon_s": horizon_s,
-            "surrogate_params": _model_size(surrogate),
-            "combined_params": _model_size(combined),
-            "surrogate_train": sim_metrics,
-            "error_train": tr_err.metrics,
-        }
-        if hybrid_model is not None:
-            models_metrics["hybrid_vs_rig_angle_mae_2s"] = rollout_angle_mae(
-                hybrid_model, ev_r.runs, horizon_s
-            )
-        variant_models: dict[str, Any] = {"paper": combined, "no_guards": combined.with_guards(False)}
-        if hybrid_model is not None:
-            variant_models["hybrid"] = hybrid_model
-        if history_model is not None:
-            variant_models[f"history_{p.error_history}"] = history_model
-        variants = _variants(variant_models, ev_r.runs, horizon_s)
-        wall["model_checks_s"] = time.perf_counter() - t0
-
-        # 4. closed loop ------------------------------------------------------------------------------
-        models = {
-            "surrogate": surrogate,
-            "combined": combined,
-            "hybrid": hybrid_model,
-            "history": history_model,
-        }
+        data = stage_data(r, reuse_surrogate=surrogate_bundle is not None)
+        models = stage_train(r, data, surrogate_bundle)
+        checks, variants = stage_checks(r, data, models)
+        # 4. closed loop [0.62–0.99]: one planner setting for every model
         ran, results, refs = run_experiments(
-            models, spec_rig, p, seed, device, out, progress, span=(0.62, 0.99), only=experiments
+            models.by_role(),
+            r.spec_rig,
+            p,
+            seed,
+            device,
+            r.out,
+            progress,
+            span=(0.62, 0.99),
+            only=experiments,
         )
-        for name, m in ran.items():
-            wall[f"{name}_s"] = m["wall_s"]
-
-        def improvement(a: str, b: str) -> dict[str, float]:
-            if a not in ran or b not in ran:
-                return {}
-            ma, mb = ran[a], ran[b]
-            keys = ("mean_error", "median_error", "std_error", "itae")
-            return {k: 1.0 - mb[k] / ma[k] if ma[k] > 0 else float("nan") for k in keys}
-
-        timing = {
-            "surrogate_eval_ms": _eval_time_ms(surrogate, p.population, device),
-            "combined_eval_ms": _eval_time_ms(combined, p.population, device),
-            "population": p.population,
-            "threads": torch.get_num_threads(),
-            **wall,
-            "total_s": time.perf_counter() - t_all,
-        }
-        result: dict[str, Any] = {
-            "preset": preset,
-            "seed": seed,
-            "device": device,
-            "rig": spec_rig,
-            "meaningless": p.meaningless,
-            "note": "smoke preset: tiny data, models and runs; the numbers mean nothing"
-            if p.meaningless
-            else "",
-            "controller": _controller_config(p, seed).model_dump(mode="json"),
-            "experiment_preset": p.model_dump(mode="json"),
-            "references": {k: r.describe() for k, r in refs.items()},
-            "experiments": ran,
-            "improvement": improvement("rig_surrogate", "rig_combined"),
-            # beyond the paper, closed loop on the same step reference: each variant against the paper's N_err
-            "improvement_variants": {
-                name: improvement("rig_combined", f"rig_{name}")
-                for name in ("hybrid", "history")
-                if f"rig_{name}" in ran
-            },
-            "improvement_preview": {
-                "sine": improvement("rig_combined_sine", "rig_combined_sine_preview"),
-                "ramp": improvement("rig_combined_ramp", "rig_combined_ramp_preview"),
-            },
-            "models": models_metrics,
-            "variants": variants,
-            "timing": timing,
-            "paper_table2": PAPER_TABLE2,
-            "code_revision": code_revision(),
-        }
-        if hybrid_model is not None:
-            result["improvement_hybrid"] = improvement("rig_surrogate", "rig_hybrid")
-        (out / "results.json").write_text(json.dumps(result, indent=2, default=_json_default))
-        (out / "table2.md").write_text(table2_markdown(result))
+        r.wall.update({f"{name}_s": m["wall_s"] for name, m in ran.items()})
+        result = stage_report(r, models, ran, refs, checks, variants, t_all)
         if figures:
             _stage(progress, 0.99, "figures")
             from core.experiments.figures import write_figures
 
-            write_figures(results, out / "figures")
+            write_figures(results, r.out / "figures")
         _stage(progress, 1.0, f"done in {time.perf_counter() - t_all:.0f} s")
         return result
     finally:

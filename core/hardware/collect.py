@@ -18,7 +18,7 @@ import numpy as np
 
 from core.data.format import Dataset, Run
 from core.data.generate import DEFAULT_SIGNALS, run_seeds
-from core.data.resample import hold, interpolate, uniform_grid
+from core.resample import hold, interpolate, uniform_grid
 from core.hardware.plant import HardwarePlant
 from core.hardware.safety import SafetyStop
 from core.plants.base import Sample

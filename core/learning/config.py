@@ -227,7 +227,6 @@ ERROR_PRESETS: dict[str, TrainConfig] = {
     "smoke": SURROGATE_PRESETS["smoke"].model_copy(update={"val_fraction": 0.3, "zero_init_output": True}),
 }
 
-PresetName = Literal["smoke", "quick", "paper"]
 
 
 def with_history(cfg: TrainConfig, history: int) -> TrainConfig:

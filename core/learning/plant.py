@@ -11,13 +11,15 @@ model's dt, oldest first; after :meth:`LearnedPlant.reset` they are the start st
 
 from __future__ import annotations
 
-from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
+from pydantic import BaseModel, ConfigDict, Field
 
+from core.learning.loader import ModelRef, PaperModelRef, load_model
 from core.plants.base import Plant, Sample
+from core.plants.registry import PlantContext, register_plant
 from core.state import N_STATE, clamp_pressure, default_x0
 
 P_PROJECT = (0.0, 450.0)
@@ -54,29 +56,6 @@ class LearnedPlant(Plant):
         #: k of a state-history model (1: one state); the plant keeps the k − 1 states before the current one.
         self.history = int(getattr(model, "history", 1))
         self.reset()
-
-    @classmethod
-    def from_spec(cls, spec: dict[str, Any]) -> LearnedPlant:
-        """{"dlmpc_dir": DIR[, "with_error": true]} or {"bundle": PATH}, plus "sensing", "seed"."""
-        opts = {k: spec[k] for k in ("sensing", "seed") if k in spec}
-        model: Any
-        if "dlmpc_dir" in spec:
-            from core.learning.dlmpc import load_dlmpc
-
-            with_error = bool(spec.get("with_error", True))
-            model = load_dlmpc(Path(spec["dlmpc_dir"]), with_error=with_error)
-            src = {"dlmpc_dir": str(spec["dlmpc_dir"]), "with_error": with_error}
-        elif "bundle" in spec:
-            from core.learning.bundle import load_bundle  # lazily: the learning area provides it
-
-            model = load_bundle(spec["bundle"])
-            src = {"bundle": str(spec["bundle"])}
-        else:
-            raise ValueError("params: a learned plant needs 'dlmpc_dir' or 'bundle'")
-        unknown = set(spec) - {"dlmpc_dir", "with_error", "bundle", "sensing", "seed", "plant"}
-        if unknown:
-            raise ValueError(f"params.{sorted(unknown)[0]}: unknown field")
-        return cls(model, source=src, **opts)
 
     @property
     def t(self) -> float:
@@ -144,3 +123,21 @@ class LearnedPlant(Plant):
 
     def describe(self) -> dict[str, object]:
         return {"kind": self.kind, "dt": self.dt, "sensing": self.sensing, "seed": self.seed, **self.source}
+
+
+class LearnedPlantSpec(BaseModel):
+    """A learned one-step model as a plant (default: the paper's real-robot networks N_sim + N_err)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    plant: Literal["learned"] = "learned"
+    model: ModelRef = Field(default_factory=PaperModelRef, description="The model the plant steps")
+    sensing: bool = Field(False, description="Add the rig's sensor noise to what the plant reports")
+
+
+def build_learned_plant(spec: LearnedPlantSpec, context: PlantContext) -> LearnedPlant:
+    model = load_model(spec.model, resolve_record=context.resolve_record, paper_dir=context.paper_dir)
+    return LearnedPlant(model, sensing=spec.sensing, source={"model": spec.model.model_dump(mode="json")})
+
+
+register_plant("learned", LearnedPlantSpec, build_learned_plant)

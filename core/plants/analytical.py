@@ -2,12 +2,70 @@
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from core.physics.model import JointKernel
 from core.physics.params import JointParams
 from core.plants.base import Plant, Sample
+from core.progress import ProgressCallback
 from core.state import DT_SIM, N_STATE, clamp_pressure, default_x0
+
+
+@dataclass
+class SimulatedRuns:
+    """Batched open-loop runs on a uniform grid. x_meas, x_true: (R, N+1, 8); plant: the plant's description;
+    extra: more metadata for the dataset (integrator, sensor statistics)."""
+
+    x_meas: np.ndarray
+    x_true: np.ndarray
+    plant: dict[str, Any]
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class AnalyticalPlantSpec(BaseModel):
+    """The analytical model (physics.md) as a plant: RK4 at ``dt_sim``, exact state, no noise."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    plant: Literal["analytical"] = "analytical"
+    params: JointParams = Field(default_factory=JointParams, description="The joint's parameters (SI)")
+    dt_sim: float = Field(DT_SIM, gt=0, le=DT_SIM, description="RK4 step (s)")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _flat_params(cls, data: Any) -> Any:
+        """JointParams fields may also be given flat: ``{"plant": "analytical", "mass": 1.2}``."""
+        if isinstance(data, dict):
+            flat = {k: v for k, v in data.items() if k in JointParams.model_fields}
+            if flat:
+                data = {k: v for k, v in data.items() if k not in flat}
+                data["params"] = {**dict(data.get("params") or {}), **flat}
+        return data
+
+    def build(self) -> AnalyticalPlant:
+        return AnalyticalPlant(self.params, dt=self.dt_sim, record=False)
+
+    def for_output_step(self, dt: float) -> AnalyticalPlantSpec:
+        """This spec with the largest RK4 step ≤ ``dt_sim`` that divides ``dt`` (s)."""
+        n_sub = max(1, math.ceil(dt / self.dt_sim - 1e-9))
+        return self.model_copy(update={"dt_sim": dt / n_sub})
+
+    def simulate_runs(
+        self, u: np.ndarray, dt: float, seeds: list[int], progress: ProgressCallback | None = None
+    ) -> SimulatedRuns:
+        """Hold ``u[:, k]`` (R, N+1, 4) kPa over each grid step ``dt`` from rest; the state is exact."""
+        from core.physics.simulate import SEGMENT_S, WARMUP_S, simulate_segmented
+
+        x0 = np.tile(default_x0(), (u.shape[0], 1))
+        states = simulate_segmented(self.params, x0, u[:, :-1], dt, progress=progress)
+        meta: dict[str, Any] = {"kind": "analytical", "params": self.params.model_dump(), "dt_sim": dt}
+        extra = {"integrator": {"method": "rk4", "segment_s": SEGMENT_S, "warmup_s": WARMUP_S}}
+        return SimulatedRuns(states, states, meta, extra)
 
 
 def _check_x0(x0: np.ndarray | None) -> np.ndarray:

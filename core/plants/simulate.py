@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -14,38 +13,30 @@ from core.state import STATE_NAMES, STATE_UNITS
 def make_simulation_plant(
     plant: str, params: dict[str, Any], dt: float, seed: int, *, bundle: str | None = None
 ) -> Plant:
-    """The plant for an open-loop simulation at output step ``dt`` (s).
+    """The plant for an open-loop simulation at output step ``dt`` (s), through the one plant factory.
 
-    analytical: RK4 at the largest step ≤ 1 ms that divides ``dt``; rig: ``dt`` must be a multiple of its
-    simulation step; learned: ``params`` is ``{"dlmpc_dir": DIR}`` or ``{"bundle": PATH}`` (or ``bundle``),
-    and ``dt`` must equal the model's step. Raises ``ValueError`` (or pydantic's ``ValidationError``, a
-    subclass) naming the problem.
+    ``params`` are the kind's spec fields: JointParams fields for ``analytical`` (its RK4 step becomes the
+    largest ≤ 1 ms that divides ``dt``), RigConfig fields for ``rig``, and for ``learned`` a bundle (``bundle``,
+    or ``{"bundle": PATH}`` / ``{"dlmpc_dir": DIR}``). ``dt`` must be a whole multiple of the plant's step.
+    Raises ``ValueError`` (or pydantic's ``ValidationError``, a subclass) naming the problem. ``seed`` seeds the
+    plant at its reset.
     """
-    if plant == "analytical":
-        from core.physics.params import JointParams
-        from core.plants.analytical import AnalyticalPlant
+    from core.plants.registry import make_plant, validate_plant_spec
 
-        n_sub = max(1, math.ceil(dt / 1e-3 - 1e-9))
-        return AnalyticalPlant(JointParams(**params), dt=dt / n_sub, record=False)
-    if plant == "rig":
-        from core.plants.rig import RigConfig, RigPlant
-
-        cfg = RigConfig(**params)
-        ratio = dt / cfg.dt_sim
-        if abs(ratio - round(ratio)) > 1e-6:
-            raise ValueError(f"dt: must be a multiple of the rig's simulation step ({cfg.dt_sim:g} s)")
-        return RigPlant(cfg, seed=seed)
-    if plant == "learned":
-        from core.plants.learned import LearnedPlant
-
-        spec = {**params, "seed": seed}
-        if bundle is not None:
-            spec["bundle"] = bundle
-        pl = LearnedPlant.from_spec(spec)
-        if abs(pl.dt - dt) > 1e-9:
-            raise ValueError(f"dt: must equal the learned model's step ({pl.dt:g} s)")
-        return pl
-    raise ValueError(f"plant: unknown plant {plant!r} (analytical, rig or learned)")
+    spec_data: dict[str, Any] = {"plant": plant, **params}
+    path = bundle or params.get("bundle") or params.get("dlmpc_dir")
+    if path is not None:
+        spec_data = {"plant": plant, "model": {"kind": "bundle", "path": str(path)}}
+    spec = validate_plant_spec(spec_data)
+    fit = getattr(spec, "for_output_step", None)
+    if callable(fit):
+        spec = fit(dt)
+    pl = make_plant(spec)
+    ratio = dt / pl.dt
+    if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
+        pl.close()
+        raise ValueError(f"dt: must be a whole multiple of the {plant} plant's step ({pl.dt:g} s)")
+    return pl
 
 
 def simulate_open_loop(

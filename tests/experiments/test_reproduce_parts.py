@@ -17,14 +17,16 @@ from core.experiments.reproduce import (
 
 
 def test_rig_overrides_make_the_rig_spec_and_a_plant_replaces_it() -> None:
-    assert rig_spec(None) == {"plant": "rig"}
-    assert rig_spec({"instance_seed": 7}) == {"plant": "rig", "instance_seed": 7}
-    learned = {"plant": "learned", "dlmpc_dir": "/x"}
-    assert rig_spec(learned) == learned
+    assert rig_spec(None)["plant"] == "rig" and rig_spec(None)["instance_seed"] is None
+    assert rig_spec({"instance_seed": 7})["instance_seed"] == 7
+    learned = {"plant": "learned", "model": {"kind": "bundle", "path": "/x"}}
+    assert rig_spec(learned) == {**learned, "sensing": False}
+    with pytest.raises(ValueError, match="stiffness_scale"):  # validated as a plant spec, before anything runs
+        rig_spec({"stiffness_scale": -5})
 
 
 def test_a_learned_plant_gives_runs_on_its_own_grid(dlmpc_dir: Path) -> None:
-    spec = {"plant": "learned", "dlmpc_dir": str(dlmpc_dir)}
+    spec = {"plant": "learned", "model": {"kind": "bundle", "path": str(dlmpc_dir)}}
     ds = make_dataset(spec, 2, 1.0, seed=4)
     again = make_dataset(spec, 2, 1.0, seed=4)
     assert len(ds.runs) == 2 and ds.dt == pytest.approx(0.02)

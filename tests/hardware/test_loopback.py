@@ -150,20 +150,18 @@ def test_closed_loop_keeps_its_rows_when_the_robot_dies(emulator, registry: Path
     assert plant.last_sent is not None and plant.last_sent.p_ref == (8.0,) * 4
 
 
-def test_reproduce_collects_its_rig_data_from_a_hardware_plant_spec(emulator, registry: Path) -> None:
+def test_reproduce_collects_its_rig_data_from_a_hardware_plant_spec(
+    emulator, registry: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """The pipeline's data step with ``rig={"plant": "hardware", ...}``: the plant from the factory, the data
-    from :func:`collect_dataset`."""
+    from :func:`collect_dataset`. The e-stop registry comes from the environment, never from the spec."""
     from core.experiments.reproduce import make_dataset
-    from core.plants.factory import make_plant
+    from core.experiments.spec import build_plant
 
+    monkeypatch.setenv("SOFTMPC_HARDWARE_REGISTRY", str(registry))
     _em, transport = emulator("udp", "reproduce")
-    spec = {
-        "plant": "hardware",
-        "transport": transport.model_dump(),
-        "registry_dir": str(registry),
-        "safety": {"watchdog_s": 1.0},
-    }
-    probe = make_plant(spec)
+    spec = {"plant": "hardware", "transport": transport.model_dump(), "safety": {"watchdog_s": 1.0}}
+    probe = build_plant(spec)
     assert probe.kind == "hardware"
     probe.close()
     ds = make_dataset(spec, 1, 0.6, seed=2)
@@ -180,11 +178,11 @@ def test_the_emulator_serves_the_rig_and_the_learned_plant(
     served at the state rate, its state held between steps."""
     from core.hardware.emulator import EmulatorConfig, RobotEmulator
     from core.hardware.transport import UdpConfig
-    from core.plants.factory import make_plant
+    from core.experiments.spec import build_plant
 
     if spec["plant"] == "learned":
-        spec = {**spec, "dlmpc_dir": str(dlmpc_dir)}
-    em = RobotEmulator(make_plant(spec), EmulatorConfig(transport=UdpConfig(host="127.0.0.1", port=0)))
+        spec = {**spec, "model": {"kind": "bundle", "path": str(dlmpc_dir)}}
+    em = RobotEmulator(build_plant(spec), EmulatorConfig(transport=UdpConfig(host="127.0.0.1", port=0)))
     address = em.start()
     plant = hardware(UdpConfig(host="127.0.0.1", port=address["port"]), registry, watchdog_s=1.0)
     try:

@@ -8,20 +8,29 @@ import torch
 
 from core.physics.model import AnalyticalStepModel
 from core.plants.analytical import AnalyticalPlant
-from core.plants.factory import make_plant
-from core.plants.learned import LearnedPlant
+from core.experiments.spec import PlantContext, build_plant
+from core.learning.plant import LearnedPlant
+from core.plants.registry import make_plant, plant_kinds
 from core.plants.rig import RigPlant
 
 
 def test_factory_builds_each_kind_and_rejects_unknown() -> None:
     assert isinstance(make_plant({"plant": "analytical", "params": {"k_s": 20.0}}), AnalyticalPlant)
     assert make_plant({"plant": "analytical", "k_s": 20.0}).params.k_s == 20.0  # type: ignore[attr-defined]
-    rig = make_plant({"plant": "rig", "instance_seed": 4, "seed": 2})
-    assert isinstance(rig, RigPlant) and rig.describe()["seed"] == 2
+    rig = make_plant({"plant": "rig", "instance_seed": 4})
+    assert isinstance(rig, RigPlant) and rig.params.config.instance_seed == 4
     with pytest.raises(ValueError, match="plant"):
         make_plant({"plant": "teapot"})
     with pytest.raises(ValueError):
         make_plant({"plant": "analytical", "bogus": 1})
+    with pytest.raises(ValueError, match="seed"):  # the plant's seed is the experiment's, not the spec's
+        make_plant({"plant": "rig", "seed": 2})
+
+
+def test_every_kind_registers_itself_from_its_own_layer() -> None:
+    import core.experiments.spec  # noqa: F401 - importing the spec registers the learned plant and the robot
+
+    assert set(plant_kinds()) == {"analytical", "rig", "learned", "hardware"}
 
 
 def test_plants_clamp_commands_at_the_boundary() -> None:
@@ -61,19 +70,20 @@ def test_learned_plant_sensing_layer_is_seeded_and_separate_from_truth() -> None
 
 
 def test_learned_plant_from_the_paper_networks(dlmpc_dir) -> None:
-    real = LearnedPlant.from_spec({"dlmpc_dir": str(dlmpc_dir)})
-    sim = LearnedPlant.from_spec({"dlmpc_dir": str(dlmpc_dir), "with_error": False})
+    ctx = PlantContext(paper_dir=dlmpc_dir)
+    real = build_plant({"plant": "learned", "model": {"kind": "paper", "net": "combined"}}, ctx)
+    sim = build_plant({"plant": "learned", "model": {"kind": "paper", "net": "surrogate"}}, ctx)
     for p in (real, sim):
         p.reset(np.array([200.0, 200, 200, 200, 0, 0, 0, 0]))
         p.step(np.array([300.0, 100.0, 250.0, 150.0]), 4.0)
     # README: simulator (0.78, 0.46) vs robot (1.30, 0.83)
     assert np.allclose(sim.ground_truth()[6:], [0.78, 0.46], atol=0.05)
     assert np.allclose(real.ground_truth()[6:], [1.30, 0.83], atol=0.05)
-    assert real.describe()["with_error"] is True
+    assert real.describe()["model"] == {"kind": "paper", "net": "combined"}
     # the bundle path goes through core.learning.bundle.load_bundle (which also reads the paper's format)
-    via_bundle = LearnedPlant.from_spec({"bundle": str(dlmpc_dir)})
+    via_bundle = build_plant({"plant": "learned", "model": {"kind": "bundle", "path": str(dlmpc_dir)}})
     via_bundle.reset(np.array([200.0, 200, 200, 200, 0, 0, 0, 0]))
     via_bundle.step(np.array([300.0, 100.0, 250.0, 150.0]), 4.0)
     assert np.allclose(via_bundle.ground_truth(), real.ground_truth(), atol=1e-4)
-    with pytest.raises(ValueError, match="dlmpc_dir"):
-        LearnedPlant.from_spec({"sensing": True})
+    with pytest.raises(ValueError, match="paper_dir"):  # no configured paper networks
+        build_plant({"plant": "learned", "sensing": True})

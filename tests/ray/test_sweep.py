@@ -14,7 +14,7 @@ from app.jobs import store
 from core.data.format import save_dataset
 from core.data.generate import generate_dataset
 from core.learning.bundle import load_bundle
-from core.learning.sweep import CURRICULA, SEARCH_SPACE, trial_config
+from core.experiments.sweep import CURRICULA, SEARCH_SPACE, trial_config
 from tests.ray.conftest import request_cancel, wait_job
 
 
@@ -48,7 +48,7 @@ def test_sweep_of_8_smoke_trials_registers_every_trial_and_the_best(supervisor: 
         job = store.enqueue(s, "sweep", params)
         job_id = int(job.id)
     supervisor.wake()
-    status, error = wait_job(supervisor, job_id, timeout=240)
+    status, error = wait_job(supervisor, job_id)
     assert status == "succeeded", error
     summary = json.loads((data_dir / "artifacts" / "jobs" / str(job_id) / "sweep.json").read_text())
     with supervisor.db.read() as s:
@@ -98,5 +98,5 @@ def test_cancelled_sweep_is_cancelled(supervisor: Any) -> None:
             request_cancel(supervisor, job_id)
             requested = True
 
-    status, error = wait_job(supervisor, job_id, timeout=120, on_poll=cancel_when_trials_run)
+    status, error = wait_job(supervisor, job_id, on_poll=cancel_when_trials_run)
     assert requested and status == "cancelled", error

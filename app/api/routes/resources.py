@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi import APIRouter, Response
-from pydantic import BaseModel, ValidationError
+from pydantic import ValidationError
 
 from app.api.deps import DbDep, SupervisorDep
 from app.api.errors import ApiError
@@ -20,12 +20,8 @@ from app.api.schemas import (
 from app.db.base import utcnow
 from app.db.models import RECORD_CLASSES
 from app.jobs import store
+from core.learning.loader import RecordModelRef
 from core.version import __version__, code_revision
-
-
-def _overrides(cfg: BaseModel | None) -> dict[str, Any] | None:
-    """The fields a client set on a core config (what the job applies as overrides)."""
-    return None if cfg is None else cfg.model_dump(mode="json", exclude_unset=True)
 
 
 def _validate_signal(spec: dict[str, Any] | None, duration_s: float) -> dict[str, Any] | None:
@@ -49,9 +45,11 @@ def _create(
     meta: RecordMeta,
     params: dict[str, Any],
     seed: int | None,
+    ref_fields: dict[str, str] | None = None,
     **fields: Any,
 ) -> dict[str, Any]:
     cls = RECORD_CLASSES[record_type]
+    names = ref_fields or {}
     with db.write() as session:
         for ref_field, ref_type in (
             ("dataset_id", "dataset"),
@@ -64,11 +62,13 @@ def _create(
                     referenced = get_record(session, ref_type, ref)
                 except ApiError:
                     raise ApiError(
-                        422, f"{ref_type} {ref} does not exist", field=f"body.{ref_field}"
+                        422,
+                        f"{ref_type} {ref} does not exist",
+                        field=names.get(ref_field, f"body.{ref_field}"),
                     ) from None
                 if referenced.status != "succeeded":
                     raise ApiError(422, f"{ref_type} {ref} is {referenced.status}, not succeeded",
-                                   field=f"body.{ref_field}")  # fmt: skip
+                                   field=names.get(ref_field, f"body.{ref_field}"))  # fmt: skip
                 if ref_field == "base_model_id" and referenced.kind != "surrogate":
                     raise ApiError(422, f"model {ref} is a {referenced.kind} model, not a surrogate",
                                    field="body.base_model_id")  # fmt: skip
@@ -97,6 +97,15 @@ def _create(
     return out
 
 
+def _check_model(session: Any, model_id: int, field: str) -> None:
+    try:
+        rec = get_record(session, "model", model_id)
+    except ApiError:
+        raise ApiError(422, f"model {model_id} does not exist", field=field) from None
+    if rec.status != "succeeded":
+        raise ApiError(422, f"model {model_id} is {rec.status}, not succeeded", field=field)
+
+
 def _preset_sizes(body: DatasetCreate) -> tuple[int, float]:
     runs, duration = body.runs, body.duration_s
     if body.preset is not None and (runs is None or duration is None):
@@ -106,7 +115,8 @@ def _preset_sizes(body: DatasetCreate) -> tuple[int, float]:
             raise ApiError(
                 422, "dataset presets are not available in this build", field="body.preset"
             ) from None
-        p_runs, p_duration = DATASET_PRESETS[body.preset]["rig" if body.plant == "hardware" else body.plant]
+        kind = body.plant.plant
+        p_runs, p_duration = DATASET_PRESETS[body.preset]["rig" if kind == "hardware" else kind]
         runs = runs if runs is not None else int(p_runs)
         duration = duration if duration is not None else float(p_duration)
     assert runs is not None and duration is not None
@@ -127,17 +137,14 @@ def build_routers() -> list[APIRouter]:
     ) -> dict[str, Any]:
         runs, duration = _preset_sizes(body)
         params = {
-            "plant": body.plant,
+            "plant": body.plant.model_dump(mode="json"),
             "runs": runs,
             "duration_s": duration,
             "seed": body.seed,
             "preset": body.preset,
             "signal": _validate_signal(body.signal, duration),
-            "rig": _overrides(body.rig),
         }
-        if body.hardware is not None:
-            params["hardware"] = body.hardware.model_dump(mode="json")
-        return _create(db, sup, response, "dataset", body, params, body.seed, plant=body.plant, runs=runs,
+        return _create(db, sup, response, "dataset", body, params, body.seed, plant=body.plant.plant, runs=runs,
                        duration_s=duration)  # fmt: skip
 
     @models.post(
@@ -166,20 +173,23 @@ def build_routers() -> list[APIRouter]:
     def create_experiment(
         body: ExperimentCreate, db: DbDep, sup: SupervisorDep, response: Response
     ) -> dict[str, Any]:
-        params = body.model_dump(mode="json", exclude={"name", "tags", "notes"})
-        params["rig"] = _overrides(body.rig)
-        return _create(db, sup, response, "experiment", body, params, body.seed, plant=body.plant,
-                       model_id=body.model_id)  # fmt: skip
+        spec = body.spec()
+        params = spec.model_dump(mode="json")
+        model_id = spec.model.id if isinstance(spec.model, RecordModelRef) else None
+        plant_model = getattr(spec.plant, "model", None)
+        if isinstance(plant_model, RecordModelRef):
+            with db.read() as session:
+                _check_model(session, plant_model.id, "body.plant.model.id")
+        return _create(db, sup, response, "experiment", body, params, spec.seed, plant=spec.plant.plant,
+                       model_id=model_id, ref_fields={"model_id": "body.model.id"})  # fmt: skip
 
     @pipelines.post("", status_code=202, response_model=PUBLIC["pipeline"], summary="Run the whole reproduce")
     def create_pipeline(
         body: PipelineCreate, db: DbDep, sup: SupervisorDep, response: Response
     ) -> dict[str, Any]:
-        params = body.model_dump(mode="json", exclude={"name", "tags", "notes", "hardware"})
-        params["rig"] = _overrides(body.rig)
-        if body.hardware is not None:
-            # reproduce takes the robot in the rig's place (core.experiments.reproduce.rig_spec)
-            params["rig"] = {"plant": "hardware", **body.hardware.model_dump(mode="json")}
+        params = body.model_dump(mode="json", exclude={"name", "tags", "notes", "plant"})
+        # reproduce takes this plant in the rig's place (core.experiments.reproduce.rig_spec)
+        params["plant"] = body.plant.model_dump(mode="json") if body.plant is not None else None
         return _create(db, sup, response, "pipeline", body, params, body.seed, preset=body.preset)
 
     return [datasets, models, experiments, pipelines]

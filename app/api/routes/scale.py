@@ -116,7 +116,7 @@ def _objective(m: Model) -> float | None:
 
 def sweep_detail(session: Session, settings: Settings, job: Job) -> dict[str, Any]:
     """The sweep's job, summary and trials (sorted by objective, best first; unscored trials last)."""
-    from core.learning.sweep import SEARCH_SPACE
+    from core.experiments.sweep import SEARCH_SPACE
 
     tag = f"sweep-job-{job.id}"
     models = [
@@ -213,11 +213,20 @@ def create_batch(
     if settings.executor == "ray" and ray_missing("ray"):
         raise ApiError(503, "this service runs with SOFTMPC_EXECUTOR=ray but Ray is not installed here: "
                        "pip install -e '.[ray]'")  # fmt: skip
-    params = body.model_dump(mode="json", exclude={"controllers"})
+    experiment = body.experiment()
+    params: dict[str, Any] = {
+        "seeds": body.seeds,
+        "instance_seeds": body.instance_seeds,
+        "experiment": experiment.model_dump(mode="json"),
+    }
     if body.controllers is not None:
         params["controllers"] = {
             label: cfg.model_dump(mode="json", exclude_unset=True) for label, cfg in body.controllers.items()
         }
+    model_id = experiment.model.id if experiment.model.kind == "record" else None
+    with db.read() as session:
+        if model_id is not None:
+            _check_ref(session, "model", model_id, "body.model.id")
     job_id = _enqueue(db, sup, "experiment_batch", params)
     response.headers["Location"] = f"{API}/experiment-batches/{job_id}"
     with db.read() as session:
@@ -306,7 +315,7 @@ def scatter(
 
 def sweep_plots(detail: dict[str, Any]) -> list[dict[str, Any]]:
     """One scatter per hyper-parameter (learning rate on a log axis) of the scored trials."""
-    from core.learning.sweep import SEARCH_SPACE
+    from core.experiments.sweep import SEARCH_SPACE
 
     out = []
     for name in detail["hyper_parameters"]:
@@ -356,7 +365,7 @@ def parallel_coordinates(
 ) -> dict[str, Any]:
     """Geometry of a parallel-coordinates SVG: one vertical axis per hyper-parameter and the objective, one
     polyline per scored trial (``best`` flags the sweep's best). Empty ``lines`` when no trial is scored."""
-    from core.learning.sweep import SEARCH_SPACE
+    from core.experiments.sweep import SEARCH_SPACE
 
     trials = [
         t for t in detail["trials"]

@@ -15,15 +15,23 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    StrictInt,
     StringConstraints,
     field_validator,
     model_validator,
 )
 
-from core.control.config import NEMPCConfig
+from core.control.planners import PlannerSpec
 from core.experiments.references import RandomStepsSpec, ReferenceSpec
-from core.hardware.plant import HardwareConfig
-from core.plants.rig import RigConfig
+from core.experiments.spec import (
+    AnalyticalPlantSpec,
+    BundleModelRef,
+    ExperimentSpec,
+    HardwarePlantSpec,
+    LearnedPlantSpec,
+    ModelRef,
+    RigPlantSpec,
+)
 
 
 def _as_utc(d: datetime) -> datetime:
@@ -62,43 +70,96 @@ class RecordPatch(Strict):
 
 
 # ----------------------------------------------------------------------------------------------- creates
-def _check_hardware(plant: str, hardware: HardwareConfig | None) -> None:
-    if plant == "hardware" and hardware is None:
-        raise ValueError("hardware: required for plant = hardware (the robot's transport and safety)")
-    if plant != "hardware" and hardware is not None:
-        raise ValueError("hardware: only with plant = hardware")
+def legacy_plant(data: Any, default: str | None = "rig") -> Any:
+    """Earlier bodies named the plant ``plant: "rig"`` with ``rig`` / ``hardware`` options beside it; map them
+    onto the plant spec (``plant: {"plant": "rig", ...}``) so scripts keep working. A plant spec passes."""
+    if not isinstance(data, dict):
+        return data
+    data = dict(data)
+    plant = data.get("plant", default)
+    rig, hardware = data.pop("rig", None), data.pop("hardware", None)
+    if isinstance(plant, str) or plant is None:
+        if plant is None and hardware is not None:
+            plant = "hardware"
+        if plant is None and rig is not None:
+            plant = "rig"
+        if plant is None:
+            return data
+        if hardware is not None and plant != "hardware":
+            raise ValueError("hardware: only with plant = hardware")
+        if rig is not None and plant != "rig":
+            raise ValueError("rig: only with plant = rig")
+        if plant == "hardware" and hardware is None:
+            raise ValueError("hardware: required for plant = hardware (the robot's transport and safety)")
+        extra = hardware if plant == "hardware" else rig
+        if extra is not None and not isinstance(extra, dict):
+            raise ValueError(f"{'hardware' if plant == 'hardware' else 'rig'}: must be an object")
+        data["plant"] = {"plant": plant, **(extra or {})}
+    elif rig is not None or hardware is not None:
+        raise ValueError("rig: give the plant spec in 'plant' only")
+    return data
+
+
+def _legacy_model(data: dict[str, Any]) -> dict[str, Any]:
+    """``model_id: N`` (earlier bodies) is ``model: {"kind": "record", "id": N}``; ``nempc`` is ``planner``."""
+    if "model_id" in data:
+        model_id = data.pop("model_id")
+        if model_id is not None:
+            if data.get("model") is not None:
+                raise ValueError("model_id: give model or model_id, not both")
+            data["model"] = {"kind": "record", "id": model_id}
+    if "nempc" in data:
+        nempc = data.pop("nempc")
+        if data.get("planner") is not None:
+            raise ValueError("nempc: give planner or nempc, not both")
+        if nempc is not None:
+            data["planner"] = {"planner": "nempc", **nempc} if isinstance(nempc, dict) else nempc
+    if data.get("model") is None:
+        data.pop("model", None)
+    if data.get("planner") is None:
+        data.pop("planner", None)
+    return data
+
+
+def _no_server_paths(spec: ExperimentSpec) -> None:
+    for ref, where in ((spec.model, "model"),) + (
+        ((spec.plant.model, "plant.model"),) if isinstance(spec.plant, LearnedPlantSpec) else ()
+    ):
+        if isinstance(ref, BundleModelRef):
+            raise ValueError(
+                f"{where}.path: a request never names a server path: give a recorded model "
+                '({"kind": "record", "id": N}) or the paper\'s networks ({"kind": "paper"})'
+            )
 
 
 class DatasetCreate(RecordMeta):
-    """A dataset of open-loop runs on the analytical model, the virtual rig or a real robot (``hardware``: the
-    paper's bounded random square-wave commands sent over UDP or ROS 2 through the safety layer, recorded with the
-    robot's own timestamps and resampled to the 1 ms grid).
+    """A dataset of open-loop runs on a plant spec: the analytical model, the virtual rig (batched simulation) or a
+    real robot (``{"plant": "hardware", ...}``: the paper's bounded random square-wave commands sent over UDP or
+    ROS 2 through the safety layer, recorded with the robot's own timestamps and resampled to the 1 ms grid).
 
     ``runs`` and ``duration_s`` may be left out when ``preset`` gives them (core.data.presets; a robot takes the
-    rig's sizes).
+    rig's sizes). Earlier bodies' ``plant: "rig"`` with ``rig`` / ``hardware`` options are still read.
     """
 
-    plant: Literal["analytical", "rig", "hardware"]
-    runs: int | None = Field(None, ge=1, le=1000)
+    plant: AnalyticalPlantSpec | RigPlantSpec | HardwarePlantSpec = Field(discriminator="plant")
+    runs: StrictInt | None = Field(None, ge=1, le=1000)
     duration_s: float | None = Field(None, gt=0, le=3600, description="Length of each run (s)")
     seed: Seed = 0
     preset: Preset | None = None
     signal: Overrides | None = Field(None, description="Excitation signal spec (core.signals)")
-    rig: RigConfig | None = Field(None, description="RigConfig overrides (plant = rig)")
-    hardware: HardwareConfig | None = Field(
-        None, description="The robot's link and safety (plant = hardware)"
-    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _legacy(cls, data: Any) -> Any:
+        return legacy_plant(data, default=None)
 
     @model_validator(mode="after")
     def _sizes(self) -> DatasetCreate:
-        _check_hardware(self.plant, self.hardware)
         if self.preset is None:
             if self.runs is None:
                 raise ValueError("runs: required unless preset is given")
             if self.duration_s is None:
                 raise ValueError("duration_s: required unless preset is given")
-        if self.rig is not None and self.plant != "rig":
-            raise ValueError("rig: only with plant = rig")
         if self.runs is not None and self.duration_s is not None and self.runs * self.duration_s > 36_000:
             raise ValueError("runs: runs × duration_s must be at most 36000 s")
         return self
@@ -113,7 +174,7 @@ class ModelCreate(RecordMeta):
     dataset_id: RecordId
     base_model_id: RecordId | None = Field(None, description="The surrogate under N_err (kind = error)")
     preset: Preset = "smoke"
-    overrides: Overrides | None = Field(None, description="TrainConfig fields to override (validated)")
+    overrides: Overrides | None = Field(None, description="Training settings to override (validated)")
     seed: Seed = 0
 
     @model_validator(mode="after")
@@ -125,37 +186,38 @@ class ModelCreate(RecordMeta):
         return self
 
 
-class ExperimentCreate(RecordMeta):
-    """A closed-loop run: NEMPC with a model (a recorded bundle, or the analytical model) on a plant."""
+class ExperimentCreate(RecordMeta, ExperimentSpec):
+    """A closed-loop experiment: an :class:`~core.experiments.spec.ExperimentSpec` (plant, model, planner,
+    reference, duration, mode, seed) with a name, tags and notes. Validated whole before anything is created;
+    the record's ``params`` is the spec. Earlier bodies (``plant: "rig"`` + ``rig``, ``model_id``, ``nempc``)
+    are still read. A model is a recorded one or the paper's networks, never a server path."""
 
-    plant: Literal["analytical", "rig", "hardware"] = "rig"
-    rig: RigConfig | None = Field(None, description="RigConfig overrides (plant = rig)")
-    hardware: HardwareConfig | None = Field(
-        None, description="The robot's link and safety (plant = hardware; the run is then in real time)"
-    )
-    model_id: RecordId | None = Field(None, description="Model record for the controller; None: analytical")
-    nempc: NEMPCConfig = Field(default_factory=NEMPCConfig)
-    reference: ReferenceSpec = Field(default_factory=RandomStepsSpec)
-    duration_s: float | None = Field(None, gt=0, le=3600, description="Default: the reference's length")
-    seed: Seed = 0
+    @model_validator(mode="before")
+    @classmethod
+    def _legacy(cls, data: Any) -> Any:
+        data = legacy_plant(data)
+        return _legacy_model(data) if isinstance(data, dict) else data
 
     @model_validator(mode="after")
-    def _rig(self) -> ExperimentCreate:
-        _check_hardware(self.plant, self.hardware)
-        if self.rig is not None and self.plant != "rig":
-            raise ValueError("rig: only with plant = rig")
+    def _paths(self) -> ExperimentCreate:
+        _no_server_paths(self)
         return self
+
+    def spec(self) -> ExperimentSpec:
+        """The experiment's spec (what the record stores as ``params``)."""
+        return ExperimentSpec.model_validate(self.model_dump(exclude={"name", "tags", "notes"}))
 
 
 class PipelineCreate(RecordMeta):
-    """The whole reproduce: data → N_sim → N_err → experiments → Table 2 (core.experiments.reproduce)."""
+    """The whole reproduce: data → N_sim → N_err → experiments → Table 2 (core.experiments.reproduce).
+
+    ``plant`` is what stands for the rig (default: the virtual rig): rig options, another rig instance, a
+    learned plant or a robot (its data collected from it, its experiments in real time)."""
 
     preset: Preset = "smoke"
     seed: Seed = 0
-    rig: RigConfig | None = Field(None, description="RigConfig overrides (a rig, never a server path)")
-    hardware: HardwareConfig | None = Field(
-        None,
-        description="Run the rig's part on this robot instead: data collected from it, experiments in real time",
+    plant: RigPlantSpec | LearnedPlantSpec | HardwarePlantSpec | None = Field(
+        None, discriminator="plant", description="The plant standing for the rig (default: the virtual rig)"
     )
     seeds: list[Seed] | None = Field(
         None,
@@ -171,18 +233,30 @@ class PipelineCreate(RecordMeta):
         description="Fan out over rig instances (null = the default robot), × seeds",
     )
 
+    @model_validator(mode="before")
+    @classmethod
+    def _legacy(cls, data: Any) -> Any:
+        if isinstance(data, dict) and data.get("rig") is not None and data.get("hardware") is not None:
+            raise ValueError("hardware: give either rig overrides or a robot, not both")
+        return legacy_plant(data, default=None)
+
     @model_validator(mode="after")
     def _one_rig(self) -> PipelineCreate:
-        if self.rig is not None and self.hardware is not None:
-            raise ValueError("hardware: give either rig overrides or a robot, not both")
         for name in ("seeds", "instance_seeds"):
             values = getattr(self, name)
             if values is not None and len(set(values)) != len(values):
                 raise ValueError(f"{name}: must not repeat a value")
-        if self.hardware is not None and (self.seeds or self.instance_seeds):
-            raise ValueError("seeds: a fan-out runs on the rig, not on one robot (hardware)")
-        if self.rig is not None and self.rig.instance_seed is not None and self.instance_seeds:
-            raise ValueError("instance_seeds: give the instances here or rig.instance_seed, not both")
+        kind = self.plant.plant if self.plant is not None else "rig"
+        if kind != "rig" and (self.seeds or self.instance_seeds):
+            raise ValueError(f"seeds: a fan-out runs on the virtual rig, not on plant = {kind}")
+        if isinstance(self.plant, LearnedPlantSpec) and isinstance(self.plant.model, BundleModelRef):
+            raise ValueError("plant.model.path: a request never names a server path")
+        if (
+            isinstance(self.plant, RigPlantSpec)
+            and self.plant.instance_seed is not None
+            and self.instance_seeds
+        ):
+            raise ValueError("instance_seeds: give the instances here or plant.instance_seed, not both")
         return self
 
 
@@ -342,26 +416,35 @@ class SweepCreate(Strict):
 
 
 class BatchCreate(Strict):
-    """Closed-loop NEMPC experiments over plant seeds × rig instances × controller settings, aggregated into
-    one table (n, mean, std, 95 % CI of ITAE and mean error per setting and rig instance). With
-    ``SOFTMPC_EXECUTOR=ray`` every experiment is a Ray task; else they run one after another."""
+    """Closed-loop experiments over plant seeds × rig instances × planner settings, aggregated into one table
+    (n, mean, std, 95 % CI of ITAE and mean error per setting and rig instance). Every experiment is the
+    ``plant`` / ``model`` / ``planner`` / ``reference`` / ``duration_s`` spec with its seed, instance and
+    setting. With ``SOFTMPC_EXECUTOR=ray`` every experiment is a Ray task; else they run one after another."""
 
     seeds: list[Seed] = Field(default_factory=lambda: [0], min_length=1, max_length=100)
     instance_seeds: list[Seed | None] = Field(
         default_factory=_default_robot,
         min_length=1,
         max_length=100,
-        description="Rig instances (RigConfig.instance_seed); null: the default robot",
+        description="Rig instances (the rig's instance_seed); null: the default robot",
     )
-    controllers: dict[BatchLabel, NEMPCConfig] | None = Field(
+    controllers: dict[BatchLabel, PlannerSpec] | None = Field(
         None,
         max_length=16,
-        description="Named NEMPC settings, {label: NEMPCConfig fields}; null: the default",
+        description="Named planner settings, {label: planner spec fields}; null: the default",
     )
-    plant: Literal["rig", "analytical"] = "rig"
-    model_id: RecordId | None = Field(None, description="Model record for the controller; None: analytical")
+    plant: AnalyticalPlantSpec | RigPlantSpec = Field(default_factory=RigPlantSpec, discriminator="plant")
+    model: ModelRef | None = Field(None, description="The planner's model; null: the analytical model")
     reference: ReferenceSpec = Field(default_factory=RandomStepsSpec)
     duration_s: float | None = Field(None, gt=0, le=600, description="Default: the reference's length")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _legacy(cls, data: Any) -> Any:
+        data = legacy_plant(data)
+        if isinstance(data, dict) and "model_id" in data:
+            data = _legacy_model(data)
+        return data
 
     @field_validator("seeds", "instance_seeds")
     @classmethod
@@ -372,12 +455,22 @@ class BatchCreate(Strict):
 
     @model_validator(mode="after")
     def _grid(self) -> BatchCreate:
-        if self.plant != "rig" and self.instance_seeds != [None]:
+        if self.plant.plant != "rig" and self.instance_seeds != [None]:
             raise ValueError("instance_seeds: only with plant = rig")
+        if isinstance(self.model, BundleModelRef):
+            raise ValueError("model.path: a request never names a server path")
         n = len(self.seeds) * len(self.instance_seeds) * len(self.controllers or {"default": None})
         if n > 1000:
             raise ValueError(f"seeds: the grid has {n} experiments, at most 1000")
         return self
+
+    def experiment(self) -> ExperimentSpec:
+        """The spec every experiment of the batch starts from."""
+        data: dict[str, Any] = {"plant": self.plant.model_dump(), "reference": self.reference.model_dump(),
+                                "duration_s": self.duration_s}  # fmt: skip
+        if self.model is not None:
+            data["model"] = self.model.model_dump()
+        return ExperimentSpec.model_validate(data)
 
 
 class ScaleJob(BaseModel):

@@ -1,8 +1,8 @@
 """The ``experiment_batch`` job kind: closed-loop experiments over seeds × rig instances × controller settings.
 
 Params: ``seeds`` (list), ``instance_seeds`` (list; null = the default robot), ``controllers``
-(``{label: NEMPCConfig overrides}``), ``plant`` ("rig"), ``model_id`` (null: the analytical model),
-``reference``, ``duration_s``. With ``executor=ray`` every experiment is a Ray task (``RESOURCES
+(``{label: planner overrides}``) and ``experiment``: the :class:`~core.experiments.spec.ExperimentSpec` every
+item starts from (its plant, model, planner, reference and duration). With ``executor=ray`` every experiment is a Ray task (``RESOURCES
 ["experiment_batch"]``), else they run one after another in the job's process. The job process writes
 ``batch.json`` (``rows``: one per experiment; ``table``: per (label, instance) group n, mean, std and 95 % CI of
 ``itae`` and ``mean_error``, :func:`core.experiments.batch.aggregate`) and the series ``itae`` (one point per
@@ -16,12 +16,11 @@ import json
 from typing import Any
 
 from app.db.base import json_safe
-from app.jobs.worker import JobContext
+from app.jobs.context import JobContext
 from core.progress import ProgressEvent
 
 
 def run_experiment_batch(ctx: JobContext) -> dict[str, Any]:
-    from app.jobs.kinds import _record_dir
     from core.experiments.batch import expand, run_batch, run_item
 
     p = ctx.params
@@ -30,15 +29,10 @@ def run_experiment_batch(ctx: JobContext) -> dict[str, Any]:
         list(p.get("instance_seeds") or [None]),
         p.get("controllers") or None,
     )
-    model_id = p.get("model_id")
-    run = functools.partial(
-        run_item,
-        plant=str(p.get("plant", "rig")),
-        model_dir=str(_record_dir(ctx, "model", int(model_id))) if model_id is not None else None,
-        reference=p.get("reference"),
-        duration_s=p.get("duration_s"),
-        device=ctx.device,
-    )
+    base = dict(p["experiment"])
+    model = base.get("model") or {}
+    model_dir = str(ctx.record_dir("model", int(model["id"]))) if model.get("kind") == "record" else None
+    run = functools.partial(run_item, base=base, device=ctx.device, model_dir=model_dir)
 
     def on_done(done: int, total: int) -> None:
         ctx.progress(ProgressEvent(0.95 * done / total, f"{done}/{total} experiment(s) done"))

@@ -1,9 +1,10 @@
-"""The experiment job: NEMPC with a recorded model (or the analytical model) in closed loop on a plant.
+"""The experiment job: one :class:`~core.experiments.spec.ExperimentSpec` through
+:func:`core.experiments.run.run_experiment` (the planner with its model in closed loop on the plant).
 
 Artifacts: ``timeseries.parquet`` and ``timeseries.csv`` (one row per control step, the columns of
 :meth:`core.experiments.runner.ExperimentResult.columns`), ``result.json`` (metrics and metadata). The tracking
 error over time goes into the metric series ``tracking_error`` (≤ 2000 points). A cancel stops the loop
-gracefully (``run_closed_loop(stop=...)``): the steps done so far are saved, then the job is ``cancelled``.
+gracefully (``run_experiment(should_stop=...)``): the steps done so far are saved, then the job is ``cancelled``.
 Frames go to the live view through :func:`app.live.publisher.publisher_from_env` when the live view runs.
 """
 
@@ -14,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from app.jobs.worker import JobCancelled, JobContext
+from app.jobs.context import JobCancelled, JobContext
 
 MAX_SERIES_POINTS = 2000
 
@@ -31,60 +32,26 @@ def _live_publisher(ctx: JobContext, label: str) -> Any | None:
         return None
 
 
-def plant_spec(params: dict[str, Any]) -> dict[str, Any]:
-    """The ``core.plants.factory.make_plant`` spec of an experiment's parameters."""
-    if params.get("plant") == "hardware":
-        return {"plant": "hardware", **(params.get("hardware") or {})}
-    spec: dict[str, Any] = {"plant": params.get("plant", "rig"), **(params.get("rig") or {})}
-    if spec["plant"] == "rig":
-        spec["seed"] = int(params.get("seed", 0))
-    return spec
-
-
-def _controller_model(ctx: JobContext, model_id: int | None) -> tuple[Any, str]:
-    if model_id is None:
-        from core.physics.model import AnalyticalStepModel
-
-        return AnalyticalStepModel(), "analytical"
-    from app.jobs.kinds import _record_dir
-    from core.learning.bundle import load_bundle
-
-    return load_bundle(_record_dir(ctx, "model", model_id), device=ctx.device), f"model {model_id}"
-
-
 def run_experiment_job(ctx: JobContext) -> dict[str, Any]:
-    from core.control.config import NEMPCConfig
-    from core.control.nempc import NEMPC
-    from core.experiments.references import make_reference
-    from core.experiments.runner import run_closed_loop
-    from core.plants.factory import make_plant
+    """``ctx.params`` is the validated :class:`~core.experiments.spec.ExperimentSpec` (as JSON)."""
+    from core.experiments.run import run_experiment
+    from core.experiments.spec import ExperimentSpec
 
-    p = ctx.params
-    cfg = NEMPCConfig.model_validate(p.get("nempc") or {})
-    reference = make_reference(p.get("reference") or {"kind": "random_steps"})
-    model, model_label = _controller_model(ctx, p.get("model_id"))
-    controller = NEMPC(model, cfg, ctx.device)
-    plant = make_plant(plant_spec(p))
-    publisher = _live_publisher(ctx, f"experiment {ctx.record_id}: NEMPC + {model_label} on {p.get('plant')}")
+    spec = ExperimentSpec.model_validate(ctx.params)
+    publisher = _live_publisher(ctx, f"experiment {ctx.record_id}: {spec.label()}")
     try:
-        result = run_closed_loop(
-            plant,
-            controller,
-            reference,
-            duration_s=p.get("duration_s"),
-            control_dt=cfg.control_dt,
-            # a robot runs in wall-clock time: the command takes effect after the actual compute time
-            mode="realtime" if p.get("plant") == "hardware" else "simulated",
+        result = run_experiment(
+            spec,
             on_frame=publisher,
             progress=ctx.progress,
-            seed=int(p.get("seed", 0)),
+            should_stop=ctx.cancelled,
+            device=ctx.device,
+            context=ctx.plant_context(),
             name=f"experiment-{ctx.record_id}",
-            stop=ctx.cancelled,
         )
     finally:
         if publisher is not None:
             publisher.close("cancelled" if ctx.cancelled.is_set() else "finished")
-        plant.close()
     _save(ctx, result)
     if ctx.cancelled.is_set():
         raise JobCancelled("cancelled; the steps done so far are saved")

@@ -3,7 +3,7 @@
 Params: ``dataset_id`` (a succeeded dataset), ``trials`` (8), ``concurrency`` (2), ``seed`` (0), ``base`` (the
 training preset the trials start from, "smoke"), ``population`` (NEMPC target population, 1500),
 ``max_generation_ms`` (10, the paper's 100 Hz control period), ``device``. The objective and the search space are
-:mod:`core.learning.sweep`'s.
+:mod:`core.experiments.sweep`'s.
 
 The job's supervised process is the Tune driver (it joins ``SOFTMPC_RAY_ADDRESS`` or starts a local Ray); trials
 run as Ray actors and hand their bundle back as a Tune checkpoint. When Tune is done the job process, and only it,
@@ -27,13 +27,13 @@ from ray import tune
 from sqlalchemy import insert
 
 from app.db.base import json_safe, utcnow
-from app.jobs.worker import JobCancelled, JobContext
-from core.learning.sweep import EPOCHS_PER_TRIAL, SEARCH_SPACE
+from app.jobs.context import JobCancelled, JobContext
+from core.experiments.sweep import EPOCHS_PER_TRIAL, SEARCH_SPACE
 from core.progress import ProgressEvent
 
 
 def tune_space() -> dict[str, Any]:
-    """:data:`core.learning.sweep.SEARCH_SPACE` as Ray Tune sampling domains."""
+    """:data:`core.experiments.sweep.SEARCH_SPACE` as Ray Tune sampling domains."""
     out: dict[str, Any] = {}
     for name, (dist, *args) in SEARCH_SPACE.items():
         if dist == "choice":
@@ -50,7 +50,7 @@ def _trainable(config: dict[str, Any], *, dataset: Any, options: dict[str, Any])
     import torch
 
     from core.learning.bundle import save_bundle
-    from core.learning.sweep import evaluate_trial
+    from core.experiments.sweep import evaluate_trial
 
     torch.set_num_threads(1)
     curves: list[dict[str, float]] = []

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
+from core.plants.analytical import SimulatedRuns
 from core.plants.base import Plant, Sample
 from core.plants.rig.config import RigConfig, resolve
-from core.plants.rig.sim import RigSim
+from core.plants.rig.sim import RigSim, simulate_rig_runs
+from core.progress import ProgressCallback, sub_callback
 from core.state import N_STATE, clamp_pressure, default_x0
 
 
@@ -84,3 +86,24 @@ class RigPlant(Plant):
 
     def describe(self) -> dict[str, object]:
         return {**self.params.describe(), "dt": self.dt, "seed": self.seed}
+
+
+class RigPlantSpec(RigConfig):
+    """The virtual rig as a plant: :class:`RigConfig`'s fields (an instance, layer switches, overrides) with
+    ``plant = "rig"``. The plant's seed (sensor noise and timing) is the experiment's or the run's seed."""
+
+    plant: Literal["rig"] = "rig"
+
+    def config(self) -> RigConfig:
+        """The :class:`RigConfig` part."""
+        return RigConfig.model_validate(self.model_dump(exclude={"plant"}))
+
+    def build(self) -> RigPlant:
+        return RigPlant(self.config())
+
+    def simulate_runs(
+        self, u: np.ndarray, dt: float, seeds: list[int], progress: ProgressCallback | None = None
+    ) -> SimulatedRuns:
+        """Batched rig runs of ``u`` (R, N+1, 4) kPa, one seed per run; sensor samples resampled to ``dt``."""
+        sim = simulate_rig_runs(self.config(), u, dt, seeds, progress=sub_callback(progress, 0.0, 0.98))
+        return SimulatedRuns(sim.x_meas, sim.x_true, sim.describe, {"sensor": sim.sensor_stats})

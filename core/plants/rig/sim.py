@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from core.data.resample import interpolate
+from core.resample import interpolate
 from core.plants.rig.config import RigConfig, RigParams, resolve
 from core.plants.rig.mechanics import MechanicsLayer
 from core.plants.rig.sensing import Sensor
