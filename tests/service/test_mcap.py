@@ -20,6 +20,7 @@ from tests.service.conftest import TOKEN, Server
 
 runner = CliRunner()
 CONTROL_DT = 0.02
+HORIZON = 3
 STEP_TOPICS = ("/state", "/command", "/reference", "/plan", "/timing", "/metrics", "/tf", "/scene")
 
 
@@ -51,7 +52,7 @@ def recorded(server: Server, dlmpc_dir: Path) -> dict[str, Any]:
     """One closed-loop run (rig, the paper's N_sim, population 16, 1 s) recorded in the service's database."""
     args = ["experiment", "--plant", '{"plant": "rig"}', "--model", "dlmpc:surrogate", "--dlmpc-dir",
             str(dlmpc_dir), "--duration", "1",
-            "--controller", json.dumps({"population": 16, "control_dt": CONTROL_DT}),
+            "--controller", json.dumps({"population": 16, "horizon": HORIZON, "control_dt": CONTROL_DT}),
             "--reference", '{"kind": "steps", "targets": [[0.3, -0.2]], "hold_s": 1.0}',
             "--seed", "3", "--data-dir", str(server.data_dir)]  # fmt: skip
     result = runner.invoke(cli, args)
@@ -74,6 +75,12 @@ def test_the_cli_exports_a_recorded_experiment_by_id_and_by_directory(
     line = json.loads(r.stdout.strip().splitlines()[-1])
     assert line["topics"]["/state"]["messages"] == n and line["bytes"] == by_id.stat().st_size
     _check(_topics(by_id.read_bytes()), n)
+    # the run kept its whole predicted path (plan.npy): /plan over the horizon, the tip path in /scene
+    reader = make_reader(io.BytesIO(by_id.read_bytes()))
+    plan = [json.loads(m.data) for _s, _c, m in reader.iter_messages(topics=["/plan"])]
+    assert all(len(p["u"]) == len(p["v"]) == HORIZON + 1 for p in plan) and plan[0]["dt"] == 0.02
+    scene = next(json.loads(m.data) for _s, _c, m in reader.iter_messages(topics=["/scene"]))
+    assert [e["id"] for e in scene["entities"]] == ["body", "plan"]
     by_dir = tmp_path / "by-dir.mcap"
     r = runner.invoke(cli, ["export", "mcap", "--experiment", str(recorded["dir"]), "--out", str(by_dir)])
     assert r.exit_code == 0, r.output
