@@ -18,7 +18,18 @@ cli = typer.Typer(
 )
 
 #: Modules under app.cli that define ``register(cli)``; each area owns its own.
-COMMAND_MODULES = ("serve", "physics", "learning", "control", "hardware", "db", "live", "cluster", "export")
+COMMAND_MODULES = (
+    "serve",
+    "physics",
+    "learning",
+    "control",
+    "planners",
+    "hardware",
+    "db",
+    "live",
+    "cluster",
+    "export",
+)
 
 
 def _version(value: bool) -> None:

@@ -16,7 +16,7 @@ sample's (the weighted mean that is applied is not rolled out again).
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -110,3 +110,77 @@ class MPPI(SamplingPlanner):
         u_now = torch.where(any_finite, self.w_interp[0] @ self.nominal, self.u_prev)
         self._keep(x, u_seq, cost, order, best)
         return self._apply(u_now)  # the one host copy per step
+
+
+class ReferenceMPPI:
+    """pytorch_mppi's ``MPPI`` (a dev dependency) on the same model, cost, bounds, budget and warm start as
+    :class:`MPPI`: the external reference for ours (the test compares them; ``softmpc bench planner`` times it).
+
+    The model is rolled out through the same inference path (``MPPI(...).rollout_model``); the cost (Eq. 7 + the
+    state-bound penalty) is given to pytorch_mppi as its terminal cost over the whole predicted trajectory (its
+    running cost is 0); without ``control_cost`` its λ·Uᵀ Σ⁻¹ ε term is dropped (control-cost weight 0). Its
+    nominal is shifted by our warm start (``control_dt``, tail held) instead of its roll-and-fill. Needs
+    ``knots == horizon`` (pytorch_mppi samples free sequences) and a one-step model without state history.
+    pytorch_mppi draws from torch's global generator: :meth:`reset` seeds it with ``config.seed``.
+    """
+
+    def __init__(
+        self, model: StepModel, config: MPPIConfig | None = None, device: str | torch.device | None = None
+    ) -> None:
+        cfg = config or MPPIConfig()
+        if cfg.knots != cfg.horizon:
+            raise ValueError("knots: pytorch_mppi samples free sequences; set knots = horizon")
+        self.config = cfg
+        self.frame = MPPI(model, cfg, device)  # our weights, bounds, cost and rollout path
+        if self.frame.history > 1:
+            raise ValueError("model: pytorch_mppi's dynamics take no state history")
+        self.device = self.frame.device
+        self._x0 = torch.zeros(8, device=self.device)
+        self._goal = torch.zeros(cfg.horizon, 8, device=self.device)
+        self.ctrl: Any = None
+        self.generation = 0
+        self.reset()
+
+    def _terminal(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Our cost of each sample: states (1, N, T, 8) = x_1..x_T, actions (1, N, T, 4) → (N,)."""
+        n = states.shape[1]
+        xs = torch.cat([self._x0.expand(n, 1, -1), states[0]], 1)
+        return self.frame._cost(xs, actions[0], self._goal)
+
+    def reset(self, x0: np.ndarray | torch.Tensor | None = None) -> None:
+        """torch's global generator seeded with ``config.seed``; the nominal holds x0's pressures."""
+        import pytorch_mppi
+
+        cfg = self.config
+        torch.manual_seed(cfg.seed)
+        self.frame.reset(x0)
+        dev = self.device
+        step = self.frame.rollout_model.step
+        self.ctrl = pytorch_mppi.MPPI(
+            lambda s, a: step(s, a),
+            lambda s, a: torch.zeros(s.shape[0], device=dev),
+            8,
+            torch.eye(N_INPUT, device=dev) * cfg.sigma**2,
+            num_samples=cfg.samples,
+            horizon=cfg.horizon,
+            device=dev,
+            lambda_=cfg.temperature,
+            u_min=torch.full((N_INPUT,), cfg.u_min, device=dev),
+            u_max=torch.full((N_INPUT,), cfg.u_max, device=dev),
+            U_init=self.frame.u_prev.expand(cfg.horizon, N_INPUT).clone(),
+            terminal_state_cost=self._terminal,
+        )
+        if not cfg.control_cost:
+            self.ctrl._compute_action_cost = torch.zeros_like
+        self.generation = 0
+
+    @torch.no_grad()
+    def step(self, x_meas: np.ndarray | torch.Tensor, x_goal: np.ndarray | torch.Tensor) -> np.ndarray:
+        """One pytorch_mppi command; returns the input to apply now, (4,) kPa."""
+        self._x0, self._goal = self.frame._inputs(x_meas, x_goal)
+        if self.generation > 0:
+            self.ctrl.U = self.frame.shift(self.ctrl.U)
+        u = self.ctrl.command(self._x0, shift_nominal_trajectory=False).reshape(N_INPUT)
+        self.frame.u_prev = u
+        self.generation += 1
+        return u.cpu().numpy().astype(np.float64)

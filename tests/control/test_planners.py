@@ -3,6 +3,7 @@ pytorch_mppi on the same model, seed and budget."""
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import numpy as np
@@ -12,7 +13,7 @@ from pydantic import TypeAdapter, ValidationError
 
 from core.control.cem import CEM, CEMConfig
 from core.control.config import NEMPCConfig
-from core.control.mppi import MPPI, MPPIConfig
+from core.control.mppi import MPPI, MPPIConfig, ReferenceMPPI
 from core.control.planners import (
     PlannerSpec,
     make_planner,
@@ -299,45 +300,15 @@ def test_cem_executes_the_best_sample_of_all_iterations(toy: ToyJoint) -> None:
 # ---------------------------------------------------------------------------------------------- pytorch_mppi
 def _reference_run(seed: int, steps: int, cfg: MPPIConfig, model: ToyJoint, goal: np.ndarray) -> float:
     """pytorch_mppi's MPPI on the same model, cost (Eq. 7 via its terminal cost), bounds and warm start."""
-    pytorch_mppi = pytest.importorskip("pytorch_mppi")
-    from core.control.cost import trajectory_cost
-
-    torch.manual_seed(seed)
-    ours = MPPI(model, cfg)  # for its weights, bounds and cost
+    pytest.importorskip("pytorch_mppi")
+    ref = ReferenceMPPI(model, cfg.model_copy(update={"seed": seed}))
     x = torch.as_tensor(default_x0(), dtype=torch.float32)
-    ours.reset(x.numpy())
-    g = torch.as_tensor(goal, dtype=torch.float32).expand(cfg.horizon, 8)
-    x_now = x.clone()
-
-    def terminal(states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        xs = torch.cat([x_now.expand(states.shape[1], 1, 8), states[0]], 1)
-        return trajectory_cost(xs, actions[0], ours.u_prev, g, ours.q, ours.q_final, ours.r,
-                               x_lo=ours.x_lo, x_hi=ours.x_hi, bound_weight=cfg.bound_weight)  # fmt: skip
-
-    ctrl = pytorch_mppi.MPPI(
-        lambda s, a: model.step(s, a),
-        lambda s, a: torch.zeros(s.shape[0]),
-        8,
-        torch.eye(4) * cfg.sigma**2,
-        num_samples=cfg.samples,
-        horizon=cfg.horizon,
-        lambda_=cfg.temperature,
-        u_min=torch.full((4,), cfg.u_min),
-        u_max=torch.full((4,), cfg.u_max),
-        U_init=ours.u_prev.expand(cfg.horizon, 4).clone(),
-        terminal_state_cost=terminal,
-    )
-    if not cfg.control_cost:  # Williams' control-cost weight γ = 0: its λ·Uᵀ Σ⁻¹ ε term dropped
-        ctrl._compute_action_cost = torch.zeros_like
+    ref.reset(x.numpy())
     err = 0.0
-    for k in range(steps):
-        if k > 0:  # our warm start (the tail held), in place of its roll-and-fill
-            ctrl.U = torch.cat([ctrl.U[1:], ctrl.U[-1:]])
-        x_now = x.clone()
-        u = ctrl.command(x, shift_nominal_trajectory=False).reshape(4)
-        ours.u_prev = u.clone()
+    for _ in range(steps):
+        u = torch.as_tensor(ref.step(x.numpy(), goal), dtype=torch.float32)
         x = model.step(x[None], u[None])[0]
-        err += float(torch.linalg.vector_norm(x[6:] - g[0, 6:]))
+        err += float(torch.linalg.vector_norm(x[6:] - torch.as_tensor(goal[6:], dtype=torch.float32)))
     return err / steps
 
 
@@ -372,5 +343,58 @@ def test_our_mppi_matches_pytorch_mppi_on_the_same_model_seed_and_budget(control
     # the same seed draws the same noise (torch's CPU generator, the same (samples, T, 4) draw per step), so
     # the two formulations agree here even run by run, up to float rounding
     assert np.allclose(ours, ref, rtol=1e-3), (ours, ref)
+    with pytest.raises(ValueError, match="knots"):
+        ReferenceMPPI(model, cfg.model_copy(update={"knots": 1}))
     if not control_cost:
         assert ours.mean() < 0.15 and ref.mean() < 0.15, (ours, ref)  # both actually track (from 0.5 rad)
+
+
+# ---------------------------------------------------------------------------------------------- bench planner
+@pytest.mark.parametrize(
+    ("args", "field"),
+    [
+        (["--planner", "nempc,ilqr"], "--planner"),
+        (["--planner", "mppi,mppi"], "--planner"),
+        (["--rollouts", "2"], "--rollouts"),
+        (["--knots", "9", "--horizon", "5"], "--knots"),
+        (["--model", "gpt"], "--model"),
+        (["--device", "tpu"], "--device"),
+    ],
+)
+def test_bench_planner_bad_input_exits_2_naming_the_field(args: list[str], field: str) -> None:
+    from typer.testing import CliRunner
+
+    from app.cli.main import cli
+
+    result = CliRunner().invoke(cli, ["bench", "planner", *args])
+    assert result.exit_code == 2, result.output
+    assert field in result.output and len(result.output.strip().splitlines()) == 1
+
+
+def test_bench_planner_times_every_planner_at_one_budget_beside_pytorch_mppi(dlmpc_dir: Any) -> None:
+    from typer.testing import CliRunner
+
+    from app.cli.main import cli
+
+    args = [
+        "bench",
+        "planner",
+        "--rollouts",
+        "40",
+        "--horizon",
+        "2",
+        "--model",
+        "surrogate",
+        "--repeats",
+        "1",
+    ]
+    result = CliRunner().invoke(cli, [*args, "--dlmpc-dir", str(dlmpc_dir), "--threads", "1", "--json"])
+    assert result.exit_code == 0, result.output
+    r = json.loads(result.stdout.strip().splitlines()[-1])
+    has_ref = r["reference_error"] is None
+    assert set(r["planners"]) == set(KINDS) | ({"pytorch_mppi", "mppi_free"} if has_ref else set())
+    for kind, v in r["planners"].items():
+        assert v["rollouts_per_step"] == 40 or (kind == "cem" and 30 <= v["rollouts_per_step"] <= 40)
+        assert v["step_ms"] > 0 and v["rollouts_per_s"] > 0
+        assert kind == "pytorch_mppi" or v["model_gflop_per_step"] > 0
+    assert (r["pytorch_mppi_over_ours"] is not None) == has_ref
