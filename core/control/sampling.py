@@ -16,7 +16,7 @@ implements ``reset`` and ``step``; each step makes exactly one device-to-host co
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 import numpy as np
 import torch
@@ -87,10 +87,8 @@ class SamplingConfig(BaseModel):
     )
     velocity_limit: float = Field(30.0, gt=0, le=1e3, description="State bound |u̇|, |v̇| (rad/s), a penalty.")
     bound_weight: float = Field(1e3, ge=0, le=1e9, description="Weight of the squared state-bound violation.")
-    precision: str = Field(
-        "float32",
-        pattern="^(float32|bfloat16)$",
-        description="Model arithmetic: float32 | bfloat16 (the model under autocast, state in float32).",
+    precision: Literal["float32", "bfloat16"] = Field(
+        "float32", description="Model arithmetic; bfloat16 runs the model under autocast, state in float32."
     )
     fuse: bool = Field(
         True,
