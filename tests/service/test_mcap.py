@@ -55,11 +55,14 @@ def recorded(server: Server, dlmpc_dir: Path) -> dict[str, Any]:
             "--controller", json.dumps({"population": 16, "horizon": HORIZON, "control_dt": CONTROL_DT}),
             "--reference", '{"kind": "steps", "targets": [[0.3, -0.2]], "hold_s": 1.0}',
             "--seed", "3", "--data-dir", str(server.data_dir)]  # fmt: skip
+    with server.db() as con:
+        before = {r[0] for r in con.execute("SELECT id FROM experiments")}
     result = runner.invoke(cli, args)
     assert result.exit_code == 0, result.output
     metrics = json.loads(result.stdout.strip().splitlines()[-1])
     with server.db() as con:
-        rid, art = con.execute("SELECT id, artifact_dir FROM experiments ORDER BY id DESC LIMIT 1").fetchone()
+        rows = con.execute("SELECT id, artifact_dir FROM experiments WHERE origin = 'cli'").fetchall()
+    ((rid, art),) = [r for r in rows if r[0] not in before]  # the shared server's jobs may add records too
     return {"id": int(rid), "dir": server.data_dir / art, "n": int(metrics["n_steps"])}
 
 
