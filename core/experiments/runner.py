@@ -204,6 +204,7 @@ class TimedPlan:
     compute_s: float
     t_published: float
     generation: int
+    elites: np.ndarray | None = None
 
     def input_at(self, now: float) -> np.ndarray:
         """The plan's input for monotonic time ``now``: its time axis shifted by its age (held past its end)."""
@@ -229,6 +230,7 @@ class _Log:
         self.age: list[float] = []
         self.lag: list[float] = []
         self.err_sum = 0.0
+        self.n_miss = 0
 
     def add(
         self,
@@ -257,6 +259,7 @@ class _Log:
         self.cost.append(cost)
         self.st.append(compute)
         self.miss.append(bool(miss))
+        self.n_miss += int(bool(miss))
         self.seq.append(int(state_seq))
         self.latency.append(latency)
         self.age.append(age)
@@ -325,8 +328,17 @@ class _Planner:
         self.first = threading.Event()
         self.error: BaseException | None = None
         self.generations = 0
+        self.want_elites = False
         self.set_shift = _shift_setter(controller)
         self.thread = threading.Thread(target=self._run, name="planner", daemon=True)
+
+    def _elites(self) -> np.ndarray | None:
+        # gathered here, on the planner's thread, only while frames are wanted: the actuation loop does no tensor work
+        fn = getattr(self.controller, "elite_angles", None)
+        if not self.want_elites or not callable(fn):
+            return None
+        e = fn(FRAME_ELITES)
+        return None if e is None or not len(e) else np.asarray(e, dtype=float)
 
     def _run(self) -> None:
         last: Measurement | None = None
@@ -356,6 +368,7 @@ class _Planner:
                     compute,
                     time.monotonic(),
                     self.generations,
+                    self._elites(),
                 )
                 self.first.set()
                 last = m
@@ -461,6 +474,7 @@ def run_closed_loop(
         plan_q: np.ndarray,
         compute: float,
         extra: dict[str, float],
+        elites: np.ndarray | None = None,
     ) -> None:
         if mailbox is None or k % frame_every != 0:
             return
@@ -478,12 +492,14 @@ def run_closed_loop(
                 **extra,
             },
         }
-        # The next-best members' predicted (u, v) paths, only for frames (one small host copy then).
-        elite_angles = getattr(controller, "elite_angles", None)
-        if callable(elite_angles):
-            elites = elite_angles(FRAME_ELITES)
-            if elites is not None and len(elites):
-                fr["elites"] = np.asarray(elites).tolist()
+        # The next-best members' predicted (u, v) paths, only for frames (one small host copy then); the
+        # asynchronous planner gathers them on its own thread and passes them in.
+        if elites is None and planning == "sync":
+            elite_angles = getattr(controller, "elite_angles", None)
+            if callable(elite_angles):
+                elites = elite_angles(FRAME_ELITES)
+        if elites is not None and len(elites):
+            fr["elites"] = np.asarray(elites).tolist()
         mailbox.put(fr)
 
     def report(k: int, t: float) -> None:
@@ -527,6 +543,7 @@ def run_closed_loop(
                     max_age=max_age,
                     first_timeout=first_plan_timeout_s,
                     stop=stop,
+                    want_elites=mailbox is not None,
                     frame=frame,
                     report=report,
                 )
@@ -738,6 +755,7 @@ def _async_wall_loop(
     max_age: float,
     first_timeout: float,
     stop: threading.Event | None,
+    want_elites: bool,
     frame: Callable[..., None],
     report: Callable[[int, float], None],
 ) -> dict[str, float]:
@@ -753,6 +771,7 @@ def _async_wall_loop(
         preview=preview,
         stop=done,
     )
+    planner.want_elites = want_elites
     planner.thread.start()
     skipped = ticks = 0
     try:
@@ -841,8 +860,9 @@ def _async_wall_loop(
                 {
                     "plan_age_ms": age * 1e3,
                     "latency_ms": latency * 1e3,
-                    "deadline_misses": float(sum(rows.miss)),
+                    "deadline_misses": float(rows.n_miss),
                 },
+                plan.elites,
             )
             tick += 1
             ticks = tick

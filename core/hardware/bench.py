@@ -208,3 +208,99 @@ def bench_transport(
         else sum(1 for r in after[after.index(first_safe) :] if max(r["p_ref"]) > 8.0 + 1e-9),
     }
     return out
+
+
+class _SlowController:
+    """A controller that computes for ``compute_s`` (sleeping, as torch's kernels release the GIL) and encodes its
+    generation g in the pressures, p1 = p2 = 8 + g mod 390, p3 = p4 = 8 + (g div 390) mod 390 kPa (antagonists
+    equal: no torque, the joint stays put), so the robot's log tells which generation each command came from."""
+
+    def __init__(self, compute_s: float) -> None:
+        self.compute_s, self.gen = compute_s, 0
+
+    def reset(self, x0: np.ndarray | None = None) -> None:
+        self.gen = 0
+
+    def step(self, x_meas: np.ndarray, x_goal: np.ndarray) -> np.ndarray:
+        self.gen += 1
+        time.sleep(self.compute_s)
+        lo, hi = 8.0 + self.gen % 390, 8.0 + (self.gen // 390) % 390
+        return np.array([lo, lo, hi, hi])
+
+
+def _generation(p_ref: Any) -> int:
+    return round(p_ref[0] - 8.0) + 390 * round(p_ref[2] - 8.0)
+
+
+def bench_realtime_loop(
+    planning: str = "async",
+    *,
+    seconds: float = 8.0,
+    control_dt: float = 0.02,
+    compute_s: float = 0.039,
+    max_plan_age_s: float = 0.5,
+) -> dict[str, Any]:
+    """The real-time loop against the emulator (UDP, separate process) with a controller slower than the period:
+    the lab's figures (rows, ticks, deadline misses, latency, plan age, send jitter) next to the robot's log
+    (commands received per second of the run, how many commands name the state their plan came from, and the
+    latency of each plan's first command on both sides: the robot's contains the lab's plus the two link hops).
+    """
+    from core.experiments.references import StepReference
+    from core.experiments.runner import run_closed_loop
+
+    em = _Emulator(_robot("udp", 0))
+    registry = Path(tempfile.mkdtemp(prefix="softmpc-bench-"))
+    plant = HardwarePlant(
+        HardwareConfig(
+            transport=em.lab, registry_dir=str(registry), safety=SafetyConfig(watchdog_s=0.5, hold_limit_s=5)
+        )
+    )
+    ctrl = _SlowController(compute_s)
+    try:
+        res = run_closed_loop(
+            plant,
+            ctrl,
+            StepReference([[0.2, 0.0]], hold_s=seconds),
+            duration_s=seconds,
+            control_dt=control_dt,
+            mode="realtime",
+            planning=planning,  # type: ignore[arg-type]
+            max_plan_age_s=max_plan_age_s,
+        )
+    finally:
+        plant.close()
+    got = em.finish()
+    rec, t0 = got.get("received", []), got.get("t0", 0.0)
+    assert res.state_seq is not None and res.latency_s is not None
+    state_of = {_generation(u): int(s) for u, s in zip(res.u, res.state_seq, strict=True)}
+    sends = [t for t, _, _ in plant.command_log]
+    lo, hi = (sends[0], sends[-1]) if sends else (0.0, 0.0)
+    run = [r for r in rec if not r["estop"] and lo <= r["t_recv"] + t0 <= hi + 0.05]
+    named = [r for r in run if _generation(r["p_ref"]) in state_of]
+    right = sum(1 for r in named if r["state_seq"] == state_of[_generation(r["p_ref"])])
+    first: dict[int, dict[str, Any]] = {}
+    for r in named:  # the first command of each generation (later ones: the same plan, older, or keepalives)
+        first.setdefault(_generation(r["p_ref"]), r)
+    lat = np.asarray([r["latency_s"] for r in first.values() if r["latency_s"] is not None])
+    lab_first = np.unique(res.state_seq, return_index=True)[1]
+    m = res.metrics
+    return {
+        "planning": planning,
+        "control_dt_s": control_dt,
+        "compute_s": compute_s,
+        "seconds": seconds,
+        "rows": len(res.t),
+        "control_ticks": m.get("control_ticks"),
+        "ticks_skipped": m.get("ticks_skipped"),
+        "deadline_misses": m.get("deadline_misses"),
+        "hw_deadline_misses": m.get("hw_deadline_misses"),
+        "lab_latency_ms": _summary_ms(res.latency_s),
+        "lab_latency_first_ms": _summary_ms(res.latency_s[lab_first]),
+        "plan_age_ms": _summary_ms(res.plan_age_s if res.plan_age_s is not None else np.zeros(0)),
+        "send_jitter_ms": _summary_ms(res.send_lag_s if res.send_lag_s is not None else np.zeros(0)),
+        "robot_commands": len(run),
+        "robot_commands_per_s": len(run) / max(hi - lo, 1e-9),
+        "robot_named_right": f"{right}/{len(named)}",
+        "robot_latency_first_ms": _summary_ms(lat),
+        "safety_stop": res.meta.get("safety_stop"),
+    }

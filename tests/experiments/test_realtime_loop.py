@@ -134,6 +134,7 @@ def test_async_nempc_tracks_and_its_warm_start_shifts_by_the_elapsed_time() -> N
     spacing = (cfg.horizon - 1) / (cfg.knots - 1)
     torch.testing.assert_close(shifted, (pos / spacing).clamp(max=cfg.knots - 1))
     ctrl.w_shift = own
+    frames: list[dict] = []
     res = run_closed_loop(
         RelaxPlant(),
         ctrl,
@@ -143,7 +144,11 @@ def test_async_nempc_tracks_and_its_warm_start_shifts_by_the_elapsed_time() -> N
         mode="realtime",
         planning="async",
         max_plan_age_s=1.0,
+        on_frame=frames.append,
     )
+    # live frames carry the timing, and the elite paths the planner gathered on its own thread
+    assert frames and {"plan_age_ms", "latency_ms", "deadline_misses"} <= set(frames[-1]["metrics"])
+    assert any(len(f.get("elites", [])) > 0 for f in frames)
     assert "safety_stop" not in res.meta
     assert res.x_true is not None and res.meta["scored_on"] == "true"
     # it tracks (holding 8 kPa the error would stay ≥ 0.36 rad; simulated time: < 0.02; this shared machine's
