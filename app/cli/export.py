@@ -19,8 +19,8 @@ def register(cli: typer.Typer) -> None:
     cli.add_typer(export_app, name="export")
 
 
-def _record_source(record_id: int, data_dir: Path | None) -> tuple[Path, Any]:
-    """(artifact directory, started_at) of experiment ``record_id`` in the records database."""
+def _record_source(record_id: int, data_dir: Path | None) -> tuple[Path, Any, dict[str, Any]]:
+    """(artifact directory, started_at, summary metrics) of experiment ``record_id`` in the records database."""
     from app.db.engine import Database
     from app.db.models import Experiment
     from app.settings import Settings
@@ -35,13 +35,13 @@ def _record_source(record_id: int, data_dir: Path | None) -> tuple[Path, Any]:
             rec = s.get(Experiment, record_id)
             if rec is None:
                 fail(f"--experiment: experiment {record_id} not found in {settings.db_url}")
-            art, started, status = rec.artifact_dir, rec.started_at, rec.status
+            art, started, status, metrics = rec.artifact_dir, rec.started_at, rec.status, rec.metrics or {}
     finally:
         db.dispose()
     if not art:
         fail(f"--experiment: experiment {record_id} has no artifact directory (status {status})")
     root = Path(art) if Path(art).is_absolute() else data / art
-    return root, started
+    return root, started, metrics
 
 
 @export_app.command("mcap")
@@ -66,11 +66,11 @@ def mcap_cmd(
     from core.data.mcap import ExportError, prepare_export, write_mcap
 
     path = Path(experiment)
-    started = None
+    started, metrics = None, None
     if path.is_dir():
         source = str(path)
     elif experiment.isdigit():
-        path, started = _record_source(int(experiment), data_dir)
+        path, started, metrics = _record_source(int(experiment), data_dir)
         source = f"experiment {experiment}"
         if not path.is_dir():
             fail(f"--experiment: experiment {experiment}'s artifact directory {path} does not exist")
@@ -79,7 +79,9 @@ def mcap_cmd(
     if out.is_dir():
         fail(f"--out: {out} is a directory, not a file")
     try:
-        plan = prepare_export(path, source=source, started_at=started, wall_clock=wall_clock)
+        plan = prepare_export(
+            path, source=source, started_at=started, wall_clock=wall_clock, record_metrics=metrics
+        )
         stats = write_mcap(plan.experiments, out, epoch_ns=plan.epoch_ns, metadata=plan.metadata)
     except ExportError as exc:
         fail(f"--experiment: {exc}")

@@ -133,14 +133,27 @@ def _plan_dt(controller: Any) -> float | None:
     return None
 
 
-def save_plan(plan: np.ndarray, directory: str | Path) -> Path:
-    """Save an experiment's predicted angles (N, T+1, 2) rad as ``directory/plan.npy`` (float32) for the export."""
+def save_plan(plan: np.ndarray, directory: str | Path, name: str = PLAN_FILE) -> Path:
+    """Save an experiment's predicted angles (N, T+1, 2) rad as ``directory/name`` (float32) for the export.
+
+    name: ``plan.npy`` in an experiment's artifact directory, ``<experiment>.plan.npy`` beside a reproduce
+    folder's ``timeseries/<experiment>.csv``.
+    """
     plan = np.asarray(plan)
     if plan.ndim != 3 or plan.shape[2] != 2:
         raise ExportError(f"plan: shape {plan.shape} is not (N, T+1, 2)")
-    path = Path(directory) / PLAN_FILE
+    path = Path(directory) / name
     np.save(path, plan.astype(np.float32))
     return path
+
+
+def _load_plan(path: Path, n: int) -> np.ndarray | None:
+    if not path.is_file():
+        return None
+    plan = np.asarray(np.load(path), dtype=float)
+    if plan.ndim != 3 or plan.shape[0] != n or plan.shape[2] != 2:
+        raise ExportError(f"{path}: shape {plan.shape} is not ({n}, T+1, 2)")
+    return plan
 
 
 def load_experiment_dir(path: str | Path, name: str | None = None) -> RecordedExperiment:
@@ -152,11 +165,7 @@ def load_experiment_dir(path: str | Path, name: str | None = None) -> RecordedEx
     cols = _read_table(ts)
     result, text = _load_json(path / "result.json")
     meta: dict[str, Any] = result["meta"] if isinstance(result.get("meta"), dict) else {}
-    plan = None
-    if (path / PLAN_FILE).is_file():
-        plan = np.asarray(np.load(path / PLAN_FILE), dtype=float)
-        if plan.ndim != 3 or plan.shape[0] != len(cols["t"]) or plan.shape[2] != 2:
-            raise ExportError(f"{path / PLAN_FILE}: shape {plan.shape} is not ({len(cols['t'])}, T+1, 2)")
+    plan = _load_plan(path / PLAN_FILE, len(cols["t"]))
     return RecordedExperiment(
         name=name or str(meta.get("name") or path.name),
         columns=cols,
@@ -185,12 +194,14 @@ def load_reproduce_dir(path: str | Path, prefix: str = "") -> list[RecordedExper
             "seed": results.get("seed"),
             "rig": results.get("rig"),
         }
+        cols = _read_table(files[n])
         out.append(
             RecordedExperiment(
                 name=f"{prefix}{n}",
-                columns=_read_table(files[n]),
+                columns=cols,
                 metrics=metrics,
                 meta=meta,
+                plan=_load_plan(path / "timeseries" / f"{n}.plan.npy", len(cols["t"])),
                 plan_dt=dt,
                 result_json=json.dumps({"metrics": metrics, "meta": meta}, indent=2, default=str),
             )
@@ -714,15 +725,23 @@ class Export:
 
 
 def prepare_export(
-    path: str | Path, *, source: str = "", started_at: datetime | None = None, wall_clock: bool = False
+    path: str | Path,
+    *,
+    source: str = "",
+    started_at: datetime | None = None,
+    wall_clock: bool = False,
+    record_metrics: dict[str, Any] | None = None,
 ) -> Export:
     """The experiments under ``path`` (see :func:`load_experiments`) with the file's epoch and metadata.
 
     started_at: the run's wall-clock start (naive datetimes are UTC), recorded in the metadata; wall_clock: use
     it as the epoch (log times in Unix time) instead of 0 (log times = experiment time). source: where the
-    experiments came from (e.g. ``experiment 7``), recorded in the metadata.
+    experiments came from (e.g. ``experiment 7``), recorded in the metadata. record_metrics: the record's summary
+    metrics, used for a single experiment whose directory has no ``result.json`` (a pipeline's child).
     """
     experiments = load_experiments(path)
+    if record_metrics and len(experiments) == 1 and not experiments[0].metrics:
+        experiments[0].metrics = dict(record_metrics)
     meta: dict[str, str] = {"source": source or str(path)}
     epoch_ns = 0
     if started_at is not None:

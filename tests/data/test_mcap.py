@@ -166,9 +166,12 @@ def _bytes(exps: Any, **kw: Any) -> bytes:
     return buf.getvalue()
 
 
-def _reproduce_dir(out: Path, names: tuple[str, ...], seed: int) -> Path:
+def _reproduce_dir(out: Path, names: tuple[str, ...], seed: int, plans: tuple[str, ...] = ()) -> Path:
     for i, name in enumerate(names):
-        _result(seed + i).write_csv(out / "timeseries" / f"{name}.csv")
+        res = _result(seed + i)
+        res.write_csv(out / "timeseries" / f"{name}.csv")
+        if name in plans:
+            save_plan(res.plan, out / "timeseries", f"{name}.plan.npy")
     results = {"experiments": {n: {"mean_error": 0.1 * (i + 1)} for i, n in enumerate(names)},
                "controller": {"dt": DT}, "preset": "smoke", "seed": seed}  # fmt: skip
     (out / "results.json").write_text(json.dumps(results))
@@ -253,3 +256,29 @@ def test_every_message_is_valid_against_its_channel_schema(tmp_path: Path) -> No
     assert checked["/events"] == 1 and checked["/extra"] == N and len(checked) == len(STEP_TOPICS) + 3
     plan3 = [json.loads(m.data) for _s, c, m in reader.iter_messages(topics=["/plan"])][3]
     assert plan3["cost"] is None
+
+
+def test_a_reproduce_folder_with_plan_files_exports_the_whole_predicted_path(tmp_path: Path) -> None:
+    src = _reproduce_dir(
+        tmp_path / "paper", ("rig_surrogate", "rig_combined"), seed=0, plans=("rig_combined",)
+    )
+    _reader, by_topic = _read(_bytes(load_experiments(src)))
+    plan = by_topic["/rig_combined/plan"][2][1]
+    assert plan["u"] == pytest.approx(_result(1).plan[2, :, 0], abs=1e-6)
+    assert [e["id"] for e in by_topic["/rig_combined/scene"][0][1]["entities"]] == [
+        "rig_combined/body",
+        "rig_combined/plan",
+    ]
+    assert "u" not in by_topic["/rig_surrogate/plan"][0][1]  # no plan file: the horizon's end only
+
+
+def test_a_directory_without_result_json_takes_the_records_metrics(tmp_path: Path) -> None:
+    src = _write_experiment_dir(_result(), tmp_path / "child")
+    (src / "result.json").unlink()  # a pipeline's child experiment has its time series only
+    plan = prepare_export(src, record_metrics={"mean_error": 0.5})
+    _reader, by_topic = _read(_bytes(plan.experiments))
+    assert by_topic["/metrics/summary"][0][1]["metrics"] == {"mean_error": 0.5}
+    own = prepare_export(
+        _write_experiment_dir(_result(), tmp_path / "own"), record_metrics={"mean_error": 0.5}
+    )
+    assert own.experiments[0].metrics == _result().metrics  # result.json wins where there is one

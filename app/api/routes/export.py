@@ -43,7 +43,11 @@ def experiment_mcap(
         raise ApiError(422, f"experiment {experiment_id} has no recorded start time", field="wall_clock")
     try:
         plan = prepare_export(
-            root, source=f"experiment {experiment_id}", started_at=rec.started_at, wall_clock=wall_clock
+            root,
+            source=f"experiment {experiment_id}",
+            started_at=rec.started_at,
+            wall_clock=wall_clock,
+            record_metrics=rec.metrics,
         )
     except ExportError as exc:  # artifacts present but unreadable
         raise ApiError(409, f"experiment {experiment_id} cannot be exported: {exc}") from exc
