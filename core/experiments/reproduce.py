@@ -277,6 +277,9 @@ def run_experiments(
         )
         if out is not None:
             res.write_csv(Path(out) / "timeseries" / f"{name}.csv")
+            from core.data.mcap import save_plan
+
+            save_plan(res.plan, Path(out) / "timeseries", f"{name}.plan.npy")  # for the MCAP export
         results[name] = res
         experiments[name] = {**res.metrics, "wall_s": time.perf_counter() - t0, "preview": preview}
     return experiments, results, refs
