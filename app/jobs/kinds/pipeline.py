@@ -188,6 +188,8 @@ def link_pipeline_children(
                 edir.mkdir(parents=True, exist_ok=True)
                 pq.write_table(pacsv.read_csv(csv), edir / "timeseries.parquet", compression="zstd")
                 shutil.copyfile(csv, edir / "timeseries.csv")
+                if csv.with_suffix(".plan.npy").is_file():  # the whole predicted path, for the MCAP export
+                    shutil.copyfile(csv.with_suffix(".plan.npy"), edir / "plan.npy")
                 e.artifact_dir = ctx.relative(edir)
             children["experiments"].append(e.id)
     return children
