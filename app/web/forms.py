@@ -218,7 +218,7 @@ def _field(
         resolved = [_resolve(openapi, v) for v in variants]
         non_null = [v for v in resolved if v.get("type") != "null"]
         nullable = len(non_null) < len(resolved)
-        disc = (prop.get("discriminator") or {}).get("propertyName")
+        disc = (prop.get("discriminator") or {}).get("propertyName") or _const_key(openapi, non_null)
         if len(non_null) == 1:
             core = {**non_null[0], **{k: v for k, v in prop.items() if k not in ("anyOf", "oneOf")}}
         elif all("const" in v or "enum" in v for v in non_null):
@@ -279,6 +279,26 @@ def _field(
         if not help_text:
             base.help = _first_sentence(core.get("description", ""))
     return base
+
+
+def _const_key(openapi: dict[str, Any], variants: list[dict[str, Any]]) -> str | None:
+    """A union without a declared discriminator whose variants each fix one property to a distinct constant
+    (e.g. ``planner: "nempc" | "mppi"``): that property's name, else None."""
+    if len(variants) < 2:
+        return None
+    first = variants[0].get("properties", {})
+    for name in first:
+        values = []
+        for v in variants:
+            p = _resolve(openapi, v.get("properties", {}).get(name) or {})
+            c = p.get("const", (p.get("enum") or [None])[0] if len(p.get("enum") or []) == 1 else None)
+            if c is None:
+                break
+            values.append(c)
+        else:
+            if len(set(map(str, values))) == len(values):
+                return str(name)
+    return None
 
 
 def _first_sentence(text: str) -> str:

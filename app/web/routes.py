@@ -7,6 +7,8 @@ a strict Content-Security-Policy: nothing is fetched from, or sent to, anywhere 
 
 from __future__ import annotations
 
+import threading
+from pathlib import Path
 from typing import Any
 
 from fastapi import APIRouter, Form, HTTPException, Request
@@ -225,6 +227,111 @@ def _new_form_for(kind: str) -> tuple[str, str] | None:
         "experiments": ("/new/experiment", "New experiment"),
         "pipelines": ("/new/reproduce", "Reproduce the paper"),
     }.get(kind)
+
+
+#: The estimate's bench: generations timed after one warm-up (the median is used), and its limits.
+ESTIMATE_REPEATS = 3
+ESTIMATE_MAX_POPULATION = 20_000
+_estimate_lock = threading.Lock()
+
+
+@router.get("/new/experiment/estimate")
+def estimate_experiment(
+    request: Request,
+    population: int,
+    horizon: int,
+    knots: int = 1,
+    control_dt: float = 0.01,
+    steps: int | None = None,
+    model_id: int | None = None,
+) -> dict[str, Any]:
+    """A quick bench of the chosen planner and model on this service's CPU (one warm-up and ``ESTIMATE_REPEATS``
+    NEMPC generations from a fixed state): the median time of a control step (ms) and, for ``steps`` control
+    steps, the estimated wall time (s) of a simulated run and how it compares to real time. JSON; 422 naming the
+    parameter on bad input. One bench at a time (409 while another runs)."""
+    if not logged_in(request):
+        raise HTTPException(401, "log in first")
+    problems = []
+    if not 8 <= population <= ESTIMATE_MAX_POPULATION:
+        problems.append(f"population: between 8 and {ESTIMATE_MAX_POPULATION} for an estimate")
+    if not 1 <= horizon <= 200:
+        problems.append("horizon: between 1 and 200")
+    if not 1 <= knots <= horizon:
+        problems.append("knots: between 1 and horizon")
+    if not 0 < control_dt <= 1:
+        problems.append("control_dt: in (0, 1] s")
+    if steps is not None and not 1 <= steps <= 10_000_000:
+        problems.append("steps: between 1 and 10 000 000")
+    if problems:
+        raise HTTPException(422, "; ".join(problems))
+    if not _estimate_lock.acquire(blocking=False):
+        raise HTTPException(409, "another estimate is running; try again in a few seconds")
+    try:
+        step_ms, model = _bench_step_ms(request, population, horizon, knots, model_id)
+    finally:
+        _estimate_lock.release()
+    out: dict[str, Any] = {
+        "population": population,
+        "horizon": horizon,
+        "model": model,
+        "step_ms": step_ms,
+        "control_period_ms": control_dt * 1e3,
+        "real_time_factor": step_ms / (control_dt * 1e3),
+        "steps": steps,
+        "wall_s": None if steps is None else steps * step_ms / 1e3,
+        "repeats": ESTIMATE_REPEATS,
+    }
+    return out
+
+
+def _bench_step_ms(
+    request: Request, population: int, horizon: int, knots: int, model_id: int | None
+) -> tuple[float, str]:
+    import statistics
+    import time
+
+    import numpy as np
+
+    from core.control import NEMPC, NEMPCConfig
+    from core.learning.loader import AnalyticalModelRef, load_model
+    from core.state import default_x0
+
+    if model_id is None:
+        net, label = load_model(AnalyticalModelRef()), "analytical"
+    else:
+        path = _model_dir(request, model_id)
+        from core.learning.bundle import load_bundle
+
+        net, label = load_bundle(path), f"model {model_id}"
+    cfg = NEMPCConfig(population=population, horizon=horizon, knots=knots, seed=0)
+    ctrl = NEMPC(net, cfg, "cpu")
+    x0 = default_x0()
+    x0[:4] = 200.0
+    goal = np.zeros(8)
+    goal[6:] = (0.4, -0.3)
+    ctrl.reset(x0)
+    ctrl.step(x0, goal)  # warm-up
+    times = []
+    for _ in range(ESTIMATE_REPEATS):
+        t0 = time.perf_counter()
+        ctrl.step(x0, goal)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times) * 1e3, label
+
+
+def _model_dir(request: Request, model_id: int) -> Path:
+    from app.db.models import Model
+
+    db = request.app.state.db
+    with db.read() as session:
+        rec = session.get(Model, model_id) if 1 <= model_id <= 2**53 else None
+        if rec is None or rec.status != "succeeded" or not rec.artifact_dir:
+            raise HTTPException(422, f"model_id: model {model_id} is not a succeeded model")
+        data = request.app.state.settings.resolved_data_dir
+        path = (data / rec.artifact_dir).resolve()
+    if not path.is_relative_to(data) or not path.is_dir():
+        raise HTTPException(422, f"model_id: model {model_id} has no bundle")
+    return path
 
 
 @router.post("/live/follow", status_code=204)

@@ -69,9 +69,12 @@ def test_the_experiment_form_comes_from_the_api_schema(openapi: dict[str, Any]) 
     assert schema is not None
     f = _by_name(fields_from_schema(openapi, schema, defaults=factory_defaults("experiment")))
     nempc = openapi["components"]["schemas"]["NEMPCConfig"]["properties"]
-    assert f["nempc"].kind == "group"
-    assert f["nempc.population"].default == nempc["population"]["default"]
-    assert f["nempc.q"].kind == "list" and f["nempc.q"].default == nempc["q"]["default"]
+    # The planner is a union keyed by "planner" (inferred from each variant's constant): NEMPC by default.
+    planner = f["planner"]
+    assert planner.kind == "variant" and planner.discriminator == "planner" and planner.default == "nempc"
+    g = {c.name: c for c in planner.children[planner.options.index("nempc")].children}
+    assert g["planner.population"].default == nempc["population"]["default"]
+    assert g["planner.q"].kind == "list" and g["planner.q"].default == list(nempc["q"]["default"])
     ref = f["reference"]
     assert ref.kind == "variant" and ref.discriminator == "kind"
     assert set(ref.options) >= {"steps", "random_steps", "sine", "ramp"}
@@ -82,7 +85,7 @@ def test_the_experiment_form_comes_from_the_api_schema(openapi: dict[str, Any]) 
     # Same-named fields of different variants get distinct DOM ids.
     ids = [c.dom_id for g in ref.children for c in g.children]
     assert len(ids) == len(set(ids))
-    assert f["plant"].kind == "select" and f["plant"].default == "rig"
+    assert f["plant"].kind == "variant" and f["plant"].default == "rig"
     assert f["tags"].kind == "list"
 
 

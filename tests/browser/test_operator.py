@@ -23,7 +23,7 @@ TERMINAL = {"succeeded", "failed", "cancelled", "lost"}
 def planner(name: str) -> str:
     """The selector of the planner's field ``name`` (the body's ``nempc`` group, or ``planner`` once the
     experiment body embeds the planner spec)."""
-    return f'[data-path="nempc.{name}"], [data-path="planner.{name}"]'
+    return f'[data-path="nempc.{name}"]:not([disabled]), [data-path="planner.{name}"]:not([disabled])'
 
 
 def _experiment_body(svc: Service, **kw: Any) -> dict[str, Any]:
@@ -103,11 +103,11 @@ def test_an_empty_or_non_numeric_number_field_is_refused_at_the_field(
     pg.click("#submit")
     for field in (population, horizon):
         path = field.get_attribute("data-path")
-        err = pg.locator(f'[data-error-for="{path}"]')
+        err = pg.locator(f'[data-error-for="{path}"]:visible')
         err.wait_for()
         assert "empty" in err.inner_text() or "number" in err.inner_text().lower(), path
         assert field.get_attribute("aria-invalid") == "true"
-    pop_err = pg.locator(f'[data-error-for="{population.get_attribute("data-path")}"]')
+    pop_err = pg.locator(f'[data-error-for="{population.get_attribute("data-path")}"]:visible')
     assert "1500" in pop_err.inner_text()  # says what the server would have made of it
     # An optional number (duration: null = the reference's length) may stay empty.
     assert pg.locator('[data-error-for="duration_s"]').is_hidden()
@@ -137,6 +137,13 @@ def test_the_preset_selector_fills_the_planner_and_reference(service: Service, p
     hold = pg.locator('[data-path="reference.hold_s"]:not([disabled])')
     assert float(hold.input_value()) == smoke.hold_s
     assert "48" in pg.locator("#preset-hint").inner_text()
+    # The run-time estimate: a quick bench of that planner (analytical model) on the service.
+    pg.click("#estimate")
+    out = pg.locator("#estimate-out", has_text="A step takes about")
+    out.wait_for(timeout=60_000)
+    steps = round(smoke.n_steps * smoke.hold_s / smoke.control_dt)
+    assert f"{steps} steps: about" in out.inner_text() and "analytical" in out.inner_text()
+    assert float(out.get_attribute("data-step-ms") or "0") > 0
     assert page.problems() == []
 
 
@@ -213,7 +220,7 @@ def test_the_model_dt_is_filled_from_the_model_and_a_mismatch_refused(
     assert dt.input_value() == "0.05"
     dt.fill("0.02")
     pg.click("#submit")
-    err = pg.locator(f'[data-error-for="{dt.get_attribute("data-path")}"]')
+    err = pg.locator(f'[data-error-for="{dt.get_attribute("data-path")}"]:visible')
     err.wait_for()
     assert f"model {mid}" in err.inner_text() and "0.05" in err.inner_text()
     assert posts == []

@@ -2,6 +2,7 @@
 // the browser (HTML constraints + exclusive bounds), submitted as JSON; the server's problem+json field errors
 // are shown next to their fields.
 import { API, api, ApiError, items } from "./api.js";
+import { fmtDuration, fmtNum } from "./ui.js";
 
 let form;
 
@@ -41,6 +42,7 @@ export function init() {
   presets();
   prefill();
   modelDt();
+  estimate();
   for (const input of form.querySelectorAll("[data-path]")) {
     input.addEventListener("input", () => {
       checkBounds(input);
@@ -55,7 +57,9 @@ export function init() {
 async function recordPickers() {
   const kinds = { dataset_id: "datasets", model_id: "models", base_model_id: "models" };
   for (const input of form.querySelectorAll("input[data-path]")) {
-    const key = input.dataset.path.split(".").at(-1);
+    const parts = input.dataset.path.split(".");
+    // "model.id" (a union's record variant) names a model as "model_id" does.
+    const key = parts.at(-1) === "id" && parts.length > 1 ? `${parts.at(-2)}_id` : parts.at(-1);
     const kind = kinds[key];
     if (!kind) continue;
     try {
@@ -123,18 +127,65 @@ function presets() {
   });
 }
 
+/** Simulated seconds the form's run will last: duration_s if set, else a random-step reference's n × hold. */
+function plannedSeconds() {
+  const dur = fieldNamed("duration_s");
+  if (dur && dur.value.trim() !== "" && Number(dur.value) > 0 && !dur.dataset.path.startsWith("reference.")) return Number(dur.value);
+  const kindSel = form.querySelector('[data-variant="reference"]');
+  if (kindSel?.value === "random_steps") {
+    const n = Number(fieldNamed("n", "reference.")?.value);
+    const hold = Number(fieldNamed("hold_s", "reference.")?.value);
+    if (n > 0 && hold > 0) return n * hold;
+  }
+  return null;
+}
+
+/** "Estimate the run time": a quick bench of the chosen planner and model on the service (GET
+ *  /new/experiment/estimate), then the run's wall time and its speed against real time, in words. */
+function estimate() {
+  const btn = document.getElementById("estimate");
+  if (!btn) return;
+  const out = document.getElementById("estimate-out");
+  btn.addEventListener("click", async () => {
+    const planner = plannerPrefix();
+    const val = (k) => fieldNamed(k, planner)?.value;
+    const controlDt = Number(val("control_dt"));
+    const seconds = plannedSeconds();
+    const q = new URLSearchParams({ population: val("population") || "", horizon: val("horizon") || "", knots: val("knots") || "1", control_dt: String(controlDt || 0.01) });
+    if (seconds && controlDt > 0) q.set("steps", String(Math.max(1, Math.round(seconds / controlDt))));
+    const mid = [...form.querySelectorAll("input[data-path]")].find((i) => /(^|\.)model_id$|^model\.id$/.test(i.dataset.path) && !i.disabled)?.value.trim();
+    if (mid) q.set("model_id", mid);
+    btn.disabled = true;
+    out.textContent = "Timing a few planner steps…";
+    try {
+      const e = await api(`/new/experiment/estimate?${q}`);
+      const rt = e.real_time_factor;
+      const speed = rt > 1
+        ? `${fmtNum(rt, 2)}× slower than real time: every step would miss its ${fmtNum(e.control_period_ms, 3)} ms deadline`
+        : `fast enough for its ${fmtNum(e.control_period_ms, 3)} ms control period (${Math.round(rt * 100)} % of it)`;
+      const wall = e.wall_s != null ? ` ${fmtNum(e.steps)} steps: about ${fmtDuration(e.wall_s)} of wall time (${fmtNum(seconds, 3)} s simulated).` : "";
+      out.textContent = `A step takes about ${fmtNum(e.step_ms, 3)} ms with ${e.model} (population ${e.population}, horizon ${e.horizon}): ${speed}.${wall}`;
+      out.dataset.stepMs = String(e.step_ms);
+    } catch (err) {
+      out.textContent = `No estimate: ${err.message}`;
+    } finally {
+      btn.disabled = false;
+    }
+  });
+}
+
 /** The controller's model step dt must equal the chosen model's: filled from the model record, and a
  *  different value is refused at the field (the run would fail seconds later otherwise). */
 let modelStep = null; // {id, dt} of the chosen model, or null (analytical model: any dt)
 
 function modelDt() {
   // Enabled or not: the model may be one variant of a union (a recorded model), chosen later.
-  const idInput = [...form.querySelectorAll("input[data-path]")].find((i) => /(^|\.)model_id$/.test(i.dataset.path));
+  const idInput = [...form.querySelectorAll("input[data-path]")].find((i) => /(^|\.)model_id$|^model\.id$/.test(i.dataset.path));
   if (!idInput) return;
   let asked = 0;
   const look = async () => {
     const n = ++asked;
-    const raw = idInput.value.trim();
+    const raw = idInput.disabled ? "" : idInput.value.trim();
     modelStep = null;
     const dtInput = fieldNamed("dt", plannerPrefix());
     if (dtInput) checkModelDt(dtInput);
@@ -156,6 +207,7 @@ function modelDt() {
     setError(dtInput.dataset.path, null);
   };
   idInput.addEventListener("change", look);
+  form.querySelector('[data-variant="model"]')?.addEventListener("change", () => setTimeout(look, 0));
   idInput.addEventListener("input", () => {
     clearTimeout(idInput._t);
     idInput._t = setTimeout(look, 300);
@@ -196,6 +248,17 @@ function checkModelDt(input) {
 function prefill() {
   const params = new URLSearchParams(location.search);
   for (const [key, value] of params) {
+    // A union that names a record by id (model: {kind: "record", id}): choose that variant, then fill its id.
+    const kindSel = form.querySelector(`[data-variant="${CSS.escape(key)}"]`);
+    if (kindSel && [...kindSel.options].some((o) => o.value === "record")) {
+      kindSel.value = "record";
+      kindSel.dispatchEvent(new Event("change"));
+      const idInput = form.querySelector(`[data-path="${CSS.escape(`${key}.id`)}"]:not([disabled])`);
+      if (idInput) {
+        idInput.value = value;
+        continue;
+      }
+    }
     const input =
       form.querySelector(`[data-path="${CSS.escape(key)}"]`) ||
       form.querySelector(`[data-path="${CSS.escape(`${key}_id`)}"]`) ||
