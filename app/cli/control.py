@@ -117,13 +117,12 @@ def spec_error(exc: ValidationError) -> str:
     union's tag (``rig``, ``nempc``, ``paper``, ...) is left out of the field's path."""
     err = exc.errors()[0]
     loc = [str(p) for p in err["loc"]]
-    if len(loc) >= 2 and isinstance(err.get("input"), object):
-        head, rest = loc[0], loc[1:]
+    if loc and loc[0] in SPEC_OPTIONS:
+        rest = loc[1:]
         if rest and rest[0] in SPEC_TAGS:
             rest = rest[1:]
-        where = ".".join(r for r in rest if not _PYDANTIC_TAG.match(r)) or "value"
-        if head in SPEC_OPTIONS:
-            return f"{SPEC_OPTIONS[head]}: {where}: {err['msg']}"
+        where = ".".join(r for r in rest if not _PYDANTIC_TAG.match(r))
+        return f"{SPEC_OPTIONS[loc[0]]}: {where + ': ' if where else ''}{err['msg']}"
     return f"{'.'.join(loc) or 'value'}: {err['msg']}"
 
 
