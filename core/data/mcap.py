@@ -31,7 +31,7 @@ known, is in the file's ``softmpc`` metadata record. Each experiment's ``result.
 Sources (:func:`load_experiments`): an experiment's artifact directory (``timeseries.parquet`` or
 ``timeseries.csv`` with the columns of :meth:`core.experiments.runner.ExperimentResult.columns`, ``result.json``
 and optionally ``plan.npy`` (N, T+1, 2) rad), a ``softmpc reproduce`` output folder (``results.json`` +
-``timeseries/<name>.csv``: all its experiments) or a fanned-out reproduce folder (``seed-S_instance-I/`` folders:
+``timeseries/<name>.csv`` and optionally ``timeseries/<name>.plan.npy``: all its experiments) or a fanned-out reproduce folder (``seed-S_instance-I/`` folders:
 topics ``/seed-S_instance-I/<name>/...``).
 """
 
