@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+import re
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
@@ -12,7 +14,33 @@ from app.api.routes import health, safety, scale
 from app.live.service import register as register_live
 from app.settings import Settings, get_settings
 from app.web import register as register_web
+from app.web.auth import RequestGuard
 from core.version import __version__
+
+_TOKEN_IN_QUERY = re.compile(r"(?i)([?&](?:token|access_token)=)[^&\s\"]*")
+
+
+def redact(text: str) -> str:
+    """``text`` with every ``?token=`` / ``&token=`` value replaced by ``[redacted]``."""
+    return _TOKEN_IN_QUERY.sub(r"\1[redacted]", text)
+
+
+class RedactTokens(logging.Filter):
+    """Keeps ``?token=`` values out of the access log (uvicorn logs each request's path with its query)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if isinstance(record.args, tuple):
+            record.args = tuple(redact(a) if isinstance(a, str) else a for a in record.args)
+        elif isinstance(record.msg, str):
+            record.msg = redact(record.msg)
+        return True
+
+
+def install_log_redaction() -> None:
+    """Add :class:`RedactTokens` to uvicorn's access logger (once)."""
+    access = logging.getLogger("uvicorn.access")
+    if not any(isinstance(f, RedactTokens) for f in access.filters):
+        access.addFilter(RedactTokens())
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -46,4 +74,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     register_live(app)  # the live 3D view: viser server, /viser relay (app/live)
     app.include_router(safety.router)  # POST /api/v1/estop (app/api/routes/safety.py, core/hardware)
     app.include_router(scale.router)  # /api/v1/sweeps, /api/v1/experiment-batches (app/api/routes/scale.py)
+    # Outermost: Host (DNS rebinding), Origin (cross-site) and no-token content-type checks (app/web/auth.py).
+    app.add_middleware(RequestGuard, settings=settings)
+    install_log_redaction()
     return app

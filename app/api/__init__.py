@@ -38,6 +38,7 @@ def register(app: FastAPI) -> None:
     app.include_router(api)
     install_error_handlers(app)
     app.add_middleware(BodyLimit)
+    app.add_middleware(jobs.StreamLimit, limit=app.state.settings.max_event_streams)
     app.openapi = problem_openapi(app)  # type: ignore[method-assign]
     app.state.startup_hooks.append(service.startup)
     app.state.shutdown_hooks.append(service.shutdown)

@@ -4,13 +4,22 @@ Authentication: when ``Settings.api_token`` is set, every /api/v1 request must c
 ``Authorization: Bearer <token>`` or as the cookie ``softmpc_token`` (the dashboard's session cookie; set it
 HttpOnly, SameSite=Strict). Both are compared in constant time. Without a token configured (loopback only, as
 Settings enforces) the API is open.
+
+Failed attempts are rate limited per client address (:class:`FailureLimiter`): after ``MAX_FAILURES`` wrong
+tokens within ``FAILURE_WINDOW_S`` seconds, every request of that client that needs the token gets 429 (with
+``Retry-After``) until the window has passed, right token or not (the dashboard's login and the /viser relay
+count into the same limiter).
 """
 
 from __future__ import annotations
 
 import hmac
+import math
+import threading
+import time
+from collections import OrderedDict, deque
 from collections.abc import Iterator
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import Depends, Request
 from sqlalchemy.orm import Session
@@ -24,9 +33,94 @@ from app.settings import Settings
 TOKEN_COOKIE = "softmpc_token"
 
 
+#: Wrong tokens a client may present within FAILURE_WINDOW_S before it is refused (429).
+MAX_FAILURES = 20
+FAILURE_WINDOW_S = 60.0
+#: Clients remembered at most (the oldest are forgotten first), so the limiter's memory is bounded.
+MAX_CLIENTS = 10_000
+
+
 class Unauthorized(ApiError):
     def __init__(self, detail: str) -> None:
         super().__init__(401, detail)
+
+
+class TooManyFailures(ApiError):
+    def __init__(self, retry_after_s: float) -> None:
+        wait = max(1, math.ceil(retry_after_s))
+        super().__init__(
+            429,
+            f"too many wrong tokens from this client; retry in {wait} s",
+            headers={"Retry-After": str(wait)},
+        )
+
+
+class FailureLimiter:
+    """Failed token attempts per client key, in a sliding window (thread-safe, bounded memory)."""
+
+    def __init__(
+        self,
+        max_failures: int = MAX_FAILURES,
+        window_s: float = FAILURE_WINDOW_S,
+        max_clients: int = MAX_CLIENTS,
+    ) -> None:
+        self.max_failures, self.window_s, self.max_clients = max_failures, window_s, max_clients
+        self._failures: OrderedDict[str, deque[float]] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def retry_after(self, key: str, now: float | None = None) -> float:
+        """Seconds until ``key`` may try again (0: it may now)."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            q = self._failures.get(key)
+            if q is None:
+                return 0.0
+            while q and q[0] <= now - self.window_s:
+                q.popleft()
+            if len(q) < self.max_failures:
+                return 0.0
+            return q[0] + self.window_s - now
+
+    def failed(self, key: str, now: float | None = None) -> None:
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            q = self._failures.pop(key, None) or deque(maxlen=self.max_failures)
+            q.append(now)
+            self._failures[key] = q
+            while len(self._failures) > self.max_clients:
+                self._failures.popitem(last=False)
+
+
+def limiter(app: Any) -> FailureLimiter:
+    """The application's limiter (one per app, shared by the API, the login and the live-view relay)."""
+    lim: FailureLimiter | None = getattr(app.state, "auth_limiter", None)
+    if lim is None:
+        lim = app.state.auth_limiter = FailureLimiter()
+    return lim
+
+
+def client_key(conn: Any) -> str:
+    client = getattr(conn, "client", None)
+    return client.host if client is not None and client.host else "unknown"
+
+
+def check_token(conn: Any, presented: list[str]) -> bool:
+    """Whether one of ``presented`` is the configured token (True when none is configured), counting a wrong one
+    against the client; raises :class:`TooManyFailures` (429) while the client is over the limit."""
+    settings: Settings = conn.app.state.settings
+    expected = settings.api_token
+    if not expected:
+        return True
+    lim, key = limiter(conn.app), client_key(conn)
+    wait = lim.retry_after(key)
+    if wait > 0:
+        raise TooManyFailures(wait)
+    ok = False
+    for candidate in presented:
+        ok = hmac.compare_digest(candidate.encode(), expected.encode()) or ok
+    if presented and not ok:
+        lim.failed(key)
+    return ok
 
 
 def token_ok(settings: Settings, presented: str | None) -> bool:
@@ -48,8 +142,8 @@ def presented_token(request: Request) -> str | None:
 
 
 def require_token(request: Request) -> None:
-    settings: Settings = request.app.state.settings
-    if not token_ok(settings, presented_token(request)):
+    token = presented_token(request)
+    if not check_token(request, [token] if token else []):
         raise Unauthorized(
             "a valid bearer token (Authorization: Bearer ...) or softmpc_token cookie is required"
         )

@@ -61,11 +61,14 @@ def problem(status: int, detail: str, *, instance: str = "", errors: list[FieldE
 class ApiError(Exception):
     """Raise from a route for a 4xx problem; ``field`` names the offending input."""
 
-    def __init__(self, status: int, detail: str, *, field: str | None = None) -> None:
+    def __init__(
+        self, status: int, detail: str, *, field: str | None = None, headers: dict[str, str] | None = None
+    ) -> None:
         super().__init__(detail)
         self.status = status
         self.detail = detail
         self.field = field
+        self.headers = headers
 
 
 def _loc(loc: tuple[Any, ...] | list[Any]) -> str:
@@ -118,7 +121,7 @@ def install_error_handlers(app: FastAPI) -> None:
     async def _api(request: Request, exc: ApiError) -> Response:
         errors = [FieldError(field=exc.field, message=exc.detail)] if exc.field else []
         detail = f"{exc.field}: {exc.detail}" if exc.field else exc.detail
-        return problem(exc.status, detail, instance=request.url.path, errors=errors)
+        return problem(exc.status, detail, instance=request.url.path, errors=errors, headers=exc.headers)
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> Response:
@@ -163,7 +166,7 @@ class StrictJSONRoute(APIRoute):
 #: OpenAPI entries for the problem responses every /api/v1 route may give.
 PROBLEM_RESPONSES: dict[int | str, dict[str, Any]] = {
     code: {"model": Problem, "description": HTTPStatus(code).phrase}
-    for code in (400, 401, 404, 409, 413, 422)
+    for code in (400, 401, 403, 404, 409, 413, 415, 421, 422, 429)
 }
 
 

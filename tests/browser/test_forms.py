@@ -110,7 +110,7 @@ def test_login_only_returns_to_this_site(target: str | None, expected: str) -> N
 
 def test_pages_need_the_token_when_one_is_configured() -> None:
     app = create_app(Settings(data_dir=tempfile.mkdtemp(), live=False, api_token="t0ken"))
-    client = TestClient(app)
+    client = TestClient(app, base_url="http://127.0.0.1")
     r = client.get("/experiments?status=failed", follow_redirects=False)
     assert r.status_code == 303 and r.headers["location"] == "/login?next=/experiments%3Fstatus%3Dfailed"
     assert (

@@ -29,7 +29,7 @@ def test_a_public_bind_needs_a_token(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv("SOFTMPC_API_TOKEN", raising=False)
     with pytest.raises(ValidationError, match="SOFTMPC_API_TOKEN"):
         Settings(host="0.0.0.0")
-    assert Settings(host="0.0.0.0", api_token="s3cret").api_token == "s3cret"
+    assert Settings(host="0.0.0.0", api_token="s3cret-0123456789").api_token == "s3cret-0123456789"
 
 
 @pytest.mark.parametrize(("field", "value"), [("port", 70000), ("workers", 0), ("device", "tpu")])

@@ -17,7 +17,8 @@ from tests.hardware.conftest import hardware, wait_for
 
 def _client(tmp_path: Path, token: str | None = None) -> TestClient:
     settings = Settings(data_dir=tmp_path / "data", live=False, api_token=token)
-    return TestClient(create_app(settings))  # no lifespan: the e-stop needs no database
+    # no lifespan: the e-stop needs no database
+    return TestClient(create_app(settings), base_url="http://127.0.0.1")
 
 
 def test_rest_estop_vents_the_robot_and_stops_the_run(tmp_path: Path, emulator, monkeypatch) -> None:

@@ -272,7 +272,7 @@ def test_token_required_beyond_loopback(tmp_path: Path) -> None:
 
     with pytest.raises(ValidationError, match="SOFTMPC_API_TOKEN is required"):
         Settings(host="0.0.0.0", data_dir=tmp_path)
-    assert Settings(host="0.0.0.0", api_token="x", data_dir=tmp_path).api_token == "x"
+    assert Settings(host="0.0.0.0", api_token="x" * 16, data_dir=tmp_path).api_token == "x" * 16
 
 
 def test_readyz_reports_each_check(server: Server) -> None:

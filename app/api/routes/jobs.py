@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import re
 import time
 from collections.abc import AsyncIterator
 from typing import Annotated, Any, Literal
@@ -28,6 +29,35 @@ EVENT_POLL_S = 0.25
 #: A stream ends after this long (the client reconnects with Last-Event-ID), so none is open forever.
 MAX_STREAM_S = 600.0
 MAX_LOG_BYTES = 1_000_000
+#: The event-stream route's path (what StreamLimit counts).
+EVENTS_PATH = re.compile(r"^/api/v1/jobs/[^/]+/events/?$")
+
+
+class StreamLimit:
+    """ASGI middleware: at most ``limit`` event streams open at once (``Settings.max_event_streams``); one more
+    gets 429 with ``Retry-After`` before any work is done. A stream counts from its request to its last byte, so
+    every way it can end (done, reconnect, client gone, shutdown) frees its place."""
+
+    def __init__(self, app: Any, limit: int = 32) -> None:
+        self.app, self.limit, self.open = app, limit, 0
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        if scope["type"] != "http" or not EVENTS_PATH.match(scope.get("path", "")):
+            await self.app(scope, receive, send)
+            return
+        if self.open >= self.limit:
+            from app.api.errors import problem
+
+            detail = f"{self.limit} event streams are open already; retry shortly"
+            await problem(429, detail, instance=scope["path"], headers={"Retry-After": "5"})(
+                scope, receive, send
+            )
+            return
+        self.open += 1
+        try:
+            await self.app(scope, receive, send)
+        finally:
+            self.open -= 1
 
 
 def job_public(job: Job) -> dict[str, Any]:

@@ -2,17 +2,22 @@
 
 Same inputs (plant, params overrides, x0, u held or one 4-vector per step, dt, steps, seed, truth) and the
 same output ``{"t", "x", "state_names", "units"}`` (x: steps + 1 rows, x0 first). The plant is built as the
-CLI builds it (core.plants). The API runs synchronously, so it is bounded tighter than the CLI: at most
-10 000 steps and 10 simulated seconds per request (longer runs: a dataset job). A learned plant is addressed by a model record
-(``model_id``), never by a server path.
+CLI builds it (core.plants). The API answers while it waits, so it is bounded tighter than the CLI: at most
+10 000 steps and 10 simulated seconds per request, 5 for the rig (whose 1 ms physics with valves, hysteresis
+and sensing costs about four times the analytical model's per simulated second; longer runs: a dataset job).
+The simulation runs in a worker thread, never on the event loop, one at a time per service
+(:data:`MAX_RUNNING`), with at most :data:`MAX_WAITING` more waiting their turn; beyond that a request gets 429
+with ``Retry-After``. A learned plant is addressed by a model record (``model_id``), never by a server path.
 """
 
 from __future__ import annotations
 
+import asyncio
 import math
 from typing import Annotated, Any, Literal
 
 import numpy as np
+from fastapi import Request
 from pydantic import Field, ValidationError, model_validator
 from starlette.concurrency import run_in_threadpool
 
@@ -25,6 +30,11 @@ from core.state import P_MAX, P_MIN, default_x0
 router = api_router(tags=["simulate"])
 MAX_STEPS = 10_000
 MAX_SIM_S = 10.0
+#: The rig's bound on simulated seconds (its cost per simulated second is about 4× the analytical model's).
+MAX_RIG_SIM_S = 5.0
+#: Simulations running at once per service, and requests allowed to wait for their turn (429 beyond).
+MAX_RUNNING = 1
+MAX_WAITING = 4
 Pressure = Annotated[float, Field(ge=P_MIN, le=P_MAX)]
 Command = Annotated[list[Pressure], Field(min_length=4, max_length=4)]
 
@@ -49,6 +59,10 @@ class SimulateRequest(Strict):
     def _check(self) -> SimulateRequest:
         if self.steps * self.dt > MAX_SIM_S:
             raise ValueError(f"steps: steps × dt must be at most {MAX_SIM_S:g} simulated seconds")
+        if self.plant == "rig" and self.steps * self.dt > MAX_RIG_SIM_S:
+            raise ValueError(
+                f"steps: steps × dt must be at most {MAX_RIG_SIM_S:g} simulated seconds on the rig"
+            )
         if self.u and isinstance(self.u[0], list) and len(self.u) != self.steps:
             raise ValueError(f"u: a list of commands needs one 4-vector per step ({self.steps})")
         if self.x0 is not None:
@@ -98,8 +112,25 @@ def run_simulation(req: SimulateRequest, bundle: str | None = None) -> dict[str,
     return result
 
 
+class _Gate:
+    """At most MAX_RUNNING simulations at once and MAX_WAITING waiting (per event loop, i.e. per service)."""
+
+    def __init__(self) -> None:
+        self.running = asyncio.Semaphore(MAX_RUNNING)
+        self.admitted = 0
+
+
+def _gate(request: Request) -> _Gate:
+    gate: _Gate | None = getattr(request.app.state, "simulate_gate", None)
+    if gate is None:
+        gate = request.app.state.simulate_gate = _Gate()
+    return gate
+
+
 @router.post("/simulate", response_model=SimulateResponse, summary="Open-loop simulation (softmpc simulate)")
-async def simulate(req: SimulateRequest, db: DbDep, settings: SettingsDep) -> dict[str, Any]:
+async def simulate(
+    req: SimulateRequest, db: DbDep, settings: SettingsDep, request: Request
+) -> dict[str, Any]:
     bundle = None
     if req.model_id is not None:
         with db.read() as s:
@@ -108,4 +139,12 @@ async def simulate(req: SimulateRequest, db: DbDep, settings: SettingsDep) -> di
             if root is None or rec.status != "succeeded":
                 raise ApiError(422, f"model {req.model_id} has no bundle", field="body.model_id")
             bundle = str(root)
-    return await run_in_threadpool(run_simulation, req, bundle)
+    gate = _gate(request)
+    if gate.admitted >= MAX_RUNNING + MAX_WAITING:
+        raise ApiError(429, "too many simulations at once; retry shortly", headers={"Retry-After": "2"})
+    gate.admitted += 1
+    try:
+        async with gate.running:
+            return await run_in_threadpool(run_simulation, req, bundle)
+    finally:
+        gate.admitted -= 1
