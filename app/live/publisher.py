@@ -13,10 +13,18 @@ Wire format (one JSON object per datagram, ``v`` = 1)::
 
 The service sets ``SOFTMPC_LIVE_ADDRESS=host:port`` in its environment at start-up, so spawned workers inherit
 it; :func:`publisher_from_env` returns a publisher for it (or ``None`` when the live view is off).
+
+Authentication: the service also sets ``SOFTMPC_LIVE_SECRET`` (a random per-process secret, inherited by its
+workers the same way). With a secret, each datagram is ``b"SMPC1"`` + HMAC-SHA256(secret, payload) (32 bytes) +
+the JSON payload, and the service's receiver drops any datagram whose MAC does not match, so no other local
+process can inject or spoof a run in the view. Without one (a bare receiver in a test or a tool) datagrams are
+plain JSON.
 """
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import json
 import math
 import os
@@ -32,6 +40,31 @@ ENV_ADDRESS = "SOFTMPC_LIVE_ADDRESS"
 #: Largest datagram we send (loopback allows 65 507 bytes of UDP payload).
 MAX_DATAGRAM = 60_000
 WIRE_VERSION = 1
+#: Environment variable holding the shared secret of the service and its workers (hex).
+ENV_SECRET = "SOFTMPC_LIVE_SECRET"
+#: A signed datagram starts with this, then the 32-byte HMAC-SHA256 of the payload.
+MAC_PREFIX = b"SMPC1"
+MAC_BYTES = 32
+
+
+def _key(secret: str | bytes) -> bytes:
+    return secret.encode() if isinstance(secret, str) else secret
+
+
+def sign(payload: bytes, secret: str | bytes) -> bytes:
+    """``payload`` as a signed datagram (MAC_PREFIX + HMAC-SHA256(secret, payload) + payload)."""
+    return MAC_PREFIX + hmac.new(_key(secret), payload, hashlib.sha256).digest() + payload
+
+
+def verify(datagram: bytes, secret: str | bytes) -> bytes | None:
+    """The payload of a datagram signed with ``secret``; None when it is unsigned or its MAC is wrong."""
+    head = len(MAC_PREFIX) + MAC_BYTES
+    if len(datagram) < head or not datagram.startswith(MAC_PREFIX):
+        return None
+    mac, payload = datagram[len(MAC_PREFIX) : head], datagram[head:]
+    if not hmac.compare_digest(mac, hmac.new(_key(secret), payload, hashlib.sha256).digest()):
+        return None
+    return payload
 
 
 def parse_address(address: str | tuple[str, int]) -> tuple[str, int]:
@@ -89,7 +122,8 @@ class FramePublisher:
     ``address``: the receiver's ``"host:port"``; ``experiment_id``: the id the view lists (use the job's or the
     experiment record's id); ``job_id``: the job to cancel from the view's stop button (default: experiment_id);
     ``max_rate_hz``: most datagrams per second (the view draws at ≤ 60 Hz); ``queue_size``: frames kept
-    between sends (oldest dropped).
+    between sends (oldest dropped); ``secret``: signs every datagram (default: ``$SOFTMPC_LIVE_SECRET``, unset:
+    unsigned).
     """
 
     def __init__(
@@ -101,6 +135,7 @@ class FramePublisher:
         label: str = "",
         max_rate_hz: float = 60.0,
         queue_size: int = 8,
+        secret: str | bytes | None = None,
     ) -> None:
         if max_rate_hz <= 0:
             raise ValueError("max_rate_hz must be positive")
@@ -108,6 +143,7 @@ class FramePublisher:
         self.experiment_id = str(experiment_id)
         self.job_id = str(job_id) if job_id is not None else self.experiment_id
         self.label = label
+        self.secret = secret if secret is not None else (os.environ.get(ENV_SECRET) or None)
         self.interval_s = 1.0 / max_rate_hz
         self._queue: deque[dict[str, Any]] = deque(maxlen=queue_size)
         self._stop = threading.Event()
@@ -188,7 +224,8 @@ class FramePublisher:
             **body,
         }
         try:
-            self._sock.sendto(encode_message(message), self.address)
+            data = encode_message(message)
+            self._sock.sendto(sign(data, self.secret) if self.secret else data, self.address)
             self.sent += 1
         except (OSError, ValueError, TypeError):
             # Nobody listening, buffer full, or an unencodable frame: lose this frame, never raise into the loop.

@@ -3,12 +3,17 @@
 Workers' :class:`app.live.publisher.FramePublisher` send JSON datagrams here. For each experiment the receiver
 keeps the newest frame, a short history of angles and reference (for the plots and the trail), counters and
 whether the stream ended. The view reads :meth:`FrameReceiver.snapshot` / :meth:`FrameReceiver.get`.
+
+With a secret (the service's: ``$SOFTMPC_LIVE_SECRET`` by default) only datagrams signed with it are applied
+(``app.live.publisher.verify``); the others are counted in ``rejected`` and dropped, so another local process
+cannot make a run appear in the view or alter one.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import socket
 import threading
 import time
@@ -17,6 +22,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+from app.live.publisher import ENV_SECRET, MAC_BYTES, MAC_PREFIX, verify
 
 #: A stream with no datagram for this long (s) is listed as "stale" rather than "running".
 STALE_AFTER_S = 10.0
@@ -77,9 +84,12 @@ class LiveStream:
 
 
 class FrameReceiver:
-    """Receives frame datagrams on ``host:port`` (port 0: any free port; read ``.port``)."""
+    """Receives frame datagrams on ``host:port`` (port 0: any free port; read ``.port``); ``secret``: accept only
+    datagrams signed with it (default ``$SOFTMPC_LIVE_SECRET``; unset: plain JSON)."""
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 0) -> None:
+    def __init__(self, host: str = "127.0.0.1", port: int = 0, *, secret: str | bytes | None = None) -> None:
+        self.secret = secret if secret is not None else (os.environ.get(ENV_SECRET) or None)
+        self.rejected = 0
         family = socket.AF_INET6 if ":" in host else socket.AF_INET
         self._sock = socket.socket(family, socket.SOCK_DGRAM)
         self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
@@ -143,6 +153,14 @@ class FrameReceiver:
                     return
                 continue
             self.datagrams += 1
+            if self.secret:
+                payload = verify(data, self.secret)
+                if payload is None:
+                    self.rejected += 1  # unsigned or forged: never applied
+                    continue
+                data = payload
+            elif data.startswith(MAC_PREFIX):
+                data = data[len(MAC_PREFIX) + MAC_BYTES :]
             try:
                 self.handle(json.loads(data))
             except (ValueError, TypeError, KeyError):

@@ -10,7 +10,10 @@ viser is not ASGI, so it runs its own server on loopback and this router forward
 Auth: when ``Settings.api_token`` is set, each request must carry it as ``Authorization: Bearer <token>``, as
 ``?token=<token>`` or in the dashboard's cookie (``app.api.deps.TOKEN_COOKIE``; ``app.web.auth.SESSION_COOKIE``
 too). A page request with a valid ``?token=`` sets that cookie, because viser's client drops the query string
-when it opens its WebSocket.
+when it opens its WebSocket. Wrong tokens count into the API's per-client limiter (429 beyond it). The
+WebSocket relay refuses a foreign ``Origin`` (close 1008), so no other site's page can drive the view's
+buttons through a logged-in browser. Upstream, the relay adds the service's per-start secret
+(:data:`RELAY_HEADER`, ``app.state.live_secret``), without which viser answers nothing (app/live/service.py).
 """
 
 from __future__ import annotations
@@ -38,6 +41,8 @@ except ImportError:  # pragma: no cover
     SESSION_COOKIE = TOKEN_COOKIE
 
 router = APIRouter(include_in_schema=False)
+#: Header carrying the service's per-start secret to viser (only the relay sends it).
+RELAY_HEADER = "x-softmpc-relay"
 
 #: Response headers passed through from viser (everything else is dropped, Content-Encoding in particular).
 PASS_HEADERS = ("content-type", "last-modified", "etag")
@@ -58,11 +63,16 @@ def presented_tokens(conn: HTTPConnection) -> list[str]:
 
 
 def authorized(conn: HTTPConnection) -> bool:
-    """True when no token is configured, or one presented token matches it (constant-time)."""
-    expected = conn.app.state.settings.api_token
-    if not expected:
-        return True
-    return any(hmac.compare_digest(t.encode(), expected.encode()) for t in presented_tokens(conn))
+    """True when no token is configured, or one presented token matches it (constant-time; a wrong one counts
+    against the client: ``app.api.deps.TooManyFailures`` once it is over the limit)."""
+    from app.api.deps import check_token
+
+    return check_token(conn, list(dict.fromkeys(presented_tokens(conn))))
+
+
+def _upstream_headers(conn: HTTPConnection) -> dict[str, str]:
+    secret = getattr(conn.app.state, "live_secret", None)
+    return {RELAY_HEADER: secret} if secret else {}
 
 
 def _viser_port(conn: HTTPConnection) -> int | None:
@@ -89,15 +99,20 @@ async def viser_root(request: Request) -> Response:
 
 @router.api_route("/viser/{path:path}", methods=["GET", "HEAD"])
 async def viser_http(request: Request, path: str) -> Response:
-    if not authorized(request):
-        return PlainTextResponse("live view: a valid token is required", status_code=401)
+    from app.api.deps import TooManyFailures
+
+    try:
+        if not authorized(request):
+            return PlainTextResponse("live view: a valid token is required", status_code=401)
+    except TooManyFailures as exc:
+        return PlainTextResponse(exc.detail, status_code=429, headers=exc.headers)
     port = _viser_port(request)
     if port is None:
         return PlainTextResponse("the live view is off (SOFTMPC_LIVE=false) or not started", status_code=503)
     url = f"http://127.0.0.1:{port}/{path}"
     try:
         upstream = await _client(request).request(
-            request.method, url, headers={"accept-encoding": "identity"}
+            request.method, url, headers={"accept-encoding": "identity", **_upstream_headers(request)}
         )
     except httpx.HTTPError as exc:
         return PlainTextResponse(f"live view unreachable: {exc}", status_code=502)
@@ -139,7 +154,18 @@ async def _pump_to_client(ws: WebSocket, upstream: Any) -> None:
 
 async def viser_ws(ws: WebSocket) -> None:
     """Relay one browser WebSocket to viser's, both ways, until either side closes."""
-    if not authorized(ws):
+    from app.api.deps import TooManyFailures
+    from app.web.auth import foreign_origin
+
+    origin = ws.headers.get("origin")
+    if origin is not None and foreign_origin(origin, ws.headers.get("host", ""), ws.url.scheme, set()):
+        await ws.close(code=1008, reason="live view: cross-site WebSocket refused")
+        return
+    try:
+        ok = authorized(ws)
+    except TooManyFailures:
+        ok = False
+    if not ok:
         await ws.close(code=1008, reason="live view: a valid token is required")
         return
     port = _viser_port(ws)
@@ -154,6 +180,7 @@ async def viser_ws(ws: WebSocket) -> None:
             max_size=None,
             compression=None,
             open_timeout=10,
+            additional_headers=_upstream_headers(ws),
         )
     except (OSError, websockets.exceptions.WebSocketException, TimeoutError):
         await ws.close(code=1011, reason="live view unreachable")

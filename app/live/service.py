@@ -5,19 +5,67 @@ rolls a busy port over to the next free one; the bound port is read back with ``
 shutdown. The frame receiver's UDP address is published as ``SOFTMPC_LIVE_ADDRESS`` in the service's
 environment, so workers spawned afterwards inherit it (``app.live.publisher.publisher_from_env``), and as
 ``app.state.live.receiver_address``.
+
+Security: each start draws a random secret (``app.state.live_secret``). The viser server answers only requests
+that carry it in the :data:`RELAY_HEADER` header, which only the service's authenticated ``/viser`` relay adds
+(a page or process on this machine that opens viser's port directly gets 403, so its buttons, which call the
+API with the service's token, are out of reach); and it is published as ``SOFTMPC_LIVE_SECRET`` for the
+workers, whose live frames are signed with it (HMAC-SHA256) and checked by the receiver.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import hmac
+import http
 import logging
 import os
+import secrets
+import threading
+from collections.abc import Iterator
+from typing import Any
 
 from fastapi import FastAPI
 
-from app.live.publisher import ENV_ADDRESS
-from app.live.relay import router
+from app.live.publisher import ENV_ADDRESS, ENV_SECRET
+from app.live.relay import RELAY_HEADER, router
 from app.live.view import LiveView, default_catalog
+
+_serve_lock = threading.Lock()
+
+
+@contextlib.contextmanager
+def relay_only(secret: str) -> Iterator[None]:
+    """While viser starts its server inside this block, make that server refuse (403) every HTTP request and
+    WebSocket handshake that does not carry ``secret`` in :data:`RELAY_HEADER` (checked in constant time).
+
+    viser has no hook for this; it calls ``websockets.asyncio.server.serve(..., process_request=...)`` once, as
+    it starts (``ViserServer()`` returns once the port is bound), so the guard wraps that function for the
+    duration of the start only.
+    """
+    import websockets.asyncio.server as ws_server
+
+    original = ws_server.serve
+
+    def guarded(handler: Any, *args: Any, process_request: Any = None, **kwargs: Any) -> Any:
+        def check(connection: Any, request: Any) -> Any:
+            presented = request.headers.get(RELAY_HEADER, "")
+            if not hmac.compare_digest(presented.encode(), secret.encode()):
+                return connection.respond(
+                    http.HTTPStatus.FORBIDDEN, "live view: open it through the service's /viser/ relay\n"
+                )
+            return process_request(connection, request) if process_request is not None else None
+
+        return original(handler, *args, process_request=check, **kwargs)
+
+    with _serve_lock:
+        ws_server.serve = guarded  # type: ignore[misc,assignment]
+        try:
+            yield
+        finally:
+            ws_server.serve = original  # type: ignore[misc]
+
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +88,9 @@ def register(app: FastAPI) -> None:
         settings = app.state.settings
         if not settings.live:
             return
+        secret = secrets.token_hex(32)
+        os.environ[ENV_SECRET] = secret  # before the view's receiver is made: it takes the secret from here
+        app.state.live_secret = secret
         view = LiveView(
             host="127.0.0.1",
             port=settings.viser_port,
@@ -47,7 +98,12 @@ def register(app: FastAPI) -> None:
             api_base=f"http://127.0.0.1:{settings.port}" if settings.port else None,
             api_token=settings.api_token,
         )
-        await asyncio.to_thread(view.start)
+
+        def start() -> None:
+            with relay_only(secret):
+                view.start()
+
+        await asyncio.to_thread(start)
         app.state.live = view
         os.environ[ENV_ADDRESS] = view.receiver_address
         log.info("live view: viser on 127.0.0.1:%d, frames on udp %s", view.port, view.receiver_address)
@@ -59,6 +115,8 @@ def register(app: FastAPI) -> None:
         app.state.live = None
         if os.environ.get(ENV_ADDRESS) == view.receiver_address:
             del os.environ[ENV_ADDRESS]
+        if os.environ.get(ENV_SECRET) == getattr(app.state, "live_secret", None):
+            del os.environ[ENV_SECRET]
         await asyncio.to_thread(view.stop)
         client = getattr(app.state, "live_http", None)
         if client is not None:
