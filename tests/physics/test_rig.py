@@ -8,8 +8,10 @@ import pytest
 from core.plants.analytical import AnalyticalPlant
 from core.plants.rig import DEFAULTS, INSTANCE_RANGES, RigConfig, RigPlant, RigSim, draw_instance, resolve
 from core.plants.rig.calibration import (
+    FILL_OPERATING_POINTS,
     analytical_steady_angles,
     calibration_commands,
+    model_pressure_times,
     model_steady_angles,
     open_loop_gap,
     rig_pressure_times,
@@ -22,15 +24,17 @@ PRESSURE_STEPS = ((200.0, 400.0), (50.0, 350.0), (200.0, 30.0), (350.0, 50.0))
 
 @pytest.fixture(scope="module")
 def default_batch() -> dict[str, np.ndarray]:
-    """One batched 4.5 s run of the default rig: 28 held commands (read at 4 s) and the 4 pressure steps
-    (hold 3 s, step, 1.5 s) side by side."""
+    """One batched 4.5 s run of the default rig: 28 held commands (read at 4 s), the 4 pressure steps on chamber 1
+    and the 3 fill operating points on all four chambers (hold 3 s, step, 1.5 s) side by side."""
     cmds = calibration_commands(24, seed=5)
-    n = len(cmds) + len(PRESSURE_STEPS)
+    steps = [*PRESSURE_STEPS, *FILL_OPERATING_POINTS]
+    n = len(cmds) + len(steps)
     u = np.full((n, 4500, 4), 200.0)
     u[: len(cmds)] = cmds[:, None, :]
-    for i, (a, b) in enumerate(PRESSURE_STEPS):
-        u[len(cmds) + i, :3000, 0] = a
-        u[len(cmds) + i, 3000:, 0] = b
+    for i, (a, b) in enumerate(steps):
+        cols = slice(0, 1) if i < len(PRESSURE_STEPS) else slice(None)  # the operating points: all four
+        u[len(cmds) + i, :3000, cols] = a
+        u[len(cmds) + i, 3000:, cols] = b
     sim = RigSim(resolve(RigConfig(**NO_SENSE)), list(range(n)))
     x0 = np.zeros((n, 8))
     x0[:, :4] = 200.0
@@ -38,10 +42,11 @@ def default_batch() -> dict[str, np.ndarray]:
     x = sim.advance(u)
     tr = x[len(cmds) :, 3000:, 0]
     p0 = tr[:, 0]
-    p1 = np.array([b for _, b in PRESSURE_STEPS])
+    p1 = np.array([b for _, b in steps])
     frac = (tr - p0[:, None]) / (p1 - p0)[:, None]
     t63 = np.array([np.argmax(f >= 1 - np.exp(-1)) * 1e-3 for f in frac])
-    return {"cmds": cmds, "q": x[: len(cmds), 4000, 6:8], "t63": t63}
+    k = len(PRESSURE_STEPS)
+    return {"cmds": cmds, "q": x[: len(cmds), 4000, 6:8], "t63": t63[:k], "t63_all": t63[k:]}
 
 
 def _run(cfg: RigConfig, u: np.ndarray, x0: np.ndarray | None = None) -> np.ndarray:
@@ -89,12 +94,31 @@ def test_hysteresis_layer_gives_an_angle_pressure_loop() -> None:
 def test_pressure_rise_and_fall_are_direction_dependent_and_calibrated(default_batch: dict) -> None:
     t63 = default_batch["t63"]
     fill, vent = t63[:2], t63[2:]
-    assert np.all((fill >= 0.54) & (fill <= 0.64)), fill
+    # one chamber stepping (the joint bends, its volume grows): README's 0.54–0.62 s came from all four stepping
+    # (the test above); one chamber alone, the networks fill faster still (0.31–0.40 s), the rig in 0.50–0.64 s
+    assert np.all((fill >= 0.50) & (fill <= 0.64)), fill
     assert np.all((vent >= 0.07) & (vent <= 0.15)), vent
     # the analytical model's first-order pressures: ≈0.05 s both ways
     assert np.all(fill > 3 * vent.max())
     # the calibration module measures the same protocol
     assert np.allclose(rig_pressure_times(RigConfig(**NO_SENSE), window_s=0.8)[2:], vent, atol=2e-3)
+
+
+def test_fill_over_the_whole_range_follows_the_real_robot_networks(dlmpc_dir, default_batch: dict) -> None:
+    """Issue 16, 13: all four chambers stepping 50→250, 100→300, 200→400 kPa. The paper's real-robot networks take
+    ≈0.32, 0.36 and 0.60 s to 63 %: the top of the range fills slowly (supply-limited); the rig once took 0.35 s
+    at the top."""
+    from core.learning.dlmpc import load_dlmpc
+
+    net = model_pressure_times(load_dlmpc(dlmpc_dir), steps=FILL_OPERATING_POINTS, together=True)
+    # the networks' own figures (pinned: this is what the rig is calibrated to)
+    assert np.all((net[:2] >= 0.30) & (net[:2] <= 0.40)) and 0.55 <= net[2] <= 0.66, net
+    rig = default_batch["t63_all"]
+    assert np.all(np.abs(rig - net) <= 0.12 * net), (rig, net)  # within 12 % at every operating point
+    assert rig[2] >= 1.5 * rig[1], rig  # supply-limited at the top, as the networks are
+    # the calibration module measures the same protocol (interpolated between 1 ms samples)
+    mod = rig_pressure_times(RigConfig(**NO_SENSE), steps=FILL_OPERATING_POINTS, together=True, window_s=0.8)
+    assert np.allclose(mod, rig, atol=2e-3), (mod, rig)
 
 
 def test_rest_offset_layer_moves_the_balanced_rest_angle(default_batch: dict) -> None:

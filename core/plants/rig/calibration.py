@@ -1,6 +1,9 @@
 """The calibration checks of reality-gap.md, measured on a rig and on the paper's real-robot networks.
 
-- :func:`pressure_times`: time to 63 % of pressure steps (fill 200→400, 50→350; vent 200→30, 350→50 kPa).
+- :func:`rig_pressure_times` / :func:`model_pressure_times`: time to 63 % of pressure steps on chamber 1 (fill
+  200→400, 50→350; vent 200→30, 350→50 kPa), the other chambers held at 200 kPa; with ``together=True`` all four
+  chambers step at once (the joint stays near rest and the shared supply feeds four chambers), the protocol of
+  the fill over the whole range, :data:`FILL_OPERATING_POINTS` (50→250, 100→300, 200→400 kPa).
 - :func:`steady_angles`: angles after holding commands for 4 s from 200 kPa at rest.
 - :func:`open_loop_gap`: 2 s open-loop angle MAE of the analytical model from the rig's true state.
 """
@@ -20,6 +23,25 @@ from core.signals import make_signal
 from core.state import DT_MODEL, clamp_pressure
 
 PRESSURE_STEPS = ((200.0, 400.0), (50.0, 350.0), (200.0, 30.0), (350.0, 50.0))
+#: Fill steps over the whole range, all four chambers together: the paper's real-robot networks reach 63 % in
+#: ≈0.32 / 0.36 / 0.60 s (slow at the top: supply-limited).
+FILL_OPERATING_POINTS = ((50.0, 250.0), (100.0, 300.0), (200.0, 400.0))
+
+Steps = tuple[tuple[float, float], ...]
+
+
+def _step_commands(steps: Steps, together: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(before, after) commands (n, 4) kPa: chamber 1 steps (others at 200 kPa), or all four when ``together``."""
+    a = np.array([x for x, _ in steps], float)
+    b = np.array([y for _, y in steps], float)
+    u0 = np.full((len(steps), 4), 200.0)
+    u1 = u0.copy()
+    cols = slice(None) if together else slice(0, 1)
+    u0[:, cols] = a[:, None]
+    u1[:, cols] = b[:, None]
+    return u0, u1
+
+
 README_COMMANDS = ((300, 100, 250, 150), (100, 300, 150, 250), (30, 305, 200, 200), (200, 200, 200, 200))
 
 
@@ -35,18 +57,22 @@ def _start(n: int) -> np.ndarray:
     return x
 
 
-def rig_pressure_times(config: RigConfig, hold_s: float = 3.0, window_s: float = 1.5) -> np.ndarray:
-    """t63 (s) of the PRESSURE_STEPS on chamber 1 (others at 200 kPa): (4,)."""
+def rig_pressure_times(
+    config: RigConfig,
+    hold_s: float = 3.0,
+    window_s: float = 1.5,
+    *,
+    steps: Steps = PRESSURE_STEPS,
+    together: bool = False,
+) -> np.ndarray:
+    """t63 (s) of ``steps`` on chamber 1 (others at 200 kPa, or all four stepping when ``together``): (n,)."""
     rp = resolve(config)
-    sim = RigSim(rp, list(range(len(PRESSURE_STEPS))))
-    sim.reset(_start(len(PRESSURE_STEPS)))
+    sim = RigSim(rp, list(range(len(steps))))
+    sim.reset(_start(len(steps)))
     dt = sim.dt
-    u0 = np.full((len(PRESSURE_STEPS), 4), 200.0)
-    u0[:, 0] = [a for a, _ in PRESSURE_STEPS]
+    u0, u1 = _step_commands(steps, together)
     sim.advance(np.repeat(u0[:, None], round(hold_s / dt), 1))
     p_start = sim.x[:, 0].copy()
-    u1 = u0.copy()
-    u1[:, 0] = [b for _, b in PRESSURE_STEPS]
     tr = sim.advance(np.repeat(u1[:, None], round(window_s / dt), 1))[:, :, 0]
     return _t63(tr, p_start, u1[:, 0], dt)
 
@@ -63,23 +89,29 @@ def _t63(tr: np.ndarray, p0: np.ndarray, p1: np.ndarray, dt: float) -> np.ndarra
     return out
 
 
-def model_pressure_times(model: Any, hold_s: float = 3.0, window_s: float = 1.5) -> np.ndarray:
-    """t63 (s) of the PRESSURE_STEPS for a one-step model (.dt, .step) — the paper's networks or ours."""
-    n = len(PRESSURE_STEPS)
+def model_pressure_times(
+    model: Any,
+    hold_s: float = 3.0,
+    window_s: float = 1.5,
+    *,
+    steps: Steps = PRESSURE_STEPS,
+    together: bool = False,
+) -> np.ndarray:
+    """t63 (s) of ``steps`` for a one-step model (.dt, .step) — the paper's networks or ours — with the protocol
+    of :func:`rig_pressure_times`: (n,)."""
+    n = len(steps)
     x = torch.tensor(_start(n), dtype=torch.float32)
-    u0 = torch.full((n, 4), 200.0)
-    u0[:, 0] = torch.tensor([a for a, _ in PRESSURE_STEPS])
+    c0, c1 = _step_commands(steps, together)
+    u0, u1 = torch.tensor(c0, dtype=torch.float32), torch.tensor(c1, dtype=torch.float32)
     for _ in range(round(hold_s / model.dt)):
         x = model.step(x, u0)
     p0 = x[:, 0].double().numpy().copy()
-    u1 = u0.clone()
-    u1[:, 0] = torch.tensor([b for _, b in PRESSURE_STEPS])
     tr = []
     for _ in range(round(window_s / model.dt)):
         x = model.step(x, u1)
         tr.append(x[:, 0].double().numpy().copy())
     trace = np.concatenate([p0[:, None], np.stack(tr, 1)], 1)
-    return _t63(trace, p0, u1[:, 0].double().numpy(), model.dt)
+    return _t63(trace, p0, c1[:, 0], model.dt)
 
 
 def rig_steady_angles(config: RigConfig, commands: np.ndarray, hold_s: float = 4.0) -> np.ndarray:
@@ -143,9 +175,11 @@ def calibration_report(config: RigConfig | None = None, dlmpc_dir: str | None = 
     rig_t = rig_pressure_times(config)
     rig_q = rig_steady_angles(config, cmds)
     ana_q = analytical_steady_angles(config, cmds)
+    rig_all = rig_pressure_times(config, steps=FILL_OPERATING_POINTS, together=True)
     report: dict[str, Any] = {
         "fill_t63_s": rig_t[:2].round(3).tolist(),
         "vent_t63_s": rig_t[2:].round(3).tolist(),
+        "fill_all_chambers_t63_s": rig_all.round(3).tolist(),
         "rest_offset_rad": float(np.linalg.norm(rig_q[3] - ana_q[3])),
         "rest_angles_rad": rig_q[3].round(3).tolist(),
         "steady_rms_vs_analytical_rad": float(np.sqrt(((rig_q - ana_q) ** 2).sum(-1).mean())),
@@ -160,6 +194,11 @@ def calibration_report(config: RigConfig | None = None, dlmpc_dir: str | None = 
             {
                 "net_fill_t63_s": model_pressure_times(net)[:2].round(3).tolist(),
                 "net_vent_t63_s": model_pressure_times(net)[2:].round(3).tolist(),
+                "net_fill_all_chambers_t63_s": model_pressure_times(
+                    net, steps=FILL_OPERATING_POINTS, together=True
+                )
+                .round(3)
+                .tolist(),
                 "net_rest_angles_rad": net_q[3].round(3).tolist(),
                 "steady_rms_vs_real_robot_net_rad": float(np.sqrt(((rig_q - net_q) ** 2).sum(-1).mean())),
                 "analytical_rms_vs_real_robot_net_rad": float(np.sqrt(((ana_q - net_q) ** 2).sum(-1).mean())),

@@ -30,14 +30,14 @@ DEFAULTS: dict[str, Any] = {
     "alpha_fill": 3.0,  # 1/s, first-order pressures when the valve layer is off
     "alpha_vent": 12.0,
     # L2 valves and flow
-    "supply_kpa": 550.0,  # gauge
-    "supply_tau_s": 0.6,  # compressor refill time constant
-    "supply_sag": 0.15,  # chamber / reservoir volume ratio
-    "fill_conductance": 0.62,  # 1/s (normalised: ṗ_max = G · P_supply,abs)
-    "vent_conductance": 7.0,
-    "critical_ratio": 0.42,  # ISO 6358 b
-    "valve_band_kpa": 25.0,  # the embedded P loop saturates beyond this error
-    "volume_gain": 0.25,  # relative chamber volume change per rad of bend
+    "supply_kpa": 440.0,  # gauge: barely above the top command, so the top of the range fills supply-limited
+    "supply_tau_s": 0.9,  # compressor refill time constant
+    "supply_sag": 0.34,  # chamber / reservoir volume ratio
+    "fill_conductance": 0.89,  # 1/s (normalised: ṗ_max = G · P_supply,abs)
+    "vent_conductance": 6.5,
+    "critical_ratio": 0.45,  # ISO 6358 b
+    "valve_band_kpa": 21.0,  # the embedded P loop saturates beyond this error
+    "volume_gain": 0.3,  # relative chamber volume change per rad of bend
     "delay_ms": 10,  # tubing plus one sample of command latency
     # L3 nonlinear stiffness and friction
     "stiffen_onset": 0.8,  # fraction of the joint limit
