@@ -168,3 +168,40 @@ def test_bad_realtime_arguments_name_the_field() -> None:
         )
     with pytest.raises(ValueError, match="plant"):
         WallClockPlant(WallClockPlant(RelaxPlant()))
+
+
+@pytest.mark.parametrize("kind", ["rig", "learned"])
+def test_the_rig_and_the_learned_plant_run_in_wall_clock_time(
+    kind: str, request: pytest.FixtureRequest
+) -> None:
+    """Asynchronous planning against the rig (1 ms dynamics, its own irregular sensor samples) and the learned
+    plant (0.02 s steps), each stepped by a WallClockPlant; scored on their truth where they have one."""
+    from core.plants.base import Plant
+
+    plant: Plant
+    if kind == "rig":
+        from core.plants.rig.plant import RigPlant
+
+        plant = RigPlant()
+    else:
+        from core.learning.dlmpc import load_dlmpc
+        from core.learning.plant import LearnedPlant
+
+        plant = LearnedPlant(load_dlmpc(request.getfixturevalue("dlmpc_dir"), with_error=False))
+    ctrl = RampPlanner(sleep_s=0.03, dt=0.02)
+    res = run_closed_loop(
+        plant,
+        ctrl,
+        REF,
+        duration_s=0.4,
+        control_dt=0.02,
+        mode="realtime",
+        planning="async",
+        max_plan_age_s=1.0,
+    )
+    assert "safety_stop" not in res.meta and res.meta["clock"] == "wall"
+    assert res.meta["plant"]["kind"] == kind and "wall_clock" in res.meta
+    assert len(res.t) >= 3 and np.all(np.diff(res.t) >= 0)
+    assert res.latency_s is not None and np.all(res.latency_s >= 0.03)
+    assert np.all(np.isfinite(res.x_meas)) and res.u.min() >= 8 and res.u.max() <= 400
+    assert res.meta["wall_clock"]["states"] > len(res.t) / 2
