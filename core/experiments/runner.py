@@ -772,6 +772,7 @@ def _async_wall_loop(
         stop=done,
     )
     planner.want_elites = want_elites
+    own_shift = getattr(controller, "w_shift", None)  # restored after the run: the controller may be reused
     planner.thread.start()
     skipped = ticks = 0
     try:
@@ -871,6 +872,8 @@ def _async_wall_loop(
     finally:
         done.set()
         planner.thread.join(timeout=30.0)
+        if own_shift is not None and planner.set_shift is not None and not planner.thread.is_alive():
+            controller.w_shift = own_shift  # type: ignore[attr-defined]
     return {"ticks": float(ticks), "ticks_skipped": float(skipped), "generations": float(planner.generations)}
 
 

@@ -146,6 +146,7 @@ def test_async_nempc_tracks_and_its_warm_start_shifts_by_the_elapsed_time() -> N
         max_plan_age_s=1.0,
         on_frame=frames.append,
     )
+    torch.testing.assert_close(ctrl.w_shift, own)  # the controller's own shift again after the run
     # live frames carry the timing, and the elite paths the planner gathered on its own thread
     assert frames and {"plan_age_ms", "latency_ms", "deadline_misses"} <= set(frames[-1]["metrics"])
     assert any(len(f.get("elites", [])) > 0 for f in frames)
