@@ -33,7 +33,7 @@ class MPPIConfig(SamplingConfig):
     samples: int = Field(
         1500, ge=2, le=200_000, description="Sampled sequences per step (K in pytorch_mppi)."
     )
-    sigma: float = Field(20.0, ge=0, le=400, description="Noise std per knot and input (kPa): Σ = σ²·I.")
+    sigma: float = Field(40.0, ge=0, le=400, description="Noise std per knot and input (kPa): Σ = σ²·I.")
     temperature: float = Field(
         1.0, gt=0, le=1e9, description="λ: the cost scale of the exponential weighting (smaller = greedier)."
     )

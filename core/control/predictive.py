@@ -29,7 +29,7 @@ class PredictiveSamplingConfig(SamplingConfig):
 
     planner: Literal["ps"] = Field("ps", description="The planner kind (the planner spec's key).")
     samples: int = Field(1500, ge=2, le=200_000, description="Candidates per step, the nominal included.")
-    sigma: float = Field(20.0, ge=0, le=400, description="Std of the Gaussian perturbation per knot (kPa).")
+    sigma: float = Field(40.0, ge=0, le=400, description="Std of the Gaussian perturbation per knot (kPa).")
 
 
 class PredictiveSampling(SamplingPlanner):
