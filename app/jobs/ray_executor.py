@@ -13,13 +13,18 @@ the SQLite file. Consequences:
   that the task's error surfaces in the job process and the job is ``failed`` with that error. The job never
   stays ``running``: its own process keeps heartbeating while it waits, and if *it* dies, the supervisor's
   reaper/sweeper resolve it exactly as with the local executor;
-* resources per kind are declared in :data:`RESOURCES` and passed to ``.options(num_cpus=, num_gpus=)``.
+* resources per kind are declared in :data:`RESOURCES` and passed to ``.options(num_cpus=, num_gpus=)``;
+* a local Ray (no ``ray_address``) binds and talks on 127.0.0.1 only (:func:`connect`): its node address is the
+  loopback address and the dashboard is off, so nothing of it listens beyond loopback. A cluster is reached only
+  at an address configured explicitly (``SOFTMPC_RAY_ADDRESS``).
 """
 
 from __future__ import annotations
 
 import functools
+import ipaddress
 import logging
+import os
 import signal
 import threading
 import time
@@ -45,10 +50,41 @@ class RayTaskFailed(RuntimeError):
     """A Ray task failed for good (its worker crashed more often than the retry policy allows, or it raised)."""
 
 
+#: Ray reads this at import: when false, a node's own address is the loopback address, not the address of the
+#: network interface (its name speaks of Windows and macOS, where that is the default; it means the same on Linux).
+LOOPBACK_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+LOOPBACK = "127.0.0.1"
+
+
+def is_loopback(address: str | None) -> bool:
+    """Whether ``address`` (``host:port`` or a host; None: a local Ray) names this machine's loopback."""
+    if not address:
+        return True
+    host = address.rsplit(":", 1)[0].strip("[]") if address.count(":") <= 1 or "]" in address else address
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def _loopback_only() -> None:
+    """Make this process, and the Ray processes it starts (they inherit the environment), take 127.0.0.1 as the
+    node's address: Ray resolves an explicit ``_node_ip_address="127.0.0.1"`` back to the interface address, and
+    binds its servers (GCS, raylet, object manager, workers) to the node address."""
+    os.environ[LOOPBACK_ENV] = "0"
+    from ray._private import ray_constants
+
+    ray_constants.ENABLE_RAY_CLUSTER = False  # in case Ray was imported before the variable was set
+
+
 def connect(address: str | None, *, num_cpus: int | None = None) -> str:
     """Join the cluster at ``address`` (or start a local Ray with ``num_cpus``); returns the GCS address.
 
-    Idempotent in one process. The Ray dashboard is not started (the service is the system of record).
+    Idempotent in one process. The Ray dashboard is not started (the service is the system of record). A local
+    Ray, and a driver joining one at a loopback address, use 127.0.0.1 as the node's address: every Ray server
+    binds there, so nothing listens beyond loopback unless a cluster's address is configured.
     """
     try:
         import ray
@@ -56,6 +92,8 @@ def connect(address: str | None, *, num_cpus: int | None = None) -> str:
         raise RuntimeError("executor=ray needs Ray: pip install -e '.[ray]'") from None
 
     if not ray.is_initialized():
+        if is_loopback(address):
+            _loopback_only()
         # ray.init installs its own SIGTERM handler in a driver (sys.exit); the job's cancel handler must stay.
         main = threading.current_thread() is threading.main_thread()
         previous = signal.getsignal(signal.SIGTERM) if main else None

@@ -8,6 +8,7 @@ import numpy as np
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from torch.nn import functional as F
 
 from core.control import NEMPC, NEMPCConfig
 from core.learning.config import GuardConfig, PaperNetConfig
@@ -66,16 +67,94 @@ def test_fused_equals_the_nets_it_replaces(
         assert fused.hidden % pad_to == 0 and fused.hidden >= hidden
 
 
+#: float32 unit roundoff.
+U32 = 2.0**-24
+
+
+def _gamma(k: int) -> float:
+    """γ_k = k·u/(1 − k·u): the relative error bound of k float32 roundings (a sum of k terms), Higham §3.1."""
+    return k * U32 / (1 - k * U32)
+
+
+def _plain_bound(model64: DlmpcModel, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """Per-element bound (B, 8) on |float32 DlmpcModel.step − exact| from float rounding alone: each product of k
+    terms errs by at most γ_k·(|W|·|h| + |b|), an input error passes through |W| (LeakyReLU is 1-Lipschitz),
+    normalisation, scaling and the sums add one rounding each. Magnitudes from the float64 model ``model64``."""
+    nets = [model64.sim] + ([model64.err] if model64.err is not None else [])
+    err, dx = torch.zeros_like(x), torch.zeros_like(x)
+    for net in nets:
+        z = torch.cat([u, x], -1)
+        mean = torch.cat([net.action_mean, net.state_mean])
+        std = torch.cat([net.action_std, net.state_std])
+        zt = (z - mean) / std
+        e = _gamma(2) * zt.abs()  # a subtraction and a division
+        lin1, lin2 = net.linear[0], net.hidden[0][1]  # type: ignore[index]
+        assert isinstance(lin1, torch.nn.Linear) and isinstance(lin2, torch.nn.Linear)
+        w1, b1, w2, b2, w3, b3 = lin1.weight, lin1.bias, lin2.weight, lin2.bias, net.out.weight, net.out.bias
+        a1 = zt @ w1.T + b1
+        e = e @ w1.abs().T + _gamma(w1.shape[1] + 1) * (zt.abs() @ w1.abs().T + b1.abs())
+        h1 = F.leaky_relu(a1, 0.01)
+        e = e + U32 * a1.abs()
+        a2 = h1 @ w2.T + b2
+        e = e @ w2.abs().T + _gamma(w2.shape[1] + 1) * (h1.abs() @ w2.abs().T + b2.abs())
+        h2 = F.leaky_relu(a2, 0.01)
+        e = e + U32 * a2.abs()
+        o = h2 @ w3.T + b3
+        e = e @ w3.abs().T + _gamma(w3.shape[1] + 1) * (h2.abs() @ w3.abs().T + b3.abs())
+        err = (
+            err
+            + e * net.output_std * (1 + U32)
+            + _gamma(2) * (o.abs() * net.output_std + net.output_mean.abs())
+        )
+        dx = dx + o * net.output_std + net.output_mean
+    return err + U32 * (len(nets) - 1) * dx.abs() + U32 * (x + dx).abs()
+
+
+def _fused_bound(fused: FusedPublicStep, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """The same bound (B, 8) for the fused path: its three products (13, H', N·H' terms), the float64-folded
+    weights' own rounding to float32 (one more term each) and the final + x."""
+    w1, w2, w3 = fused.w1.double(), fused.w2.double(), fused.w3.double()
+    hp, n = fused.hidden, fused.n_nets
+    z = torch.cat([u, x, torch.ones(x.shape[0], 1, dtype=x.dtype)], -1)
+    a1 = z @ w1
+    e1 = _gamma(z.shape[1] + 1) * (z.abs() @ w1.abs())
+    h1 = F.leaky_relu(a1, 0.01)
+    e1 = e1 + U32 * a1.abs()
+    err, out = torch.zeros_like(x), torch.zeros_like(x)
+    for i in range(n):
+        blk = slice(i * hp, (i + 1) * hp)
+        a2 = h1[:, blk] @ w2[i]
+        e2 = e1[:, blk] @ w2[i].abs() + _gamma(hp + 1) * (h1[:, blk].abs() @ w2[i].abs())
+        h2 = F.leaky_relu(a2, 0.01)
+        e2 = e2 + U32 * a2.abs()
+        err = err + e2 @ w3[i].abs() + _gamma(n * hp + 2) * (h2.abs() @ w3[i].abs())
+        out = out + h2 @ w3[i]
+    return err + U32 * (out + x).abs()
+
+
 def test_the_paper_networks_fused_match_within_float_rounding(dlmpc_dir: Path) -> None:
+    """Fused and unfused float32 steps both lie within the float-rounding bound of their sizes (products of 13,
+    505–512 and 1024 terms, the magnitudes of their weights and activations) of the float64 step: whatever the
+    kernels' summation order, blocking or FMA, and however loaded the machine. A fusion defect (a lost bias, a
+    wrong fold or pad) moves the step by far more."""
     model = load_dlmpc(dlmpc_dir, with_error=True)
     fused = fuse_for_inference(model)
     assert isinstance(fused, FusedPublicStep) and fused.n_nets == 2 and fused.hidden == 512
     x, u = _batch(1500, 0)
-    # float64 reference: the fused fp32 path is no further from it than the unfused fp32 path, up to 2x
-    ref = load_dlmpc(dlmpc_dir, with_error=True, dtype=torch.float64).step(x.double(), u.double())
-    e_fused = (fused.step(x, u).double() - ref).abs().max().item()
-    e_plain = (model.step(x, u).double() - ref).abs().max().item()
-    assert e_fused <= 2 * e_plain + 1e-6
+    model64 = load_dlmpc(dlmpc_dir, with_error=True, dtype=torch.float64)
+    x64, u64 = x.double(), u.double()
+    ref = model64.step(x64, u64)
+    slack = 1e-9  # the float64 reference's own rounding, far below
+    e_fused = (fused.step(x, u).double() - ref).abs()
+    e_plain = (model.step(x, u).double() - ref).abs()
+    b_fused, b_plain = _fused_bound(fused, x64, u64), _plain_bound(model64, x64, u64)
+    assert bool((e_fused <= b_fused + slack).all()), float((e_fused - b_fused).max())
+    assert bool((e_plain <= b_plain + slack).all()), float((e_plain - b_plain).max())
+    # the bound says something: below 0.2 % of the state's scale (pressures ≤ 400 kPa, angles ≤ 2 rad)
+    assert float(b_fused[:, :4].max()) < 1.0 and float(b_fused[:, 4:].max()) < 0.1
+    # and a defect shows: the error network's output left out moves the step far beyond it
+    alone = FusedPublicStep([model.sim], dt=model.dt)
+    assert bool(((alone.step(x, u).double() - ref).abs() > b_fused).any())
 
 
 def test_guards_are_applied_like_the_step_model() -> None:

@@ -56,12 +56,14 @@ def test_expand_is_the_full_grid() -> None:
 
 
 def test_batch_job_on_ray_fans_out_and_aggregates(supervisor: Any) -> None:
-    params = {
-        "plant": "rig",
+    from core.experiments.spec import ExperimentSpec
+
+    base = ExperimentSpec.model_validate({"plant": {"plant": "rig"}, "duration_s": 0.3})
+    params = {  # what POST /experiment-batches enqueues
         "seeds": [0, 1],
         "instance_seeds": [None, 5],
         "controllers": {"small": {"population": 32, "control_dt": 0.02}},
-        "duration_s": 0.3,
+        "experiment": base.model_dump(mode="json"),
     }
     with supervisor.db.write() as s:
         job_id = int(store.enqueue(s, "experiment_batch", params).id)

@@ -15,7 +15,7 @@ from app.jobs import store
 from app.jobs.ray_executor import ray_map
 from core.data.format import load_dataset
 from core.data.generate import generate_dataset
-from tests.ray.conftest import request_cancel, wait_job
+from tests.ray.conftest import AFTERMATH_S, request_cancel, wait_job
 
 
 def _crash_first_times(arg: tuple[str, int, int]) -> int:
@@ -37,7 +37,9 @@ def test_crashed_ray_worker_is_retried_once_by_policy(tmp_path: Path, ray_addres
 
 def _enqueue_dataset(sup: Any, **params: Any) -> int:
     with sup.db.write() as s:
-        rec = DatasetRecord(name="ray", params=params, plant=params["plant"], status="queued", origin="api")
+        rec = DatasetRecord(
+            name="ray", params=params, plant=params["plant"]["plant"], status="queued", origin="api"
+        )
         s.add(rec)
         s.flush()
         job = store.enqueue(s, "dataset", params, rec)
@@ -47,9 +49,9 @@ def _enqueue_dataset(sup: Any, **params: Any) -> int:
 
 
 def test_dataset_job_on_ray_records_the_same_dataset_as_local(supervisor: Any) -> None:
-    params = {"plant": "analytical", "runs": 12, "duration_s": 0.5, "seed": 5, "chunks": 3}
+    params = {"plant": {"plant": "analytical"}, "runs": 12, "duration_s": 0.5, "seed": 5, "chunks": 3}
     job_id = _enqueue_dataset(supervisor, **params)
-    status, error = wait_job(supervisor, job_id, timeout=90)
+    status, error = wait_job(supervisor, job_id)
     assert status == "succeeded", error
     with supervisor.db.read() as s:
         job = s.get(Job, job_id)
@@ -84,7 +86,7 @@ def _chunk_worker_pids() -> list[int]:
 
 
 def test_killed_ray_workers_leave_the_job_failed_never_running(supervisor: Any) -> None:
-    params = {"plant": "analytical", "runs": 4, "duration_s": 60.0, "seed": 1, "chunks": 2}
+    params = {"plant": {"plant": "analytical"}, "runs": 4, "duration_s": 60.0, "seed": 1, "chunks": 2}
     job_id = _enqueue_dataset(supervisor, **params)
     killed: set[int] = set()
 
@@ -94,20 +96,26 @@ def test_killed_ray_workers_leave_the_job_failed_never_running(supervisor: Any) 
                 killed.add(pid)
                 os.kill(pid, 9)
 
-    status, error = wait_job(supervisor, job_id, timeout=90, on_poll=kill_chunk_workers)
+    status, error = wait_job(supervisor, job_id, on_poll=kill_chunk_workers)
     assert killed, "no Ray worker ran a chunk"
     assert status == "failed"
     assert "RayTaskFailed" in error and "retry policy" in error
-    time.sleep(0.3)
-    with supervisor.db.read() as s:
-        job = s.get(Job, job_id)
-        assert job is not None and job.status == "failed"
-        rec = s.get(DatasetRecord, job.record_id)
-        assert rec is not None and rec.status == "failed"
+    deadline = time.monotonic() + AFTERMATH_S  # the record follows its job: wait for it, don't guess how long
+    while True:
+        with supervisor.db.read() as s:
+            job = s.get(Job, job_id)
+            assert job is not None and job.status == "failed"
+            rec = s.get(DatasetRecord, job.record_id)
+            assert rec is not None
+            rec_status = rec.status
+        if rec_status == "failed" or time.monotonic() > deadline:
+            break
+        time.sleep(0.2)
+    assert rec_status == "failed"
 
 
 def test_cancelled_ray_dataset_job_is_cancelled_and_its_tasks_end(supervisor: Any) -> None:
-    params = {"plant": "analytical", "runs": 4, "duration_s": 60.0, "seed": 2, "chunks": 2}
+    params = {"plant": {"plant": "analytical"}, "runs": 4, "duration_s": 60.0, "seed": 2, "chunks": 2}
     job_id = _enqueue_dataset(supervisor, **params)
     requested = False
 
@@ -117,9 +125,9 @@ def test_cancelled_ray_dataset_job_is_cancelled_and_its_tasks_end(supervisor: An
             request_cancel(supervisor, job_id)
             requested = True
 
-    status, error = wait_job(supervisor, job_id, timeout=90, on_poll=cancel_once_chunks_run)
+    status, error = wait_job(supervisor, job_id, on_poll=cancel_once_chunks_run)
     assert requested and status == "cancelled", error
-    deadline = time.monotonic() + 15
+    deadline = time.monotonic() + AFTERMATH_S
     while _chunk_worker_pids() and time.monotonic() < deadline:
         time.sleep(0.2)
     assert _chunk_worker_pids() == []

@@ -13,8 +13,8 @@ from app.db.models import Job, MetricPoint, Model
 from app.jobs import store
 from core.data.format import save_dataset
 from core.data.generate import generate_dataset
-from core.learning.bundle import load_bundle
 from core.experiments.sweep import CURRICULA, SEARCH_SPACE, trial_config
+from core.learning.bundle import load_bundle
 from tests.ray.conftest import request_cancel, wait_job
 
 

@@ -17,14 +17,20 @@ from app.db.recording import record
 from tests.service.conftest import Server, wait_job
 
 ST = Path(sys.executable).parent / "schemathesis"
+#: The fuzzer's work is bounded by its examples (``--max-examples`` per operation, a fixed seed, the coverage
+#: phase's deterministic cases), not by the clock: these are only safety nets against a hang, generous enough for
+#: a machine at twice the load of a whole-suite run (the run took up to ~240 s there, CI stops at 90 min).
+RUN_SAFETY_NET_S = 1800
+REQUEST_SAFETY_NET_S = 180
 
 
 def test_schemathesis_finds_no_server_error_and_no_schema_violation(
     tmp_path: Path, artifacts_dir: Path
 ) -> None:
-    """Bounded examples per operation, fixed seed, against a service that queues jobs but starts none (a fuzzer's
-    valid POST /pipelines would otherwise run a whole reproduce). The event stream is left out: for an existing
-    job it stays open until the job ends, which a fuzzer cannot wait for (tests/service/test_jobs.py covers it)."""
+    """Bounded examples per operation (6), fixed seed, no time bound but a safety net (:data:`RUN_SAFETY_NET_S`),
+    against a service that queues jobs but starts none (a fuzzer's valid POST /pipelines would otherwise run a
+    whole reproduce). The event stream is left out: for an existing job it stays open until the job ends, which a
+    fuzzer cannot wait for (tests/service/test_jobs.py covers it)."""
     data = tmp_path / "data"
     with record("dataset", params={"plant": "rig"}, seed=1, data_dir=data, tags=["x"]) as rec:
         (rec.artifact_dir / "metadata.json").write_text("{}")  # something for the artifact routes to find
@@ -33,9 +39,10 @@ def test_schemathesis_finds_no_server_error_and_no_schema_violation(
         r = subprocess.run(
             [str(ST), "run", f"{srv.url}/openapi.json", "--checks", "not_a_server_error,response_schema_conformance",
              "--max-examples", "6", "--seed", "20211", "--workers", "1", "--generation-database", "none",
-             "--phases", "coverage,fuzzing", "--request-timeout", "30", "--exclude-path-regex", ".*/events$",
+             "--phases", "coverage,fuzzing", "--request-timeout", str(REQUEST_SAFETY_NET_S),
+             "--exclude-path-regex", ".*/events$",
              "--no-color", "--report", "junit", "--report-junit-path", str(artifacts_dir / "schemathesis.xml")],
-            capture_output=True, text=True, timeout=240, cwd=tmp_path,  # its cache stays out of the tree
+            capture_output=True, text=True, timeout=RUN_SAFETY_NET_S, cwd=tmp_path,  # its cache stays out of the tree
         )  # fmt: skip
         assert r.returncode == 0, r.stdout[-8000:] + r.stderr[-2000:]
         assert "Tested:" in r.stdout
