@@ -186,12 +186,18 @@ def test_the_forms_take_the_typed_configs_defaults_and_bounds(service: Service, 
     pg = page.page
     pg.goto("/new/experiment")
     wait_ready(pg)
-    population = pg.locator('[data-path="nempc.population"]')
+    # The planner's fields: the body's "nempc" group, or the "planner" union's NEMPC variant.
+    population = pg.locator(
+        '[data-path="nempc.population"]:not([disabled]), [data-path="planner.population"]:not([disabled])'
+    )
     assert population.input_value() == str(nempc["population"]["default"])
     assert population.get_attribute("min") == str(int(nempc["population"]["minimum"]))
     assert population.get_attribute("max") == str(int(nempc["population"]["maximum"]))
     # An exclusive bound (HTML cannot express it) is checked by the page's own script.
-    elite = pg.locator('[data-path="nempc.elite_fraction"]')
+    elite = pg.locator(
+        '[data-path="nempc.elite_fraction"]:not([disabled]), '
+        '[data-path="planner.elite_fraction"]:not([disabled])'
+    )
     elite.fill("1")
     assert elite.evaluate("e => e.checkValidity()") is False
     elite.fill("0.5")
@@ -211,7 +217,7 @@ def test_an_invalid_value_shows_that_fields_error_and_creates_nothing(
     # Keyboard: the first Tab reaches the skip link.
     pg.keyboard.press("Tab")
     assert pg.evaluate("document.activeElement.textContent.trim()") == "Skip to content"
-    pg.select_option('[data-path="plant"]', label="analytical")
+    pg.select_option('[data-path="plant"], [data-variant="plant"]', label="analytical")
     pg.fill('[data-path="duration_s"]', "2")
 
     # 1. In the browser: runs = 0 is below the schema's minimum; nothing is sent.

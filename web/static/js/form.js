@@ -30,11 +30,13 @@ export function init() {
       for (const body of form.querySelectorAll(`[data-variant-of="${CSS.escape(sel.dataset.variant)}"]`)) {
         const on = body.dataset.variantValue === sel.value;
         body.hidden = !on;
-        for (const input of body.querySelectorAll("[data-path]")) input.disabled = !on || input.closest(".off") !== null;
+        // A variant nested in another variant that is not chosen (hardware's transport) stays off as well.
+        const outerOff = body.parentElement?.closest("[data-variant-of][hidden]") != null;
+        for (const input of body.querySelectorAll("[data-path]")) input.disabled = !on || outerOff || input.closest(".off") !== null;
       }
     };
     variantSyncs.push(sync);
-    sel.addEventListener("change", sync);
+    sel.addEventListener("change", syncVariants); // outer first, in document order: nested ones follow
     form.addEventListener("reset", () => setTimeout(sync, 0));
   }
   syncVariants();
@@ -379,6 +381,7 @@ function collect() {
   }
   for (const sel of form.querySelectorAll("[data-variant]")) {
     if (sel.closest(".off")) continue; // the variant's group is not set: it is not sent at all
+    if (sel.closest("[data-variant-of][hidden]")) continue; // inside a variant that is not chosen (hardware's transport)
     let node = bodyObj;
     const parts = sel.dataset.variant.split(".");
     for (const p of parts) node = node[p] ||= {};
