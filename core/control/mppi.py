@@ -8,7 +8,8 @@ The nominal knot sequence U (K, 4) kPa; per :meth:`MPPI.step`, all on the model'
 3. v = clip(U + ε) to the input bounds *before* the rollout, and ε ← v − U (pytorch_mppi's bounded noise);
 4. S = J(v) (Eq. 7 + state-bound penalty, non-finite → +∞), plus with ``control_cost`` pytorch_mppi's / Williams'
    λ Σ_k U_kᵀ Σ⁻¹ ε_k (off by default: with absolute pressures as inputs it pulls U toward 0 kPa);
-5. w = exp(−(S − min S)/λ) / Σ exp(…) (a +∞ cost weighs exactly 0); U ← U + Σᵢ wᵢ εᵢ — a convex combination of
+5. w = exp(−(S − min S)/λ) / Σ exp(…) (a +∞ cost weighs exactly 0; with ``ess_target`` λ is chosen each step
+   from a log grid relative to the spread of S so that 1/Σw² is nearest ``ess_target``·N); U ← U + Σᵢ wᵢ εᵢ — a convex combination of
    clipped samples, so U never leaves the bounds; the first input of U is applied.
 If no sample is finite, U stays and the last input is held. ``last_plan`` / ``last_cost`` are the lowest-cost
 sample's (the weighted mean that is applied is not rolled out again).
@@ -43,11 +44,20 @@ class MPPIConfig(SamplingConfig):
     control_cost: bool = Field(
         False, description="Add the original λ·Uᵀ Σ⁻¹ ε control cost to each sample's cost (pytorch_mppi's)."
     )
+    ess_target: float | None = Field(
+        None,
+        gt=0,
+        le=1,
+        description="Adapt λ each step so that the effective sample size 1/Σw² is near this fraction of the "
+        "samples (None: the fixed temperature).",
+    )
 
     @model_validator(mode="after")
     def _check_mppi(self) -> MPPIConfig:
         if self.control_cost and self.sigma <= 0:
             raise ValueError("sigma: must be > 0 with control_cost")
+        if self.control_cost and self.ess_target is not None:
+            raise ValueError("ess_target: not with control_cost (its term scales with λ)")
         return self
 
 
@@ -64,6 +74,10 @@ class MPPI(SamplingPlanner):
         self.nominal = torch.empty(cfg.knots, N_INPUT, device=self.device)
         #: (N,) the weights of the last step's samples (for inspection and the effective sample size).
         self.weights: torch.Tensor | None = None
+        #: λ used at the last step (``ess_target``: adapted; a 0-d tensor then).
+        self.temperature: float | torch.Tensor = cfg.temperature
+        #: λ candidates relative to the cost spread (``ess_target``): 10^-3 … 10^3, 61 points (10^0.1 apart).
+        self._lam_grid = torch.logspace(-3, 3, 61, device=self.device)
         self.reset()
 
     def reset(self, x0: np.ndarray | torch.Tensor | None = None) -> None:
@@ -75,6 +89,19 @@ class MPPI(SamplingPlanner):
     def rollouts_per_step(self) -> int:
         """``samples``."""
         return self.config.samples
+
+    def _temperature(self, shifted: torch.Tensor, finite: torch.Tensor, target: float) -> torch.Tensor:
+        """λ from a log grid (relative to the spread of the finite costs) whose effective sample size is
+        nearest ``ess_target``·N; one batched evaluation of every grid point, no host copy. Returns a 0-d tensor."""
+        s = torch.where(finite, shifted, 0.0)
+        n_fin = finite.sum().clamp_min(1)
+        spread = (s.sum() / n_fin).clamp_min(1e-12)  # mean excess over the best cost
+        grid = spread * self._lam_grid  # (G,)
+        w = torch.exp(-shifted[None] / grid[:, None])  # (G, N)
+        w = w / w.sum(1, keepdim=True).clamp_min(1e-30)
+        ess = 1.0 / (w * w).sum(1).clamp_min(1e-30)
+        pick = torch.argmin((ess - target * self.config.samples).abs())
+        return grid[pick]
 
     @property
     def effective_samples(self) -> float:
@@ -102,7 +129,10 @@ class MPPI(SamplingPlanner):
         beta = cost[best]
         any_finite = torch.isfinite(beta)
         shifted = torch.where(finite, cost - torch.where(any_finite, beta, 0.0), float("inf"))
-        w = torch.exp(-shifted / cfg.temperature)  # exp(−inf) = 0 exactly
+        target = cfg.ess_target
+        lam = cfg.temperature if target is None else self._temperature(shifted, finite, target)
+        self.temperature = lam
+        w = torch.exp(-shifted / lam)  # exp(−inf) = 0 exactly
         w = w / w.sum().clamp_min(1e-30)  # ≥ 1 (the best sample's weight is exp(0)) when any is finite
         updated = self.nominal + torch.einsum("n,nkc->kc", w, eps)
         self.nominal = torch.where(any_finite, self._clip(updated), self.nominal)

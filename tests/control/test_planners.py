@@ -270,6 +270,18 @@ def test_mppi_weights_are_a_distribution_and_nan_samples_weigh_nothing() -> None
     assert hot.effective_samples == pytest.approx(256, rel=1e-3)  # λ → ∞: the plain mean
 
 
+@pytest.mark.parametrize("target", [0.05, 0.3])
+def test_mppi_adapts_its_temperature_to_the_effective_sample_size(target: float, toy: ToyJoint) -> None:
+    p = MPPI(toy, MPPIConfig(samples=400, ess_target=target, knots=2, horizon=3))
+    x0 = default_x0()
+    p.reset(x0)
+    for goal in (_goal(0.5, -0.4), _goal(-0.2, 0.1)):
+        p.step(x0, goal)
+        assert target * 400 / 1.5 <= p.effective_samples <= target * 400 * 1.5  # grid points 10^0.1 apart
+    with pytest.raises(ValidationError, match="ess_target"):
+        MPPIConfig(ess_target=0.1, control_cost=True)
+
+
 def test_noise_smoothing_and_coloured_noise_keep_unit_variance() -> None:
     g = torch.Generator().manual_seed(0)
     cpu = torch.device("cpu")
