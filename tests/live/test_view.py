@@ -149,12 +149,16 @@ def test_each_browser_follows_its_own_experiment(service: tuple[Any, str]) -> No
     b = FramePublisher(view.receiver_address, "702", max_rate_hz=100, label="run b")
     stop = threading.Event()
 
+    def planned(t: float, u: float, v: float) -> dict[str, Any]:
+        # a 5-step plan moving at 0.5 rad/s: millimetres at the tip, drawn with its direction ahead
+        return {**frame(t, u, v), "plan": [[u + 0.01 * k, v] for k in range(1, 6)]}
+
     def stream() -> None:
         t = 0.0
         while not stop.is_set():
-            a(frame(t, 0.6, 0.0))
+            a(planned(t, 0.6, 0.0))
             if t > 0.1:  # b starts later: it is the newest
-                b(frame(t, -0.5, 0.3))
+                b(planned(t, -0.5, 0.3))
             t += 0.02
             time.sleep(0.04)
 
@@ -185,6 +189,11 @@ def test_each_browser_follows_its_own_experiment(service: tuple[Any, str]) -> No
                 time.sleep(0.5)
                 assert shows(first, tip_b), "the first browser was switched by the second one's choice"
                 assert sorted(p.selected for p in view.panels().values()) == [("auto", ""), ("live", "701")]
+                # Item 6: the plan's markers and its direction ahead are in the browser's scene, visible.
+                visible = """(name) => { const n = window.__viserMutable.nodeRefFromName[name];
+                    return n ? n.visible : null; }"""
+                for name in ("/plan/best", "/plan/points", "/plan/ahead"):
+                    assert wait(lambda n=name: second.evaluate(visible, n) is True, 20), name
             finally:
                 browser.close()
     finally:
