@@ -366,9 +366,12 @@ def test_async_against_the_emulator_agrees_with_its_log(kind: str, emulator, reg
         g = round(r["p_ref"][0] - 8.0)
         if g in first_row and g not in got and not r["estop"]:
             got[g] = r
-    assert set(got) == set(first_row)  # every plan's first command arrived
-    for g, i in first_row.items():
-        r = got[g]
+    if kind == "udp":
+        assert set(got) == set(first_row)  # every plan's first command arrived
+    else:  # ROS 2's commands are keep-last-1: a newer command may replace one not yet delivered
+        assert set(got) <= set(first_row) and len(got) >= 0.8 * len(first_row)
+    for g, r in got.items():
+        i = first_row[g]
         if kind == "udp":
             assert r["state_seq"] == res.state_seq[i]  # it names the state its plan was computed from
         # the emulator's latency (state published → command arrived) contains the lab's (arrival → send)
