@@ -89,6 +89,7 @@ def _t63(tr: np.ndarray, p0: np.ndarray, p1: np.ndarray, dt: float) -> np.ndarra
     return out
 
 
+@torch.no_grad()
 def model_pressure_times(
     model: Any,
     hold_s: float = 3.0,
@@ -123,6 +124,7 @@ def rig_steady_angles(config: RigConfig, commands: np.ndarray, hold_s: float = 4
     return out[:, -1, 6:8]
 
 
+@torch.no_grad()
 def model_steady_angles(model: Any, commands: np.ndarray, hold_s: float = 4.0) -> np.ndarray:
     """Angles (n, 2) of a one-step model after holding each command for ``hold_s`` from 200 kPa at rest."""
     x = torch.tensor(_start(len(commands)), dtype=torch.float32)
@@ -240,43 +242,51 @@ def calibration_figure(path: str, dlmpc_dir: str, config: RigConfig | None = Non
     config = config if config is not None else RigConfig(l5_sensing=False)
     net = load_dlmpc(dlmpc_dir, with_error=True)
     rp = resolve(config)
-    n = len(PRESSURE_STEPS)
-    sim = RigSim(rp, list(range(n)))
-    sim.reset(_start(n))
-    u0 = np.full((n, 4), 200.0)
-    u0[:, 0] = [a for a, _ in PRESSURE_STEPS]
-    sim.advance(np.repeat(u0[:, None], 3000, 1))
-    u1 = u0.copy()
-    u1[:, 0] = [b for _, b in PRESSURE_STEPS]
-    rig_tr = sim.advance(np.repeat(u1[:, None], 1500, 1))[:, :, 0]
-    traces = {}
-    for name, model in (("real-robot net", net), ("analytical", AnalyticalStepModel())):
-        x = torch.tensor(_start(n), dtype=torch.float32)
-        for _ in range(150):
-            x = model.step(x, torch.tensor(u0, dtype=torch.float32))
-        tr = [x[:, 0].double().numpy().copy()]
-        for _ in range(75):
-            x = model.step(x, torch.tensor(u1, dtype=torch.float32))
-            tr.append(x[:, 0].double().numpy().copy())
-        traces[name] = np.stack(tr, 1)
+
+    def step_traces(steps: Steps, together: bool) -> dict[str, np.ndarray]:
+        """p1 after the step (1 ms for the rig, 0.02 s for the models) of each of ``steps``."""
+        n = len(steps)
+        c0, c1 = _step_commands(steps, together)
+        sim = RigSim(rp, list(range(n)))
+        sim.reset(_start(n))
+        sim.advance(np.repeat(c0[:, None], 3000, 1))
+        out = {"rig": sim.advance(np.repeat(c1[:, None], 1500, 1))[:, :, 0]}
+        with torch.no_grad():
+            for name, model in (("real-robot net", net), ("analytical", AnalyticalStepModel())):
+                x = torch.tensor(_start(n), dtype=torch.float32)
+                for _ in range(150):
+                    x = model.step(x, torch.tensor(c0, dtype=torch.float32))
+                tr = [x[:, 0].double().numpy().copy()]
+                for _ in range(75):
+                    x = model.step(x, torch.tensor(c1, dtype=torch.float32))
+                    tr.append(x[:, 0].double().numpy().copy())
+                out[name] = np.stack(tr, 1)
+        return out
+
+    panels = (
+        (PRESSURE_STEPS, False, "chamber 1 steps (others 200 kPa)"),
+        (FILL_OPERATING_POINTS, True, "all four chambers step"),
+    )
+    traces = [step_traces(steps, together) for steps, together, _ in panels]
     cmds = calibration_commands()
     rig_q = rig_steady_angles(config, cmds)
     net_q = model_steady_angles(net, cmds)
     ana_q = analytical_steady_angles(config, cmds)
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.5))
-    t_rig = 1e-3 * np.arange(rig_tr.shape[1])
+    fig, axes = plt.subplots(1, 4, figsize=(20, 4.5))
+    t_rig = 1e-3 * np.arange(1501)
     t_net = 0.02 * np.arange(76)
-    for i, (a, b) in enumerate(PRESSURE_STEPS):
-        col = f"C{i}"
-        axes[0].plot(t_rig, rig_tr[i], col, label=f"{a:g}→{b:g} rig")
-        axes[0].plot(t_net, traces["real-robot net"][i], col, ls="--")
-        axes[0].plot(t_net, traces["analytical"][i], col, ls=":")
-    axes[0].set(
-        xlabel="t after the step (s)", ylabel="p1 (kPa)", title="pressure steps: rig —, net --, analytical ··"
-    )
-    axes[0].legend(fontsize=7)
+    for ax, (steps, _, title), tr in zip(axes[:2], panels, traces, strict=True):
+        for i, (a, b) in enumerate(steps):
+            col = f"C{i}"
+            ax.plot(t_rig, tr["rig"][i], col, label=f"{a:g}→{b:g} rig")
+            ax.plot(t_net, tr["real-robot net"][i], col, ls="--")
+            ax.plot(t_net, tr["analytical"][i], col, ls=":")
+        ax.set(
+            xlabel="t after the step (s)", ylabel="p1 (kPa)", title=f"{title}: rig —, net --, analytical ··"
+        )
+        ax.legend(fontsize=7)
     for j, axis in enumerate(("u", "v")):
-        ax = axes[1 + j]
+        ax = axes[2 + j]
         ax.scatter(net_q[:, j], rig_q[:, j], s=14, label="rig")
         ax.scatter(net_q[:, j], ana_q[:, j], s=14, marker="x", label="analytical")
         ax.plot([-1.7, 1.7], [-1.7, 1.7], "k:", lw=0.8)
