@@ -548,7 +548,7 @@ def run_closed_loop(
                     report=report,
                 )
         else:
-            _stepped_loop(
+            timing = _stepped_loop(
                 runner_plant,
                 controller,
                 reference,
@@ -630,10 +630,10 @@ def _stepped_loop(
     report: Callable[[int, float], None],
     wall0: float,
     u0: np.ndarray,
-) -> None:
+) -> dict[str, float]:
     """The runner steps the plant: simulated time, or paced to the wall clock with the compute delay applied."""
     u_prev = u0
-    k = 0
+    k = skipped = 0
     while True:
         t = plant.t - t_start
         if t > duration - control_dt / 2 or (stop is not None and stop.is_set()):
@@ -666,6 +666,7 @@ def _stepped_loop(
             plant.step(u, control_dt)
         else:
             periods = max(1, math.ceil(delay / control_dt - 1e-9)) if delay > 0 else 1
+            skipped += periods - 1
             if delay > 0:
                 plant.step(u_prev, min(delay, periods * control_dt))
             rest = periods * control_dt - delay
@@ -678,6 +679,7 @@ def _stepped_loop(
         u_prev = u
         k += 1
         report(k, t)
+    return {"ticks": float(k + skipped), "ticks_skipped": float(skipped)} if realtime else {}
 
 
 def _sync_wall_loop(

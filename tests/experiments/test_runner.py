@@ -107,6 +107,8 @@ def test_realtime_applies_the_command_after_the_compute_time_and_counts_misses()
     assert plant.calls[0][1] + plant.calls[1][1] == pytest.approx(periods[0] * 0.01)
     # the timing columns: latency = the delay the command took effect after, its state the row's own
     assert np.allclose(res.latency_s, delay) and np.array_equal(res.state_seq, np.arange(len(res.t)))
+    assert res.metrics["ticks_skipped"] == np.sum(periods - 1)
+    assert res.metrics["control_ticks"] == len(res.t) + res.metrics["ticks_skipped"]
 
 
 def test_simulated_mode_ignores_the_compute_time() -> None:
