@@ -60,7 +60,8 @@ async def _collect_tips(
     tips: list[tuple[float, ...]] = []
     async with websockets.connect(ws_url(base), subprotocols=[PROTOCOL], max_size=None) as ws:
         assert ws.subprotocol == PROTOCOL
-        await ws.send(CAMERA)  # a browser announces its camera: viser then counts it as a client (its own view)
+        # A browser announces its camera: viser then counts it as a client (with its own view).
+        await ws.send(CAMERA)
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline and not finished(tips):
             try:
