@@ -789,9 +789,10 @@ def _async_wall_loop(
                 break
             if time.monotonic() > end or not planner.thread.is_alive():
                 plant.latest()  # a stopped hardware plant raises SafetyStop here
+                took = "none" if plan0 is None else f"the last took {plan0.compute_s:.3g} s"
                 raise RuntimeError(
-                    f"first_plan_timeout_s: the planner published no plan younger than {max_age:g} s "
-                    f"within {first_timeout:g} s"
+                    f"first_plan_timeout_s: the planner published no plan younger than max_plan_age_s = "
+                    f"{max_age:g} s within {first_timeout:g} s ({took})"
                 )
             planner.first.wait(0.001)
         tick0 = time.monotonic()

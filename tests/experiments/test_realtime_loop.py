@@ -169,6 +169,17 @@ def test_bad_realtime_arguments_name_the_field() -> None:
         )
     with pytest.raises(ValueError, match="plant"):
         WallClockPlant(WallClockPlant(RelaxPlant()))
+    # a planner that can never be fresh enough: said so, after the timeout, naming the bound
+    with pytest.raises(RuntimeError, match="max_plan_age_s"):
+        run_closed_loop(
+            RelaxPlant(),
+            RampPlanner(0.2),
+            REF,
+            mode="realtime",
+            planning="async",
+            max_plan_age_s=0.05,
+            first_plan_timeout_s=0.5,
+        )
 
 
 @pytest.mark.parametrize("kind", ["rig", "learned"])
