@@ -192,7 +192,10 @@ export function referenceLabel(ref, duration) {
   const skip = new Set(["kind"]);
   const parts = Object.entries(ref)
     .filter(([k, v]) => !skip.has(k) && v !== null && typeof v !== "object")
-    .map(([k, v]) => `${k.replace(/_/g, " ")} ${typeof v === "number" ? fmtNum(v) : v}`);
+    .map(([k, v]) => {
+      const unit = /_s$/.test(k) ? " s" : /_hz$/.test(k) ? " Hz" : "";
+      return `${k.replace(/_(s|hz)$/, "").replace(/_/g, " ")} ${typeof v === "number" ? fmtNum(v) : v}${unit}`;
+    });
   const lists = Object.entries(ref).filter(([, v]) => Array.isArray(v)).map(([k, v]) => `${k.replace(/_/g, " ")} [${v.map((x) => (Array.isArray(x) ? `(${x.map((y) => fmtNum(y, 3)).join(", ")})` : fmtNum(x, 3))).join(", ")}]`);
   const dur = Number(duration) > 0 ? `, ${fmtNum(Number(duration))} s` : "";
   return `${kind}: ${[...parts, ...lists].join(", ")}${dur}`;

@@ -166,7 +166,8 @@ function estimate() {
         ? `${fmtNum(rt, 2)}× slower than real time: every step would miss its ${fmtNum(e.control_period_ms, 3)} ms deadline`
         : `fast enough for its ${fmtNum(e.control_period_ms, 3)} ms control period (${Math.round(rt * 100)} % of it)`;
       const wall = e.wall_s != null ? ` ${fmtNum(e.steps)} steps: about ${fmtDuration(e.wall_s)} of wall time (${fmtNum(seconds, 3)} s simulated).` : "";
-      out.textContent = `A step takes about ${fmtNum(e.step_ms, 3)} ms with ${e.model} (population ${e.population}, horizon ${e.horizon}): ${speed}.${wall}`;
+      const ms = (v) => (v >= 100 ? fmtNum(Math.round(v)) : fmtNum(v, 3));
+      out.textContent = `A step takes about ${ms(e.step_ms)} ms with ${e.model} (population ${e.population}, horizon ${e.horizon}): ${speed}.${wall}`;
       out.dataset.stepMs = String(e.step_ms);
     } catch (err) {
       out.textContent = `No estimate: ${err.message}`;
