@@ -240,11 +240,12 @@ def train_error_cmd(
             fail(f"--base: {bp} is not a surrogate bundle")
     ds = _load_dataset(dataset)
     is_surrogate_base = isinstance(base_model, StepModel) and base_model.kind == "surrogate"
-    record_params = {"kind": "error", "dataset": str(dataset), "base": base, "preset": preset, "seed": seed,
+    kind = "combined" if is_surrogate_base else "hybrid"  # N_err on N_sim, or on the analytical model
+    record_params = {"kind": kind, "dataset": str(dataset), "base": base, "preset": preset, "seed": seed,
               "device": dev, "overrides": ov, "params": parse_json("--params", params),
               "history": history}  # fmt: skip
     _train_and_save(
-        "error",
+        kind,
         lambda bar: train_error(
             ds,
             base_model,

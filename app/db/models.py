@@ -151,7 +151,8 @@ class Dataset(RecordMixin, ChildMixin, Base):
 
 
 class Model(RecordMixin, ChildMixin, Base):
-    """A model bundle: ``kind`` is "surrogate" (N_sim) or "error" (N_sim + N_err)."""
+    """A model bundle: ``kind`` is "surrogate" (N_sim), "combined" (N_sim + N_err) or "hybrid" (analytical +
+    N_err)."""
 
     __tablename__ = "models"
     record_type = "model"

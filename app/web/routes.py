@@ -358,6 +358,7 @@ def _scale_page(
     if not logged_in(request):
         return _render(request, template)
     from app.api.routes import scale
+    from app.web import charts
 
     db = getattr(request.app.state, "db", None)
     if db is None:
@@ -373,10 +374,10 @@ def _scale_page(
         if kind == "sweep":
             detail = scale.sweep_detail(session, settings, job)
             context.update(
-                trials=scale.sort_trials(detail["trials"], sort),
-                plots=scale.sweep_plots(detail),
-                parallel=scale.parallel_coordinates(detail),
-                sort=sort if sort in scale.TRIAL_SORTS else "objective",
+                trials=charts.sort_trials(detail["trials"], sort),
+                plots=charts.sweep_plots(detail),
+                parallel=charts.parallel_coordinates(detail),
+                sort=sort if sort in charts.TRIAL_SORTS else "objective",
             )
         else:
             detail = scale.batch_detail(settings, job)

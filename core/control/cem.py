@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from pydantic import Field
 
-from core.control.sampling import SamplingConfig, SamplingPlanner, StepModel, colored_noise
+from core.control.sampling import OneStepModel, SamplingConfig, SamplingPlanner, colored_noise
 from core.state import N_INPUT
 
 
@@ -58,7 +58,7 @@ class CEM(SamplingPlanner):
     config: CEMConfig
 
     def __init__(
-        self, model: StepModel, config: CEMConfig | None = None, device: str | torch.device | None = None
+        self, model: OneStepModel, config: CEMConfig | None = None, device: str | torch.device | None = None
     ) -> None:
         cfg = config or CEMConfig()
         super().__init__(model, cfg, device)

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from pydantic import Field, model_validator
 
-from core.control.sampling import SamplingConfig, SamplingPlanner, StepModel, gaussian
+from core.control.sampling import OneStepModel, SamplingConfig, SamplingPlanner, gaussian
 from core.state import N_INPUT
 
 
@@ -67,7 +67,7 @@ class MPPI(SamplingPlanner):
     config: MPPIConfig
 
     def __init__(
-        self, model: StepModel, config: MPPIConfig | None = None, device: str | torch.device | None = None
+        self, model: OneStepModel, config: MPPIConfig | None = None, device: str | torch.device | None = None
     ) -> None:
         cfg = config or MPPIConfig()
         super().__init__(model, cfg, device)
@@ -155,7 +155,7 @@ class ReferenceMPPI:
     """
 
     def __init__(
-        self, model: StepModel, config: MPPIConfig | None = None, device: str | torch.device | None = None
+        self, model: OneStepModel, config: MPPIConfig | None = None, device: str | torch.device | None = None
     ) -> None:
         cfg = config or MPPIConfig()
         if cfg.knots != cfg.horizon:

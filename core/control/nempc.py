@@ -24,11 +24,11 @@ import numpy as np
 import torch
 
 from core.control.config import NEMPCConfig
-from core.control.sampling import MAX_ELITE_PATHS, Plan, SamplingPlanner, StepModel
+from core.control.sampling import MAX_ELITE_PATHS, OneStepModel, Plan, SamplingPlanner
 from core.control.sampling import model_device as _model_device
 from core.state import N_INPUT
 
-__all__ = ["MAX_ELITE_PATHS", "NEMPC", "Plan", "StepModel", "_model_device"]
+__all__ = ["MAX_ELITE_PATHS", "NEMPC", "OneStepModel", "Plan", "_model_device"]
 
 
 class NEMPC(SamplingPlanner):
@@ -42,7 +42,7 @@ class NEMPC(SamplingPlanner):
     config: NEMPCConfig
 
     def __init__(
-        self, model: StepModel, config: NEMPCConfig | None = None, device: str | torch.device | None = None
+        self, model: OneStepModel, config: NEMPCConfig | None = None, device: str | torch.device | None = None
     ) -> None:
         cfg = config or NEMPCConfig()
         super().__init__(model, cfg, device)

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from pydantic import Field
 
-from core.control.sampling import SamplingConfig, SamplingPlanner, StepModel
+from core.control.sampling import OneStepModel, SamplingConfig, SamplingPlanner
 from core.state import N_INPUT
 
 
@@ -39,7 +39,7 @@ class PredictiveSampling(SamplingPlanner):
 
     def __init__(
         self,
-        model: StepModel,
+        model: OneStepModel,
         config: PredictiveSamplingConfig | None = None,
         device: str | torch.device | None = None,
     ) -> None:

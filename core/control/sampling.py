@@ -31,7 +31,7 @@ from core.state import ANGLES, DT_MODEL, N_INPUT, N_STATE, P_MAX, P_MIN, PRESSUR
 MAX_ELITE_PATHS = 8
 
 
-class StepModel(Protocol):
+class OneStepModel(Protocol):
     """Any batched one-step model: ``step(x: (B, 8), u: (B, 4)) -> (B, 8)`` after ``dt`` seconds."""
 
     def step(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor: ...
@@ -139,16 +139,15 @@ class SamplingPlanner:
 
     config: Any
 
-    def __init__(self, model: StepModel, config: Any, device: str | torch.device | None = None) -> None:
+    def __init__(self, model: OneStepModel, config: Any, device: str | torch.device | None = None) -> None:
         self.model = model
         self.config = cfg = config
-        #: What the rollouts call: the fused inference path where it applies (``config.fuse``, see
-        #: :mod:`core.learning.fused`: exact up to float rounding), else the model itself.
-        self.rollout_model: StepModel = model
-        if cfg.fuse:
-            from core.learning.fused import fuse_for_inference
-
-            self.rollout_model = fuse_for_inference(model) or model
+        #: What the rollouts call: the model's fused inference path where it offers one (``config.fuse``; the
+        #: paper's network pairs, exact up to float rounding: ``model.fused_for_inference()``), else the model.
+        self.rollout_model: OneStepModel = model
+        fused = getattr(model, "fused_for_inference", None)
+        if cfg.fuse and callable(fused):
+            self.rollout_model = fused() or model
         model_dt = getattr(model, "dt", None)
         if model_dt is not None and abs(float(model_dt) - cfg.dt) > 1e-9:
             raise ValueError(f"dt: config {cfg.dt} s differs from the model's {model_dt} s")

@@ -359,7 +359,8 @@ def stage_train(r: ReproduceRun, data: Data, surrogate_bundle: str | Path | None
     """2. N_sim [0.15–0.40] on the analytical runs; N_err [0.40–0.55] on the rig runs on top of N_sim (the combined
     model, Eq. 9); analytical + N_err [0.55–0.62] (the hybrid); the state-history N_err when ``error_history`` > 1.
     Every model is saved as a bundle under ``out/models`` (:data:`MODEL_DIRS`)."""
-    from core.learning.bundle import load_bundle, save_bundle
+    from core.learning.bundle import save_bundle
+    from core.learning.loader import BundleModelRef, load_model
     from core.learning.train import train_error, train_surrogate
     from core.physics.model import AnalyticalStepModel
 
@@ -380,7 +381,7 @@ def stage_train(r: ReproduceRun, data: Data, surrogate_bundle: str | Path | None
             sim_model, models_dir / MODEL_DIRS["surrogate"], {**tr_sim.metadata, "metrics": sim_metrics}
         )
     else:
-        sim_model = load_bundle(Path(str(surrogate_bundle)))
+        sim_model = load_model(BundleModelRef(path=str(surrogate_bundle)))
         sim_metrics = {
             "reused_bundle": str(surrogate_bundle),
             **getattr(sim_model, "metadata", {}).get("metrics", {}),

@@ -8,6 +8,7 @@ layer in training, off here) over raw units with normalisation vectors inside th
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch import nn
@@ -76,6 +77,14 @@ class DlmpcModel(nn.Module):
         if self.err is not None:
             dx = dx + self.err(x, u)
         return dx
+
+    def fused_for_inference(self) -> Any:
+        """The fused inference path of this model (:func:`core.learning.fused.fuse_for_inference`: the same
+        result up to float rounding), or None where it does not apply. Planners ask the model for it, so the
+        planners know no network type."""
+        from core.learning.fused import fuse_for_inference
+
+        return fuse_for_inference(self)
 
     @torch.no_grad()
     def step(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:

@@ -249,6 +249,14 @@ class StepModel(nn.Module):
             nxt[..., ANGLES].clamp_(-g.angle_limit, g.angle_limit)
         return nxt
 
+    def fused_for_inference(self) -> Any:
+        """The fused inference path of this model (:func:`core.learning.fused.fuse_for_inference`: the same
+        result up to float rounding), or None where it does not apply. Planners ask the model for it, so the
+        planners know no network type."""
+        from core.learning.fused import fuse_for_inference
+
+        return fuse_for_inference(self)
+
     def with_guards(self, enabled: bool) -> StepModel:
         """The same networks (shared, not copied) with the guards switched on or off."""
         m = StepModel(

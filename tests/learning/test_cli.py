@@ -47,7 +47,7 @@ def test_train_both_networks_then_evaluate(datasets: Path, tmp_path: Path) -> No
     with sqlite3.connect(var / "softmpc.db") as con:
         models = con.execute("SELECT kind, status, seed, origin FROM models ORDER BY id").fetchall()
         n_loss = con.execute("SELECT count(*) FROM metric_points WHERE name = 'val_loss'").fetchone()[0]
-    assert models == [("surrogate", "succeeded", 2, "cli"), ("error", "succeeded", 0, "cli")]
+    assert models == [("surrogate", "succeeded", 2, "cli"), ("combined", "succeeded", 0, "cli")]
     assert n_loss >= 2
     assert read_metadata(comb)["base"]["id"] == meta["id"]
     r = runner.invoke(

@@ -22,6 +22,7 @@ from pydantic import (
 )
 
 from core.control.planners import PlannerSpec
+from core.data.presets import PresetName
 from core.experiments.references import RandomStepsSpec, ReferenceSpec
 from core.experiments.spec import (
     AnalyticalPlantSpec,
@@ -41,7 +42,7 @@ def _as_utc(d: datetime) -> datetime:
 #: Times are stored naive in UTC; the API sends them with their offset (RFC 3339).
 UTCDateTime = Annotated[datetime, AfterValidator(_as_utc)]
 Status = Literal["queued", "running", "succeeded", "failed", "cancelled", "lost"]
-Preset = Literal["smoke", "quick", "paper"]
+Preset = PresetName  # one name list: core.data.presets
 Tag = Annotated[str, StringConstraints(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.:+-]+$")]
 Seed = Annotated[int, Field(ge=0, le=2**31 - 1, description="Seed of every random draw, recorded")]
 RecordId = Annotated[int, Field(ge=1, le=2**53)]
@@ -167,22 +168,29 @@ class DatasetCreate(RecordMeta):
 
 class ModelCreate(RecordMeta):
     """Train a surrogate N_sim (``kind = surrogate``, Algorithm 1), an error model N_err on top of a recorded
-    surrogate (``kind = error``: the combined N_sim + N_err, Algorithm 2) or on top of the analytical model
-    (``kind = hybrid``, beyond the paper)."""
+    surrogate (``kind = combined``: N_sim + N_err, Algorithm 2; ``error`` is read as ``combined``) or on top of
+    the analytical model (``kind = hybrid``, beyond the paper)."""
 
-    kind: Literal["surrogate", "error", "hybrid"]
+    kind: Literal["surrogate", "combined", "hybrid"]
     dataset_id: RecordId
     base_model_id: RecordId | None = Field(None, description="The surrogate under N_err (kind = error)")
     preset: Preset = "smoke"
     overrides: Overrides | None = Field(None, description="Training settings to override (validated)")
     seed: Seed = 0
 
+    @model_validator(mode="before")
+    @classmethod
+    def _legacy_kind(cls, data: Any) -> Any:
+        if isinstance(data, dict) and data.get("kind") == "error":  # the earlier name of the combined model
+            data = {**data, "kind": "combined"}
+        return data
+
     @model_validator(mode="after")
     def _base(self) -> ModelCreate:
-        if self.kind == "error" and self.base_model_id is None:
-            raise ValueError("base_model_id: required for kind = error")
-        if self.kind != "error" and self.base_model_id is not None:
-            raise ValueError("base_model_id: only for kind = error")
+        if self.kind == "combined" and self.base_model_id is None:
+            raise ValueError("base_model_id: required for kind = combined")
+        if self.kind != "combined" and self.base_model_id is not None:
+            raise ValueError("base_model_id: only for kind = combined")
         return self
 
 

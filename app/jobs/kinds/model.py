@@ -45,7 +45,9 @@ def run_model(ctx: JobContext) -> dict[str, Any]:
             overrides=overrides,
         )
     else:
-        ref: Any = AnalyticalModelRef() if p["kind"] == "hybrid" else RecordModelRef(id=int(p["base_model_id"]))
+        ref: Any = (
+            AnalyticalModelRef() if p["kind"] == "hybrid" else RecordModelRef(id=int(p["base_model_id"]))
+        )
         base = load_model(ref, device=ctx.device, resolve_record=lambda i: ctx.record_dir("model", i))
         result = train_error(
             dataset,
@@ -60,9 +62,9 @@ def run_model(ctx: JobContext) -> dict[str, Any]:
     ctx.progress(ProgressEvent(0.95, "saving bundle"))
     save_bundle(result.model, ctx.artifact_dir, result.metadata)
     models: dict[str, Any] = {"analytical": load_model(AnalyticalModelRef())}
-    if p["kind"] == "error":
+    if p["kind"] == "combined":
         models["N_sim (base)"] = base
-    models[{"surrogate": "N_sim", "error": "N_sim + N_err", "hybrid": "analytical + N_err"}[p["kind"]]] = (
+    models[{"surrogate": "N_sim", "combined": "N_sim + N_err", "hybrid": "analytical + N_err"}[p["kind"]]] = (
         result.model
     )
     metrics = dict(result.metrics)

@@ -97,9 +97,9 @@ def pipeline_metrics(results: dict[str, Any]) -> dict[str, Any]:
 #: Model directories of a reproduce output and their record kind.
 PIPELINE_MODELS = {
     "surrogate": "surrogate",
-    "combined": "error",
+    "combined": "combined",
     "hybrid": "hybrid",
-    "combined_history": "error",
+    "combined_history": "combined",
 }
 
 
