@@ -50,7 +50,7 @@ PLOT_POINTS = 250
 #: A follow request (the experiment page's iframe) is given to the next browser that connects within this (s).
 FOLLOW_HINT_S = 20.0
 #: The camera a browser starts with: the joint (≈0.21 m tall, bending up to ≈0.15 m sideways) fills the view.
-CAMERA_POSITION = (0.34, -0.42, 0.30)
+CAMERA_POSITION = (0.24, -0.30, 0.22)
 CAMERA_LOOK_AT = (0.0, 0.0, 0.10)
 
 
