@@ -511,7 +511,7 @@ def run_closed_loop(
             assert is_realtime(runner_plant)
             rt: RealtimePlant = runner_plant  # type: ignore[assignment]
             if planning == "sync":
-                timing = _sync_wall_loop(
+                _sync_wall_loop(
                     rt,
                     controller,
                     reference,
@@ -526,9 +526,10 @@ def run_closed_loop(
                     stop=stop,
                     frame=frame,
                     report=report,
+                    timing=timing,
                 )
             else:
-                timing = _async_wall_loop(
+                _async_wall_loop(
                     rt,
                     controller,
                     reference,
@@ -546,6 +547,7 @@ def run_closed_loop(
                     want_elites=mailbox is not None,
                     frame=frame,
                     report=report,
+                    timing=timing,
                 )
         else:
             timing = _stepped_loop(
@@ -698,47 +700,50 @@ def _sync_wall_loop(
     stop: threading.Event | None,
     frame: Callable[..., None],
     report: Callable[[int, float], None],
-) -> dict[str, float]:
+    timing: dict[str, float],
+) -> None:
     """One controller step per control tick on a plant in wall-clock time; a late step skips ticks."""
     tick0 = time.monotonic()
     k = tick = 0
     skipped = 0
-    while True:
-        t_tick = tick0 + tick * control_dt
-        _sleep_until(t_tick)
-        m = plant.latest()
-        t = m.t - t_start
-        if t > duration - control_dt / 2 or (stop is not None and stop.is_set()):
-            break
-        goal = reference.goal(t, horizon, model_dt, preview=preview)
-        t0 = time.perf_counter()
-        u = np.asarray(controller.step(m.x, goal), dtype=float)
-        compute = time.perf_counter() - t0
-        sent = plant.actuate(u, state_seq=m.seq, hold_s=control_dt, deadline=t_tick + slack)
-        _pu, plan_q, cost = _plan_of(controller, u, m.x, horizon, model_dt)
-        latency = sent.t_send - m.t_recv
-        rows.add(
-            t=t,
-            ref=reference.angles(np.array([t]))[0],
-            x_meas=m.x,
-            truth=m.truth,
-            u=sent.u,
-            plan=plan_q,
-            cost=cost,
-            compute=compute,
-            miss=sent.t_send > t_tick + slack,
-            state_seq=m.seq,
-            latency=latency,
-            age=latency,  # the plan is used the moment it is made
-            lag=sent.t_send - t_tick,
-        )
-        frame(k, t, m.x, m.truth, sent.u, plan_q, compute, {"latency_ms": latency * 1e3})
-        nxt = max(tick + 1, math.ceil((sent.t_send - tick0) / control_dt - 1e-9))
-        skipped += nxt - tick - 1
-        tick = nxt
-        k += 1
-        report(k, t)
-    return {"ticks": float(tick), "ticks_skipped": float(skipped)}
+    try:
+        while True:
+            t_tick = tick0 + tick * control_dt
+            _sleep_until(t_tick)
+            m = plant.latest()
+            t = m.t - t_start
+            if t > duration - control_dt / 2 or (stop is not None and stop.is_set()):
+                break
+            goal = reference.goal(t, horizon, model_dt, preview=preview)
+            t0 = time.perf_counter()
+            u = np.asarray(controller.step(m.x, goal), dtype=float)
+            compute = time.perf_counter() - t0
+            sent = plant.actuate(u, state_seq=m.seq, hold_s=control_dt, deadline=t_tick + slack)
+            _pu, plan_q, cost = _plan_of(controller, u, m.x, horizon, model_dt)
+            latency = sent.t_send - m.t_recv
+            rows.add(
+                t=t,
+                ref=reference.angles(np.array([t]))[0],
+                x_meas=m.x,
+                truth=m.truth,
+                u=sent.u,
+                plan=plan_q,
+                cost=cost,
+                compute=compute,
+                miss=sent.t_send > t_tick + slack,
+                state_seq=m.seq,
+                latency=latency,
+                age=latency,  # the plan is used the moment it is made
+                lag=sent.t_send - t_tick,
+            )
+            frame(k, t, m.x, m.truth, sent.u, plan_q, compute, {"latency_ms": latency * 1e3})
+            nxt = max(tick + 1, math.ceil((sent.t_send - tick0) / control_dt - 1e-9))
+            skipped += nxt - tick - 1
+            tick = nxt
+            k += 1
+            report(k, t)
+    finally:  # also when a stop ends the run: rows + skipped = the tick it ended on
+        timing.update(ticks=float(tick), ticks_skipped=float(skipped))
 
 
 def _async_wall_loop(
@@ -760,7 +765,8 @@ def _async_wall_loop(
     want_elites: bool,
     frame: Callable[..., None],
     report: Callable[[int, float], None],
-) -> dict[str, float]:
+    timing: dict[str, float],
+) -> None:
     """The actuation loop on its own tick grid, the planner on a thread (module doc, docs/realtime.md)."""
     done = threading.Event()
     planner = _Planner(
@@ -776,7 +782,7 @@ def _async_wall_loop(
     planner.want_elites = want_elites
     own_shift = getattr(controller, "w_shift", None)  # restored after the run: the controller may be reused
     planner.thread.start()
-    skipped = ticks = 0
+    skipped = tick = 0
     try:
         # the first generations are the warm-up (allocation, first compile): the clock starts with the first plan
         # fresh enough to be used (younger than the stale bound)
@@ -869,7 +875,6 @@ def _async_wall_loop(
                 plan.elites,
             )
             tick += 1
-            ticks = tick
             k += 1
             report(k, t)
     finally:
@@ -877,7 +882,8 @@ def _async_wall_loop(
         planner.thread.join(timeout=30.0)
         if own_shift is not None and planner.set_shift is not None and not planner.thread.is_alive():
             controller.w_shift = own_shift  # type: ignore[attr-defined]
-    return {"ticks": float(ticks), "ticks_skipped": float(skipped), "generations": float(planner.generations)}
+        # also when a stop ends the run: rows + skipped = the tick it ended on
+        timing.update(ticks=float(tick), ticks_skipped=float(skipped), generations=float(planner.generations))
 
 
 def _ms(v: np.ndarray, prefix: str) -> dict[str, float]:

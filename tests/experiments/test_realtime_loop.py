@@ -116,6 +116,7 @@ def test_a_stale_plan_stops_the_run_holding_the_last_input() -> None:
     # the last command held the last input sent (no jump, no vent on a simulated plant)
     assert np.allclose(plant.command_log[-1][2], res.u[-1])
     assert np.all(res.plan_age_s <= 0.25 + 1e-9)
+    assert len(res.t) + res.metrics["ticks_skipped"] == res.metrics["control_ticks"]  # a stop keeps the count
 
 
 def test_async_nempc_tracks_and_its_warm_start_shifts_by_the_elapsed_time() -> None:
