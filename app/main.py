@@ -10,7 +10,6 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 
 from app.api import register as register_api
-from app.api.routes import health, safety, scale
 from app.live.service import register as register_live
 from app.settings import Settings, get_settings
 from app.web import register as register_web
@@ -68,12 +67,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.startup_hooks = []
     app.state.shutdown_hooks = []
-    app.include_router(health.router)
-    register_api(app)  # records, jobs and the REST API under /api/v1 (app/api, app/db, app/jobs)
+    register_api(app)  # every REST router, records, jobs (app/api, app/db, app/jobs)
     register_web(app)  # the dashboard's pages and static files (app/web)
     register_live(app)  # the live 3D view: viser server, /viser relay (app/live)
-    app.include_router(safety.router)  # POST /api/v1/estop (app/api/routes/safety.py, core/hardware)
-    app.include_router(scale.router)  # /api/v1/sweeps, /api/v1/experiment-batches (app/api/routes/scale.py)
     # Outermost: Host (DNS rebinding), Origin (cross-site) and no-token content-type checks (app/web/auth.py).
     app.add_middleware(RequestGuard, settings=settings)
     install_log_redaction()
