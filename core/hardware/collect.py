@@ -18,11 +18,11 @@ import numpy as np
 
 from core.data.format import Dataset, Run
 from core.data.generate import DEFAULT_SIGNALS, run_seeds
-from core.resample import hold, interpolate, uniform_grid
 from core.hardware.plant import HardwarePlant
 from core.hardware.safety import SafetyStop
 from core.plants.base import Sample
 from core.progress import ProgressCallback, ProgressTracker
+from core.resample import hold, interpolate, uniform_grid
 from core.signals import make_signal
 from core.state import DT_SIM, INPUT_NAMES, STATE_NAMES, STATE_UNITS
 from core.version import code_revision

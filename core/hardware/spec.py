@@ -56,7 +56,6 @@ class HardwarePlantSpec(BaseModel):
             }
         )
 
-
     def collect_runs(
         self,
         runs: int,

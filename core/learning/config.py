@@ -228,7 +228,6 @@ ERROR_PRESETS: dict[str, TrainConfig] = {
 }
 
 
-
 def with_history(cfg: TrainConfig, history: int) -> TrainConfig:
     """``cfg`` with the net's state-history input set to ``history`` = k (the last k states; 1 = the paper).
 

@@ -49,8 +49,8 @@ def _trainable(config: dict[str, Any], *, dataset: Any, options: dict[str, Any])
     """One Tune trial (runs in a Ray actor): per-epoch reports, then the final one with the bundle."""
     import torch
 
-    from core.learning.bundle import save_bundle
     from core.experiments.sweep import evaluate_trial
+    from core.learning.bundle import save_bundle
 
     torch.set_num_threads(1)
     curves: list[dict[str, float]] = []

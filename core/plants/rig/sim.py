@@ -12,12 +12,12 @@ from typing import Any
 
 import numpy as np
 
-from core.resample import interpolate
 from core.plants.rig.config import RigConfig, RigParams, resolve
 from core.plants.rig.mechanics import MechanicsLayer
 from core.plants.rig.sensing import Sensor
 from core.plants.rig.valves import ValveLayer
 from core.progress import ProgressCallback, ProgressTracker
+from core.resample import interpolate
 from core.state import clamp_pressure, default_x0
 
 N_RIG = 15
