@@ -89,7 +89,9 @@ def test_cli_records_listed_filtered_sorted_paginated_patched_deleted(server: Se
         ids.append(rec.id)
     one = api.get(f"/datasets/{ids[0]}").json()
     assert (one["origin"], one["status"], one["plant"], one["job_id"]) == ("cli", "succeeded", "rig", None)
+    reasons = one["metrics"].pop("null_reasons")  # a non-finite metric is null, and says why
     assert one["metrics"] == {"score": None, "nested": {"inf": None, "ok": 1.5}}
+    assert sorted(reasons) == ["nested.inf", "score"]
     page = api.get("/datasets", params={"tag": "batch", "sort": "id", "limit": 2}).json()
     assert page["total"] == 3 and [d["id"] for d in page["items"]] == ids[:2]
     page2 = api.get("/datasets", params={"tag": "batch", "sort": "id", "limit": 2, "offset": 2}).json()
