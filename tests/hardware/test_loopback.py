@@ -176,9 +176,9 @@ def test_the_emulator_serves_the_rig_and_the_learned_plant(
 ) -> None:
     """The rig's own irregular sensor samples go out as they are; the learned plant (0.02 s steps) is still
     served at the state rate, its state held between steps."""
+    from core.experiments.spec import build_plant
     from core.hardware.emulator import EmulatorConfig, RobotEmulator
     from core.hardware.transport import UdpConfig
-    from core.experiments.spec import build_plant
 
     if spec["plant"] == "learned":
         spec = {**spec, "model": {"kind": "bundle", "path": str(dlmpc_dir)}}
