@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -188,9 +189,9 @@ def calibration_report(config: RigConfig | None = None, dlmpc_dir: str | None = 
         "open_loop_2s_mae_rad": open_loop_gap(config),
     }
     if dlmpc_dir is not None:
-        from core.learning.dlmpc import load_dlmpc
+        from core.learning.loader import PaperModelRef, load_model
 
-        net = load_dlmpc(dlmpc_dir, with_error=True)
+        net = load_model(PaperModelRef(net="combined"), paper_dir=Path(dlmpc_dir))
         net_q = model_steady_angles(net, cmds)
         report.update(
             {
@@ -216,7 +217,7 @@ def calibration_report(config: RigConfig | None = None, dlmpc_dir: str | None = 
 
 
 def main() -> None:
-    """``python -m core.plants.rig.calibration [DLMPC_DIR] [RIG_JSON]``: print the calibration report as JSON."""
+    """``python -m core.experiments.calibration [DLMPC_DIR] [RIG_JSON]``: print the calibration report as JSON."""
     import json
     import sys
 
@@ -236,11 +237,11 @@ def calibration_figure(path: str, dlmpc_dir: str, config: RigConfig | None = Non
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from core.learning.dlmpc import load_dlmpc
+    from core.learning.loader import PaperModelRef, load_model
     from core.physics.model import AnalyticalStepModel
 
     config = config if config is not None else RigConfig(l5_sensing=False)
-    net = load_dlmpc(dlmpc_dir, with_error=True)
+    net = load_model(PaperModelRef(net="combined"), paper_dir=Path(dlmpc_dir))
     rp = resolve(config)
 
     def step_traces(steps: Steps, together: bool) -> dict[str, np.ndarray]:

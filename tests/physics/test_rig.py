@@ -5,9 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core.plants.analytical import AnalyticalPlant
-from core.plants.rig import DEFAULTS, INSTANCE_RANGES, RigConfig, RigPlant, RigSim, draw_instance, resolve
-from core.plants.rig.calibration import (
+from core.experiments.calibration import (
     FILL_OPERATING_POINTS,
     analytical_steady_angles,
     calibration_commands,
@@ -17,6 +15,8 @@ from core.plants.rig.calibration import (
     rig_pressure_times,
     rig_steady_angles,
 )
+from core.plants.analytical import AnalyticalPlant
+from core.plants.rig import DEFAULTS, INSTANCE_RANGES, RigConfig, RigPlant, RigSim, draw_instance, resolve
 
 NO_SENSE = {"l5_sensing": False}
 PRESSURE_STEPS = ((200.0, 400.0), (50.0, 350.0), (200.0, 30.0), (350.0, 50.0))
