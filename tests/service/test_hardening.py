@@ -36,8 +36,11 @@ def _post(api: httpx.Client, path: str, body: Any) -> httpx.Response:
 
 
 def _fields(r: httpx.Response) -> list[str]:
+    """The fields a problem names; a rig embedded as the plant spec (``body.plant.rig.…``, the plant union keyed
+    by ``plant``) reads as ``body.rig.…``, the flat form, so that either body shape is checked the same way."""
     assert r.headers["content-type"].startswith("application/problem+json"), (r.status_code, r.text)
-    return [e["field"] for e in r.json()["errors"]] or [r.json()["detail"]]
+    fields = [e["field"] for e in r.json()["errors"]] or [r.json()["detail"]]
+    return [f.replace("body.plant.rig.", "body.rig.", 1) for f in fields]
 
 
 def _totals(api: httpx.Client) -> tuple[int, int, int]:
