@@ -72,6 +72,7 @@ def experiment_spec_from_options(
     mode: str | None,
     preview: bool | None,
     seed: int | None,
+    planning: str | None = None,
 ) -> Any:
     """The :class:`~core.experiments.spec.ExperimentSpec` of ``--spec FILE`` with the convenience flags on top
     (each flag replaces its field). Exits 2 with one line naming the field on bad input."""
@@ -98,7 +99,8 @@ def experiment_spec_from_options(
         data["model"] = (
             parse_json("--model", model) if model.lstrip().startswith("{") else parse_model_text(model)
         )
-    for key, val in (("duration_s", duration), ("mode", mode), ("preview", preview), ("seed", seed)):
+    for key, val in (("duration_s", duration), ("mode", mode), ("preview", preview), ("seed", seed),
+                     ("planning", planning)):  # fmt: skip
         if val is not None:
             data[key] = val
     try:
@@ -109,7 +111,8 @@ def experiment_spec_from_options(
 
 #: The flag that sets each top-level field of an ExperimentSpec.
 SPEC_OPTIONS = {"plant": "--plant", "model": "--model", "planner": "--planner", "reference": "--reference",
-                "duration_s": "--duration", "mode": "--mode", "preview": "--preview", "seed": "--seed"}  # fmt: skip
+                "duration_s": "--duration", "mode": "--mode", "preview": "--preview", "seed": "--seed",
+                "planning": "--planning"}  # fmt: skip
 
 
 def spec_error(exc: ValidationError) -> str:
@@ -178,6 +181,10 @@ def register(cli: typer.Typer) -> None:
         ),
         duration: float | None = typer.Option(None, help="Seconds (default: the reference's duration)."),
         mode: str | None = typer.Option(None, help="simulated | realtime (default: realtime for a robot)."),
+        planning: str | None = typer.Option(
+            None,
+            help="realtime: sync (one planner step per tick) | async (the planner runs on its own thread).",
+        ),
         preview: bool | None = typer.Option(None, "--preview/--no-preview", help="Preview the reference."),
         seed: int | None = typer.Option(None, help="Plant seed (the planner's seed is in --planner)."),
         device: str = typer.Option("cpu", help="cpu | cuda."),
@@ -200,7 +207,7 @@ def register(cli: typer.Typer) -> None:
         from core.plants.registry import PlantContext
 
         the_spec = experiment_spec_from_options(spec, plant, model, reference, planner, duration, mode, preview,
-                                                seed)  # fmt: skip
+                                                seed, planning)  # fmt: skip
         if device not in ("cpu", "cuda") and not device.startswith("cuda:"):
             fail(f"--device: {device!r} is not cpu or cuda")
         if threads is not None:

@@ -310,7 +310,7 @@ def _register_bench() -> None:
         watchdog_ms: float = typer.Option(100.0, "--watchdog-ms", help="Watchdog timeout (ms)"),
     ) -> None:
         """Latency state → command (median, p99), watchdog reaction and e-stop delivery against the emulator."""
-        from core.hardware.bench import bench_transport
+        from core.experiments.bench_hardware import bench_transport
 
         kinds = {"both": ["udp", "ros2"], "udp": ["udp"], "ros2": ["ros2"]}.get(transport)
         if kinds is None:

@@ -141,7 +141,7 @@ class Recording:
             rec.finished_at = utcnow()
 
 
-def _kept(artifact_dir: Path) -> str:
+def kept_summary(artifact_dir: Path) -> str:
     """What an interrupted run leaves: the files written so far, or nothing (said so, never assumed)."""
     try:
         files = sum(1 for p in artifact_dir.rglob("*") if p.is_file())
@@ -218,7 +218,7 @@ def record(
         try:
             yield handle
         except KeyboardInterrupt:
-            handle._finish("cancelled", f"interrupted (Ctrl-C); {_kept(art)}")
+            handle._finish("cancelled", f"interrupted (Ctrl-C); {kept_summary(art)}")
             raise
         except BaseException as exc:
             handle._finish("failed", f"{type(exc).__name__}: {exc}"[:2000])

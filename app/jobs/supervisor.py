@@ -166,7 +166,7 @@ class Supervisor:
                     job,
                     "lost",
                     error=f"service restarted while attempt {job.attempt} was running (worker pid {job.pid}); "
-                    "partial results kept",
+                    f"{self._kept(job)}",
                 )
                 n += 1
         if n:
@@ -226,7 +226,7 @@ class Supervisor:
                                 job,
                                 "failed",
                                 error=f"worker process died during attempt {r.attempt}: {describe_exit(code)}; "
-                                "partial results kept",
+                                f"{self._kept(job)}",
                                 exit_code=code,
                             )
                     elif job.exit_code is None:
@@ -278,7 +278,7 @@ class Supervisor:
                     job,
                     "lost",
                     error=f"no heartbeat for {silent:.1f} s (lease {self.settings.lease_s:g} s) during attempt "
-                    f"{job.attempt}; partial results kept",
+                    f"{job.attempt}; {self._kept(job)}",
                 )
                 if r is not None and r.attempt == job.attempt and r.process.is_alive():
                     r.process.kill()
@@ -318,6 +318,15 @@ class Supervisor:
                 continue
             self.running[job_id] = _Running(proc, attempt, time.monotonic())
             log.info("job %d attempt %d: worker pid %s", job_id, attempt, proc.pid)
+
+    def _kept(self, job: Job) -> str:
+        """What the interrupted job left in its artifact directory (files kept, or nothing), never assumed."""
+        from app.db.recording import kept_summary
+        from app.jobs.worker import artifact_dir_for
+
+        return kept_summary(
+            artifact_dir_for(self.settings.resolved_data_dir, job.record_type, job.record_id, job.id)
+        )
 
     def log_path(self, job: Job) -> Path | None:
         return (self.data_dir / job.log_path) if job.log_path else None

@@ -28,6 +28,7 @@ from sqlalchemy import insert
 from app.db.base import json_safe, utcnow
 from app.db.engine import Database
 from app.db.models import RECORD_CLASSES, Job, JobEvent, MetricPoint
+from app.db.recording import NULL_REASONS, finite_point_rows, kept_summary, null_reasons
 from app.jobs import store
 from app.jobs.context import JobCancelled, JobContext
 from core.progress import ProgressEvent
@@ -67,6 +68,8 @@ class _Reporter:
         self.lock = threading.Lock()
         self.events: list[dict[str, Any]] = []
         self.points: list[dict[str, Any]] = []
+        #: series name -> why points were not stored (non-finite values), merged into the record's metrics
+        self.null_reasons: dict[str, str] = {}
         self.latest: ProgressEvent | None = None
         self.last_progress_sent = 0.0
         self.last_flush = 0.0
@@ -123,7 +126,12 @@ class _Reporter:
                 [{"job_id": self.job_id, "attempt": self.attempt, "created_at": now, **e} for e in events],
             )
         if points:
-            session.execute(insert(MetricPoint), points)
+            # a diverging run's NaN/inf points are not stored (the value column is NOT NULL) and are counted
+            points, reasons = finite_point_rows(points)
+            for name, reason in reasons.items():
+                self.null_reasons[name] = reason
+            if points:
+                session.execute(insert(MetricPoint), points)
         return True
 
     def flush(self) -> None:
@@ -248,7 +256,7 @@ def run_worker(spec: WorkerSpec) -> None:
     try:
         result = KINDS[kind].run(ctx)
     except JobCancelled:
-        status, error = "cancelled", "cancelled on request; partial results kept"
+        status, error = "cancelled", f"cancelled on request; {kept_summary(art)}"
         log.warning("job cancelled; partial artifacts kept in %s", art)
     except BaseException as exc:
         status, error = "failed", f"{type(exc).__name__}: {exc}"[:2000]
@@ -284,7 +292,10 @@ def _finish(
                 rec.artifact_dir = ctx.relative(ctx.artifact_dir)
                 rec.software_version = __version__
                 rec.code_revision = code_revision()
-                metrics = result.get("metrics")
+                metrics = dict(result.get("metrics") or {})
+                reasons = {**null_reasons(metrics), **reporter.null_reasons}
+                if reasons:  # a non-finite metric is stored as null, and says why
+                    metrics[NULL_REASONS] = {**metrics.get(NULL_REASONS, {}), **reasons}
                 if metrics:
                     rec.metrics = json_safe({**(rec.metrics or {}), **metrics})
                 for key, value in (result.get("fields") or {}).items():

@@ -293,16 +293,14 @@ def _bench_step_ms(
     import numpy as np
 
     from core.control import NEMPC, NEMPCConfig
-    from core.learning.loader import AnalyticalModelRef, load_model
+    from core.learning.loader import AnalyticalModelRef, BundleModelRef, load_model
     from core.state import default_x0
 
     if model_id is None:
         net, label = load_model(AnalyticalModelRef()), "analytical"
     else:
         path = _model_dir(request, model_id)
-        from core.learning.bundle import load_bundle
-
-        net, label = load_bundle(path), f"model {model_id}"
+        net, label = load_model(BundleModelRef(path=str(path))), f"model {model_id}"
     cfg = NEMPCConfig(population=population, horizon=horizon, knots=knots, seed=0)
     ctrl = NEMPC(net, cfg, "cpu")
     x0 = default_x0()
@@ -357,8 +355,8 @@ def _scale_page(
 ) -> Response:
     if not logged_in(request):
         return _render(request, template)
+    import app.web.charts as charts
     from app.api.routes import scale
-    from app.web import charts
 
     db = getattr(request.app.state, "db", None)
     if db is None:

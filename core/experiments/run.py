@@ -63,6 +63,8 @@ def run_experiment(
             duration_s=spec.duration_s,
             control_dt=control_dt,
             mode=spec.mode or "simulated",
+            planning=spec.planning,
+            max_plan_age_s=spec.max_plan_age_s,
             on_frame=on_frame,
             progress=progress,
             preview=spec.preview,

@@ -11,7 +11,8 @@ settings have equal specs. :func:`core.experiments.run.run_experiment` runs one.
   ``paper`` (the paper's networks) or ``analytical``;
 - ``planner``: a :data:`PlannerSpec`, keyed by ``planner`` (``nempc`` today);
 - ``reference``, ``duration_s`` (default: the reference's length), ``mode`` (``simulated`` or ``realtime``;
-  a robot always runs in real time), ``preview`` and ``seed`` (the plant's draws; the planner has its own).
+  a robot always runs in real time), ``planning`` (real time: ``sync`` or ``async``, docs/realtime.md),
+  ``preview`` and ``seed`` (the plant's draws; the planner has its own).
 
 Importing this module registers every plant kind (the learned plant and the robot register themselves).
 """
@@ -88,6 +89,14 @@ class ExperimentSpec(BaseModel):
         description="simulated: compute is free, reproducible; realtime: the plant runs on the wall clock "
         "(default: realtime for a robot, else simulated)",
     )
+    planning: Literal["sync", "async"] = Field(
+        "sync",
+        description="realtime only: sync (the paper: one planner step per control tick) or async (the planner "
+        "runs back to back on the newest state and the actuation loop applies its plan for now: docs/realtime.md)",
+    )
+    max_plan_age_s: float | None = Field(
+        None, gt=0, le=10, description="async: stop safely when the newest plan is older than this (s)"
+    )
     preview: bool = Field(False, description="Give the planner the reference along its horizon")
     seed: int = Field(0, ge=0, le=2**31 - 1, description="Seed of the plant's random draws")
 
@@ -97,6 +106,10 @@ class ExperimentSpec(BaseModel):
             object.__setattr__(self, "mode", "realtime" if self.plant.plant == "hardware" else "simulated")
         if self.plant.plant == "hardware" and self.mode != "realtime":
             raise ValueError("mode: a robot (plant = hardware) runs in real time")
+        if self.planning == "async" and self.mode != "realtime":
+            raise ValueError("planning: async planning runs in real time (mode = realtime)")
+        if self.max_plan_age_s is not None and self.planning != "async":
+            raise ValueError("max_plan_age_s: only with planning = async")
         if self.duration_s is None:
             length = float(make_reference(self.reference).duration)
             if not math.isfinite(length) or length > MAX_DURATION_S:

@@ -29,8 +29,9 @@ from typing import Any, TextIO
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from core.hardware.links import make_robot_link
 from core.hardware.protocol import CommandMsg, StateMsg
-from core.hardware.transport import RobotLink, TransportConfig, UdpConfig, make_robot_link
+from core.hardware.transport import RobotLink, TransportConfig, UdpConfig
 from core.plants.base import Plant, Sample
 from core.state import P_MIN, clamp_pressure
 

@@ -26,6 +26,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from core.hardware import estop
+from core.hardware.links import make_controller_link
 from core.hardware.protocol import CommandMsg, ProtocolError, StateMsg
 from core.hardware.realtime import Measurement, Sent
 from core.hardware.safety import STOP_KINDS, SafetyConfig, SafetyEvent, SafetyLayer, SafetyStop
@@ -34,7 +35,6 @@ from core.hardware.transport import (
     Ros2Config,
     TransportConfig,
     UdpConfig,
-    make_controller_link,
 )
 from core.plants.base import Plant, Sample
 from core.state import clamp_pressure

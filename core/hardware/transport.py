@@ -301,21 +301,3 @@ class UdpRobotLink(RobotLink):
     def address(self) -> dict[str, Any]:
         port = self._sock.getsockname()[1] if self._sock is not None else self.config.port
         return {"transport": "udp", "host": self.config.host, "port": port}
-
-
-def make_controller_link(config: UdpConfig | Ros2Config, name: str = "softmpc") -> ControllerLink:
-    """The controller side of the transport ``config`` describes."""
-    if isinstance(config, UdpConfig):
-        return UdpControllerLink(config, name)
-    from core.hardware.ros2 import Ros2ControllerLink
-
-    return Ros2ControllerLink(config)
-
-
-def make_robot_link(config: UdpConfig | Ros2Config, name: str = "robot", rate_hz: float = 400.0) -> RobotLink:
-    """The robot side of the transport ``config`` describes (for the emulator)."""
-    if isinstance(config, UdpConfig):
-        return UdpRobotLink(config, name, rate_hz)
-    from core.hardware.ros2 import Ros2RobotLink
-
-    return Ros2RobotLink(config)

@@ -79,12 +79,15 @@ class DlmpcModel(nn.Module):
         return dx
 
     def fused_for_inference(self) -> Any:
-        """The fused inference path of this model (:func:`core.learning.fused.fuse_for_inference`: the same
-        result up to float rounding), or None where it does not apply. Planners ask the model for it, so the
+        """The fused inference path of this model (:func:`core.learning.fused.fuse_nets`: the same result up to
+        float rounding), or None where it does not apply (dropout on). Planners ask the model for it, so the
         planners know no network type."""
-        from core.learning.fused import fuse_for_inference
+        from core.learning.fused import fuse_nets
 
-        return fuse_for_inference(self)
+        nets = [self.sim] + ([self.err] if self.err is not None else [])
+        if any(n.training for n in nets):
+            return None
+        return fuse_nets(nets, self.dt)
 
     @torch.no_grad()
     def step(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:

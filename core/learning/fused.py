@@ -176,37 +176,22 @@ def _first_layer(net: Any) -> torch.Tensor:
     return w
 
 
-def _is_public(net: Any) -> bool:
-    from core.learning.dlmpc import PublicNet
+def fuse_for_inference(model: Any) -> Any:
+    """The fused equivalent of ``model`` for inference, or ``None`` where fusion does not apply: the model's own
+    ``fused_for_inference()`` (a :class:`~core.learning.dlmpc.DlmpcModel`, or a surrogate or combined
+    :class:`~core.learning.networks.StepModel` of PublicNets with no state history), which calls
+    :func:`fuse_nets`."""
+    own = getattr(model, "fused_for_inference", None)
+    return own() if callable(own) else None
 
-    return isinstance(net, PublicNet) and not net.training
 
-
-def fuse_for_inference(model: Any) -> FusedPublicStep | None:
-    """The fused equivalent of ``model`` for inference, or ``None`` where fusion does not apply.
-
-    Applies to a :class:`~core.learning.dlmpc.DlmpcModel` and to a surrogate or combined
-    :class:`~core.learning.networks.StepModel` built from PublicNets of one hidden size with no state history;
-    the nets must be in eval mode (dropout off).
-    """
-    from core.learning.dlmpc import DlmpcModel
-    from core.learning.networks import StepModel
-
-    nets: list[Any]
-    if isinstance(model, DlmpcModel):
-        nets, guards = [model.sim] + ([model.err] if model.err is not None else []), None
-    elif isinstance(model, StepModel) and model.sim is not None:
-        if int(getattr(model, "history", 1)) != 1:
-            return None
-        nets, guards = [model.sim] + ([model.err] if model.err is not None else []), model.guards
-    else:
-        return None
-    if not all(_is_public(n) for n in nets):
-        return None
+def fuse_nets(nets: Sequence[Any], dt: float, guards: Any = None) -> FusedPublicStep | None:
+    """The fused path over the paper's public nets (N_sim first, then N_err), or None where their shapes or
+    activations differ. The caller checks that they are PublicNets in eval mode (dropout off)."""
     shapes = {tuple(_first_layer(n).shape) for n in nets}
     if len(shapes) != 1 or next(iter(shapes))[1] != N_STATE + N_INPUT:
         return None
     slopes = {float(getattr(n.act, "negative_slope", 0.01)) for n in nets}
     if len(slopes) != 1:
         return None
-    return FusedPublicStep(nets, dt=float(model.dt), negative_slope=slopes.pop(), guards=guards)
+    return FusedPublicStep(list(nets), dt=float(dt), negative_slope=slopes.pop(), guards=guards)

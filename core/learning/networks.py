@@ -250,12 +250,17 @@ class StepModel(nn.Module):
         return nxt
 
     def fused_for_inference(self) -> Any:
-        """The fused inference path of this model (:func:`core.learning.fused.fuse_for_inference`: the same
-        result up to float rounding), or None where it does not apply. Planners ask the model for it, so the
-        planners know no network type."""
-        from core.learning.fused import fuse_for_inference
+        """The fused inference path (:func:`core.learning.fused.fuse_nets`: the same result up to float
+        rounding) of a surrogate or combined model of PublicNets with no state history in eval mode, else None.
+        Planners ask the model for it, so the planners know no network type."""
+        from core.learning.fused import fuse_nets
 
-        return fuse_for_inference(self)
+        if self.sim is None or int(getattr(self, "history", 1)) != 1:
+            return None
+        nets = [self.sim] + ([self.err] if self.err is not None else [])
+        if not all(isinstance(n, PublicNet) and not n.training for n in nets):
+            return None
+        return fuse_nets(nets, self.dt, self.guards)
 
     def with_guards(self, enabled: bool) -> StepModel:
         """The same networks (shared, not copied) with the guards switched on or off."""

@@ -134,7 +134,7 @@ def _circles(prefix: str) -> list[list[str]]:
     return out
 
 
-@pytest.mark.parametrize("prefix", ["app.jobs", "core.experiments", "core.plants", "core.learning"])
+@pytest.mark.parametrize("prefix", ["core", "app"])
 def test_no_import_circle(prefix: str) -> None:
     assert _circles(prefix) == []
 
@@ -169,7 +169,6 @@ def test_one_plant_dispatch_one_model_loader_one_closed_loop() -> None:
     assert users("run_closed_loop") <= {
         "core/experiments/runner.py",
         "core/experiments/run.py",
-        "core/hardware/bench.py",
         "core/experiments/bench_hardware.py",
         "app/live/bench.py",
     }

@@ -33,7 +33,9 @@ def test_an_experiment_from_the_cli_and_one_over_rest_record_identical_params(
     before = _records(api)
     spec_file = tmp_path / "spec.json"
     spec_file.write_text(json.dumps(SETTINGS))
-    result = CliRunner().invoke(cli, ["experiment", "--spec", str(spec_file), "--data-dir", str(server.data_dir)])
+    result = CliRunner().invoke(
+        cli, ["experiment", "--spec", str(spec_file), "--data-dir", str(server.data_dir)]
+    )
     assert result.exit_code == 0, result.output
     (cli_id,) = _records(api) - before
 
@@ -80,6 +82,10 @@ def test_earlier_bodies_map_onto_the_same_spec(api: httpx.Client) -> None:
         ({"plant": {"plant": "hardware", "registry_dir": "/tmp/elsewhere"}}, "body.plant"),
         ({"reference": {"kind": "random_steps", "n": 1000, "hold_s": 3600}}, "body.reference"),
         ({"planner": {"planner": "teapot"}}, "body.planner"),
+        (
+            {"planner": {"dt": 0.05, "control_dt": 0.05}},
+            "body.planner.dt",
+        ),  # the analytical model steps 0.02 s
     ],
 )
 def test_a_bad_spec_is_a_422_naming_the_field_and_creates_nothing(

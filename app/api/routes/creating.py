@@ -3,17 +3,19 @@ job created in one transaction (202 with the record, its ``job_id`` and a Locati
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 from fastapi import Response
 
 from app.api.deps import DbDep, SupervisorDep
 from app.api.errors import ApiError
-from app.api.routes.records import API, get_record, to_public
+from app.api.routes.records import API, artifact_root, get_record, to_public
 from app.api.schemas import DatasetCreate, RecordMeta
 from app.db.base import utcnow
 from app.db.models import RECORD_CLASSES
 from app.jobs import store
+from app.settings import Settings
 from core.version import __version__, code_revision
 
 
@@ -90,13 +92,32 @@ def create_record(
     return out
 
 
-def check_model(session: Any, model_id: int, field: str) -> None:
+def check_model(session: Any, model_id: int, field: str) -> Any:
+    """The succeeded model record ``model_id``, or a 422 naming ``field``."""
     try:
         rec = get_record(session, "model", model_id)
     except ApiError:
         raise ApiError(422, f"model {model_id} does not exist", field=field) from None
     if rec.status != "succeeded":
         raise ApiError(422, f"model {model_id} is {rec.status}, not succeeded", field=field)
+    return rec
+
+
+def model_dt(settings: Settings, rec: Any) -> float | None:
+    """The step (s) of a recorded model, from its bundle's metadata (None when it cannot be read)."""
+    root = artifact_root(settings, rec)
+    try:
+        meta = json.loads((root / "metadata.json").read_text()) if root is not None else {}
+        return float(meta["dt"]) if "dt" in meta else None
+    except (OSError, ValueError, TypeError):
+        return None
+
+
+def check_planner_dt(planner_dt: float, dt: float | None, what: str) -> None:
+    """A planner whose model step differs from the model's is a 422 naming ``body.planner.dt``."""
+    if dt is not None and abs(planner_dt - dt) > 1e-9:
+        raise ApiError(422, f"the planner's dt {planner_dt:g} s differs from {what}'s step {dt:g} s",
+                       field="body.planner.dt")  # fmt: skip
 
 
 def preset_sizes(body: DatasetCreate) -> tuple[int, float]:

@@ -44,7 +44,7 @@ UTCDateTime = Annotated[datetime, AfterValidator(_as_utc)]
 Status = Literal["queued", "running", "succeeded", "failed", "cancelled", "lost"]
 Preset = PresetName  # one name list: core.data.presets
 Tag = Annotated[str, StringConstraints(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.:+-]+$")]
-Seed = Annotated[int, Field(ge=0, le=2**31 - 1, description="Seed of every random draw, recorded")]
+Seed = Annotated[StrictInt, Field(ge=0, le=2**31 - 1, description="Seed of every random draw, recorded")]
 RecordId = Annotated[int, Field(ge=1, le=2**53)]
 #: A record or job id in a URL path.
 IdPath = Annotated[int, PathParam(ge=1, le=2**53, description="Record or job id")]
@@ -273,9 +273,19 @@ class SleepJobCreate(Strict):
 
     kind: Literal["sleep"] = "sleep"
     seconds: float = Field(1.0, gt=0, le=600)
-    steps: int = Field(10, ge=1, le=10_000)
-    metrics_per_step: int = Field(1, ge=0, le=1000)
-    fail_at_step: int | None = Field(None, ge=0, le=10_000)
+    steps: StrictInt = Field(10, ge=1, le=10_000)
+    metrics_per_step: StrictInt = Field(1, ge=0, le=1000)
+    fail_at_step: StrictInt | None = Field(None, ge=0, le=10_000)
+
+    @model_validator(mode="after")
+    def _points(self) -> SleepJobCreate:
+        if self.steps * self.metrics_per_step > MAX_SLEEP_POINTS:
+            raise ValueError(f"metrics_per_step: steps × metrics_per_step must be at most {MAX_SLEEP_POINTS}")
+        return self
+
+
+#: The most metric points one sleep job may write.
+MAX_SLEEP_POINTS = 100_000
 
 
 # ----------------------------------------------------------------------------------------------- outputs
@@ -413,11 +423,13 @@ class SweepCreate(Strict):
     service's (``SOFTMPC_DEVICE``)."""
 
     dataset_id: RecordId = Field(description="A succeeded dataset: the trials' training and validation runs")
-    trials: int = Field(8, ge=1, le=256, description="Number of trials (Optuna samples)")
-    concurrency: int = Field(2, ge=1, le=64, description="Trials running at the same time")
+    trials: StrictInt = Field(8, ge=1, le=256, description="Number of trials (Optuna samples)")
+    concurrency: StrictInt = Field(2, ge=1, le=64, description="Trials running at the same time")
     seed: Seed = 0
     base: Preset = Field("smoke", description="The training preset every trial starts from")
-    population: int = Field(1500, ge=8, le=200_000, description="NEMPC population the speed is measured at")
+    population: StrictInt = Field(
+        1500, ge=8, le=200_000, description="NEMPC population the speed is measured at"
+    )
     max_generation_ms: float = Field(
         10.0, gt=0, le=60_000, description="Largest NEMPC generation time a trial may need (ms)"
     )
