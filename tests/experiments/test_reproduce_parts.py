@@ -21,7 +21,9 @@ def test_rig_overrides_make_the_rig_spec_and_a_plant_replaces_it() -> None:
     assert rig_spec({"instance_seed": 7})["instance_seed"] == 7
     learned = {"plant": "learned", "model": {"kind": "bundle", "path": "/x"}}
     assert rig_spec(learned) == {**learned, "sensing": False}
-    with pytest.raises(ValueError, match="stiffness_scale"):  # validated as a plant spec, before anything runs
+    with pytest.raises(
+        ValueError, match="stiffness_scale"
+    ):  # validated as a plant spec, before anything runs
         rig_spec({"stiffness_scale": -5})
 
 

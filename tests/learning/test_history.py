@@ -28,8 +28,8 @@ from core.learning.data import WindowSet, split_runs
 from core.learning.dlmpc import DlmpcModel
 from core.learning.evaluate import windows_with_past
 from core.learning.networks import PaperNet, StepModel, rollout, rollout_step, set_normalisation
-from core.learning.train import fit, normalisation_stats, train_error
 from core.learning.plant import LearnedPlant
+from core.learning.train import fit, normalisation_stats, train_error
 from core.state import DT_MODEL
 
 TINY_NET = PaperNetConfig(x_hidden=16, u_hidden=16, out_hidden=32)

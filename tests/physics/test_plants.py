@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from core.physics.model import AnalyticalStepModel
-from core.plants.analytical import AnalyticalPlant
 from core.experiments.spec import PlantContext, build_plant
 from core.learning.plant import LearnedPlant
+from core.physics.model import AnalyticalStepModel
+from core.plants.analytical import AnalyticalPlant
 from core.plants.registry import make_plant, plant_kinds
 from core.plants.rig import RigPlant
 

@@ -8,9 +8,9 @@ import pytest
 from core.data.format import load_dataset, save_dataset
 from core.data.generate import generate_dataset
 from core.data.presets import DATASET_PRESETS, preset_size
-from core.resample import hold, interpolate, uniform_grid
 from core.physics.params import JointParams
 from core.physics.simulate import simulate_continuous, simulate_segmented
+from core.resample import hold, interpolate, uniform_grid
 from core.signals import SignalError, make_signal
 from core.state import default_x0
 
