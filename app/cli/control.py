@@ -415,12 +415,11 @@ def register(cli: typer.Typer) -> None:
                 {"combinations": result["n"], "wall_s": result["wall_s"],
                  **{f"improvement_{k}_mean": v["mean"] for k, v in result["improvement"].items()}}
             )  # fmt: skip
-        typer.echo(
-            json.dumps(
-                {"out": str(out), "n": result["n"], "engine": label, "improvement": result["improvement"],
-                 "experiments": result["experiments"], "meaningless": result["meaningless"]}
-            )
-        )  # fmt: skip
+        from app.db.base import json_safe
+
+        summary = {"out": str(out), "n": result["n"], "engine": label, "improvement": result["improvement"],
+                   "experiments": result["experiments"], "meaningless": result["meaningless"]}  # fmt: skip
+        typer.echo(json.dumps(json_safe(summary)))  # no interval (n < 3) is null, as in aggregate.json
 
     @bench.command("nempc")
     def bench_nempc_cmd(

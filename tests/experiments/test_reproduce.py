@@ -37,7 +37,7 @@ def test_results_json_has_the_contracted_content(smoke: tuple[Path, dict]) -> No
     saved = json.loads((out / "results.json").read_text())
     assert saved["improvement"] == result["improvement"]  # the returned dict is what was written
     assert saved["preset"] == "smoke" and saved["seed"] == 3 and saved["meaningless"] is True
-    assert saved["rig"] == {"plant": "rig", "instance_seed": 5}
+    assert saved["rig"]["plant"] == "rig" and saved["rig"]["instance_seed"] == 5  # the typed spec, in full
     assert set(EXPERIMENTS) <= set(saved["experiments"])
     for name in EXPERIMENTS:
         m = saved["experiments"][name]

@@ -27,10 +27,10 @@ def _wait(base: str, path: str, timeout_s: float = 180) -> dict[str, Any]:
 
 
 def _hardware(transport: Any, registry: Path) -> dict[str, Any]:
-    # the test machine is shared: a looser watchdog than the 0.1 s default
+    # the test machine is shared: a looser watchdog than the 0.1 s default; the e-stop registry is the
+    # service's own (<data dir>/hardware): a body never names a server path
     return {
         "transport": transport.model_dump(mode="json"),
-        "registry_dir": str(registry),
         "safety": {"watchdog_s": 1.0, "hold_limit_s": 2.0},
     }
 
@@ -93,8 +93,14 @@ def test_plant_hardware_needs_its_config_and_the_rig_does_not_take_it(service: A
         f"{base}/api/v1/datasets", json={"plant": "hardware", "runs": 1, "duration_s": 1}, timeout=10
     )
     assert r.status_code == 422 and "hardware" in r.json()["detail"]
+    bypass = {"transport": transport, "registry_dir": str(registry)}  # hiding a run from the e-stop: refused
+    r = httpx.post(f"{base}/api/v1/pipelines", json={"preset": "smoke", "hardware": bypass}, timeout=10)
+    assert r.status_code == 422 and "registry_dir" in r.text
     r = httpx.post(f"{base}/api/v1/experiments", json={"plant": "rig", "hardware": {"name": "x"}}, timeout=10)
     assert r.status_code == 422 and "hardware" in r.json()["detail"]
+    bypass = {"transport": transport, "registry_dir": str(registry)}  # hiding a run from the e-stop: refused
+    r = httpx.post(f"{base}/api/v1/pipelines", json={"preset": "smoke", "hardware": bypass}, timeout=10)
+    assert r.status_code == 422 and "registry_dir" in r.text
 
 
 def test_a_pipeline_takes_the_robot_in_the_rigs_place(service: Any, registry: Path) -> None:
@@ -105,12 +111,12 @@ def test_a_pipeline_takes_the_robot_in_the_rigs_place(service: Any, registry: Pa
         "host": "127.0.0.1",
         "port": 9,
     }  # nothing answers: the job is cancelled at once
-    hw = {"transport": transport, "registry_dir": str(registry)}
+    hw = {"transport": transport}
     r = httpx.post(f"{base}/api/v1/pipelines", json={"preset": "smoke", "hardware": hw}, timeout=10)
     assert r.status_code == 202, r.text
     rec = r.json()
-    assert rec["params"]["rig"]["plant"] == "hardware"
-    assert rec["params"]["rig"]["transport"]["port"] == 9 and "hardware" not in rec["params"]
+    assert rec["params"]["plant"]["plant"] == "hardware"
+    assert rec["params"]["plant"]["transport"]["port"] == 9 and "hardware" not in rec["params"]
     httpx.post(f"{base}/api/v1/jobs/{rec['job_id']}/cancel", timeout=10)
     assert _wait(base, f"/api/v1/jobs/{rec['job_id']}")["status"] in TERMINAL
     r = httpx.post(
@@ -119,3 +125,6 @@ def test_a_pipeline_takes_the_robot_in_the_rigs_place(service: Any, registry: Pa
         timeout=10,
     )
     assert r.status_code == 422 and "hardware" in r.json()["detail"]
+    bypass = {"transport": transport, "registry_dir": str(registry)}  # hiding a run from the e-stop: refused
+    r = httpx.post(f"{base}/api/v1/pipelines", json={"preset": "smoke", "hardware": bypass}, timeout=10)
+    assert r.status_code == 422 and "registry_dir" in r.text

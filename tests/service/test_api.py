@@ -55,9 +55,9 @@ def test_dataset_job_records_metrics_and_artifacts(server: Server, api: httpx.Cl
     assert dataset["metrics"]["runs"] == 2 and dataset["metrics"]["samples"] == 2 * 1001
     assert dataset["content_hash"] and dataset["software_version"] and dataset["code_revision"]
     assert dataset["artifact_dir"] == f"artifacts/datasets/{dataset['id']}"
-    assert dataset["params"] == {
-        "plant": "analytical", "runs": 2, "duration_s": 1.0, "seed": 7, "preset": None, "signal": None, "rig": None,
-    }  # fmt: skip
+    plant = dataset["params"].pop("plant")  # the validated plant spec, in full
+    assert plant["plant"] == "analytical" and plant["params"]["m"] > 0
+    assert dataset["params"] == {"runs": 2, "duration_s": 1.0, "seed": 7, "preset": None, "signal": None}
     files = {f["name"]: f for f in api.get(f"/datasets/{dataset['id']}/artifacts").json()}
     assert {"metadata.json", "runs/run_000.parquet", "runs/run_001.parquet"} <= set(files)
     meta = api.get(files["metadata.json"]["url"].removeprefix("/api/v1")).json()

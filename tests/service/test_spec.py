@@ -72,7 +72,7 @@ def test_earlier_bodies_map_onto_the_same_spec(api: httpx.Client) -> None:
         ({"plant": {"plant": "rig", "overrides": {"teapot": 1}}}, "body.plant"),
         ({"plant": {"plant": "rig", "stiffness_scale": -5}}, "body.plant"),
         ({"plant": "rig", "rig": {"stiffness_scale": -5}}, "body"),
-        ({"plant": {"plant": "analytical", "params": {"mass": -1.0}}}, "body.plant"),
+        ({"plant": {"plant": "analytical", "params": {"m": -1.0}}}, "body.plant"),
         ('{"planner": {"population": 16, "q": [0, 0, 0, 0, 0.1, 0.1, 1e999, 50]}}', "body.planner"),
         ('{"plant": {"plant": "rig", "stiffness_scale": 1e999}}', "body.plant"),
         ({"model": {"kind": "record", "id": 999_999}}, "body.model.id"),

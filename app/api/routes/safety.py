@@ -18,12 +18,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-from fastapi import Depends
+from fastapi import Depends, Request
 from pydantic import BaseModel, Field
 from sqlalchemy import select
 from starlette.concurrency import run_in_threadpool
 
-from app.api.deps import DbDep, SettingsDep, SupervisorDep, require_token
+from app.api.deps import SettingsDep, SupervisorDep, require_token
 from app.api.errors import PROBLEM_RESPONSES, api_router
 from app.db.engine import Database
 from app.db.models import ACTIVE, RECORD_CLASSES, Job
@@ -136,14 +136,16 @@ def _entries(settings: Settings) -> list[dict[str, Any]]:
     "/estop", response_model=EstopResult, summary="E-stop: vent every robot, cancel every simulated run"
 )
 async def estop(
-    settings: SettingsDep, db: DbDep, sup: SupervisorDep, body: EstopRequest | None = None
+    request: Request, settings: SettingsDep, sup: SupervisorDep, body: EstopRequest | None = None
 ) -> dict[str, Any]:
     """Vent every registered robot to its safe pressure and stop its run (each within one control period), and
     cancel every queued or running simulated experiment (``cancelled``). The robots come first."""
     reason = (body or EstopRequest()).reason
     t = time.time()
     reports = await run_in_threadpool(_estop_all, settings, reason)
-    cancelled = await run_in_threadpool(cancel_simulated, db)
+    # venting never waits for the database: without one (not open yet) there is nothing simulated to cancel
+    db: Database | None = getattr(request.app.state, "db", None)
+    cancelled = await run_in_threadpool(cancel_simulated, db) if db is not None else []
     if cancelled and sup is not None:
         sup.wake()
     return {"t": t, "runs": reports, "cancelled": cancelled}
