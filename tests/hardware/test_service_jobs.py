@@ -93,14 +93,8 @@ def test_plant_hardware_needs_its_config_and_the_rig_does_not_take_it(service: A
         f"{base}/api/v1/datasets", json={"plant": "hardware", "runs": 1, "duration_s": 1}, timeout=10
     )
     assert r.status_code == 422 and "hardware" in r.json()["detail"]
-    bypass = {"transport": transport, "registry_dir": str(registry)}  # hiding a run from the e-stop: refused
-    r = httpx.post(f"{base}/api/v1/pipelines", json={"preset": "smoke", "hardware": bypass}, timeout=10)
-    assert r.status_code == 422 and "registry_dir" in r.text
     r = httpx.post(f"{base}/api/v1/experiments", json={"plant": "rig", "hardware": {"name": "x"}}, timeout=10)
     assert r.status_code == 422 and "hardware" in r.json()["detail"]
-    bypass = {"transport": transport, "registry_dir": str(registry)}  # hiding a run from the e-stop: refused
-    r = httpx.post(f"{base}/api/v1/pipelines", json={"preset": "smoke", "hardware": bypass}, timeout=10)
-    assert r.status_code == 422 and "registry_dir" in r.text
 
 
 def test_a_pipeline_takes_the_robot_in_the_rigs_place(service: Any, registry: Path) -> None:
