@@ -273,6 +273,13 @@ def register(cli: typer.Typer) -> None:
             None,
             help="Fan-out engine: local (one after another) | ray (default: env SOFTMPC_EXECUTOR, else local).",
         ),
+        planners: str = typer.Option(
+            "nempc", help="Comma-separated planners for Table 2 at one rollout budget: nempc,mppi,cem,ps."
+        ),
+        mode: str = typer.Option(
+            "simulated", help="simulated | realtime (plants stepping on the wall clock)."
+        ),
+        planning: str = typer.Option("sync", help="realtime: sync | async (docs/realtime.md)."),
     ) -> None:
         """Data → N_sim → N_err → closed-loop experiments → results.json, table2.md, figures (Table 2).
 
@@ -293,6 +300,16 @@ def register(cli: typer.Typer) -> None:
             fail(f"--preset: {preset!r} is not one of {', '.join(EXPERIMENT_PRESETS)}")
         if device not in ("cpu", "cuda") and not device.startswith("cuda:"):
             fail(f"--device: {device!r} is not cpu or cuda")
+        from core.control.planners import planner_config_classes
+
+        planner_list = tuple(dict.fromkeys(p.strip() for p in planners.split(",") if p.strip())) or ("nempc",)
+        unknown = [p for p in planner_list if p not in planner_config_classes()]
+        if unknown:
+            fail(f"--planners: {unknown[0]!r} is not one of {', '.join(planner_config_classes())}")
+        if mode not in ("simulated", "realtime"):
+            fail(f"--mode: {mode!r} is not simulated or realtime")
+        if planning not in ("sync", "async") or (planning == "async" and mode != "realtime"):
+            fail(f"--planning: {planning!r} must be sync, or async with --mode realtime")
         rig_over = parse_json("--rig", rig, None)
         if rig_over is not None and not isinstance(rig_over, dict):
             fail("--rig: must be a JSON object")
@@ -301,7 +318,7 @@ def register(cli: typer.Typer) -> None:
 
         params = {"preset": preset, "seed": seed, "device": device, "rig": rig_over, "hybrid": hybrid,
                   "error_history": error_history, "surrogate": str(surrogate) if surrogate else None,
-                  "only": only}  # fmt: skip
+                  "only": only, "planners": list(planner_list), "mode": mode, "planning": planning}  # fmt: skip
         with record("pipeline", params=params, seed=seed, data_dir=data_dir, artifact_dir=out,
                     name=f"reproduce-{preset}-seed{seed}") as rec:  # fmt: skip
             with _progress_bar(f"reproduce {preset}") as cb:
@@ -320,6 +337,9 @@ def register(cli: typer.Typer) -> None:
                         surrogate_bundle=surrogate,
                         experiments=tuple(only.split(",")) if only else None,
                         context=PlantContext(paper_dir=DEFAULT_DLMPC),
+                        planners=planner_list,
+                        mode=mode,
+                        planning=planning,
                     )
                 except ValidationError as exc:
                     fail(f"--rig: {_first_error(exc)}")

@@ -162,9 +162,12 @@ def _experiment(
     progress: ProgressCallback | None = None,
     model_ref: dict[str, Any] | None = None,
     context: PlantContext | None = None,
+    planner: Any | None = None,
+    loop: dict[str, Any] | None = None,
 ) -> ExperimentResult:
     """One closed-loop experiment of the preset (:func:`core.experiments.run.run_experiment`); ``model`` is the
-    model already in memory, ``model_ref`` where it is saved (recorded in the spec)."""
+    model already in memory, ``model_ref`` where it is saved (recorded in the spec); ``planner``: another planner
+    config than the preset's NEMPC; ``loop``: ``{"mode", "planning"}`` (default: simulated time)."""
     from core.experiments.run import run_experiment
     from core.experiments.spec import ExperimentSpec
 
@@ -172,10 +175,11 @@ def _experiment(
         {
             "plant": plant_spec,
             "model": model_ref or {"kind": "analytical"},
-            "planner": _controller_config(p, seed).model_dump(),
+            "planner": (planner if planner is not None else _controller_config(p, seed)).model_dump(),
             "reference": reference.model_dump(),
             "preview": preview,
             "seed": seed,
+            **(loop or {}),
         }
     )
     return run_experiment(spec, model=model, device=device, progress=progress, name=name, context=context)
@@ -221,11 +225,16 @@ def run_experiments(
     span: tuple[float, float] = (0.0, 1.0),
     only: tuple[str, ...] | None = None,
     context: PlantContext | None = None,
+    planners: tuple[str, ...] = ("nempc",),
+    loop: dict[str, Any] | None = None,
 ) -> tuple[dict[str, Any], dict[str, ExperimentResult], dict[str, ReferenceSpec]]:
-    """The closed-loop experiments with one controller setting for every model.
+    """The closed-loop experiments with one planner setting for every model.
 
     models: {"surrogate", "combined", "hybrid" (or None)} one-step models; spec_rig: the plant standing for the
-    rig; out: where timeseries/<name>.csv go (None: not written); only: a subset of experiment names.
+    rig; out: where timeseries/<name>.csv go (None: not written); only: a subset of experiment names;
+    planners: besides the preset's NEMPC, run Table 2's experiments (``rig_surrogate``, ``rig_combined``) with
+    each of these planners at the same rollout budget, named ``<experiment>@<planner>``; loop: ``{"mode",
+    "planning"}`` for every experiment (default: simulated time).
     Returns (metrics per experiment, results per experiment, the references used).
     """
     refs = references(p, seed)
@@ -252,13 +261,20 @@ def run_experiments(
         plan.append(("rig_history", spec_rig, "history", steps, False))
     if only is not None:
         plan = [e for e in plan if e[0] in only]
+    jobs: list[tuple[str, dict[str, Any], str, ReferenceSpec, bool, Any]] = [(*e, None) for e in plan]
+    for kind in planners:
+        if kind != "nempc":
+            cfg = comparable_planner(kind, p, seed)
+            jobs += [
+                (f"{n}@{kind}", ps, k, r, pv, cfg) for n, ps, k, r, pv in plan if n in TABLE2_EXPERIMENTS
+            ]
     in_memory = {"surrogate": sur, "combined": comb, "hybrid": hyb, "history": hist}
-    weights = np.array([make_reference(ref).duration for *_, ref, _ in plan] or [1.0])
+    weights = np.array([make_reference(job[3]).duration for job in jobs] or [1.0])
     lo, hi = span
     bounds = lo + (hi - lo) * np.concatenate([[0.0], np.cumsum(weights) / weights.sum()])
     experiments: dict[str, Any] = {}
     results: dict[str, ExperimentResult] = {}
-    for i, (name, pspec, key, ref, preview) in enumerate(plan):
+    for i, (name, pspec, key, ref, preview, planner) in enumerate(jobs):
         t0 = time.perf_counter()
         _stage(progress, float(bounds[i]), f"experiment {name}")
         bundle = Path(out or ".") / "models" / MODEL_DIRS[key]
@@ -274,6 +290,8 @@ def run_experiments(
             progress=sub_callback(progress, float(bounds[i]), float(bounds[i + 1])),
             model_ref={"kind": "bundle", "path": str(bundle)},
             context=context,
+            planner=planner,
+            loop=loop,
         )
         if out is not None:
             res.write_csv(Path(out) / "timeseries" / f"{name}.csv")
@@ -281,8 +299,28 @@ def run_experiments(
 
             save_plan(res.plan, Path(out) / "timeseries", f"{name}.plan.npy")  # for the MCAP export
         results[name] = res
-        experiments[name] = {**res.metrics, "wall_s": time.perf_counter() - t0, "preview": preview}
+        experiments[name] = {**res.metrics, "wall_s": time.perf_counter() - t0, "preview": preview,
+                             "planner": (planner or _controller_config(p, seed)).planner}  # fmt: skip
     return experiments, results, refs
+
+
+#: The experiments of Table 2, run with every planner of a comparison.
+TABLE2_EXPERIMENTS = ("rig_surrogate", "rig_combined")
+
+
+def comparable_planner(kind: str, p: Preset, seed: int) -> Any:
+    """Planner ``kind`` with the preset planner's horizon, knots, rates, cost and bounds, sized to the same rollout
+    budget (sequences rolled out per step) as the preset's NEMPC population."""
+    from core.control.planners import planner_config_classes, with_budget
+
+    classes = planner_config_classes()
+    if kind not in classes:
+        raise ValueError(f"planners: unknown planner {kind!r} (one of {', '.join(classes)})")
+    cls = classes[kind]
+    shared = {k: v for k, v in p.planner_for(seed).model_dump().items() if k in cls.model_fields}
+    shared.pop("planner", None)
+    shared.pop("population", None)
+    return with_budget(cls.model_validate({**shared, "planner": kind}), p.population)
 
 
 @dataclass
@@ -528,6 +566,9 @@ def reproduce(
     experiments: tuple[str, ...] | None = None,
     error_history: int | None = None,
     context: PlantContext | None = None,
+    planners: tuple[str, ...] = ("nempc",),
+    mode: str = "simulated",
+    planning: str = "sync",
 ) -> dict[str, Any]:
     """Run the pipeline (module docstring) and return the content of ``out/results.json``.
 
@@ -536,8 +577,14 @@ def reproduce(
     hybrid: train and run the analytical + N_err model (None: the preset's choice); surrogate_bundle: reuse this
     N_sim bundle (skips the analytical data and N_sim's training); experiments: run only these closed-loop
     experiments; error_history: k > 1 also trains the state-history N_err (None: the preset's choice; 1: off);
-    context: where a plant spec's references resolve (the paper's networks, record ids, a robot's registry).
+    context: where a plant spec's references resolve (the paper's networks, record ids, a robot's registry);
+    planners: also run Table 2's experiments with these planners (``nempc``, ``mppi``, ``cem``, ``ps``) at the
+    preset's rollout budget; mode / planning: every experiment in ``simulated`` time (the paper's numbers) or in
+    ``realtime`` against plants stepping on the wall clock, ``sync`` or ``async`` (docs/realtime.md).
     """
+    if mode not in ("simulated", "realtime"):
+        raise ValueError(f"mode: {mode!r} is not simulated or realtime")
+    loop = {"mode": mode, "planning": planning} if mode == "realtime" else None
     p = get_preset(preset)
     if hybrid is not None:
         p = p.with_(hybrid=hybrid)
@@ -564,6 +611,9 @@ def reproduce(
             progress,
             span=(0.62, 0.99),
             only=experiments,
+            context=context,
+            planners=planners,
+            loop=loop,
         )
         r.wall.update({f"{name}_s": m["wall_s"] for name, m in ran.items()})
         result = stage_report(r, models, ran, refs, checks, variants, t_all)
@@ -659,9 +709,27 @@ def table2_markdown(result: dict[str, Any]) -> str:
         "|---|---|---|---|---|",
     ]
     for key, m in ex.items():
-        if key in ("rig_surrogate", "rig_combined", "rig_hybrid"):
+        if key in ("rig_surrogate", "rig_combined", "rig_hybrid") or "@" in key:
             continue
         lines.append(
             f"| {key} | {m['mean_error']:.4f} | {m['median_error']:.4f} | {m['std_error']:.4f} | {m['itae']:.4f} |"
         )
+    compared = sorted({k.split("@", 1)[1] for k in ex if "@" in k})
+    if compared:  # Table 2 per planner × model, at the same rollout budget
+        lines += [
+            "",
+            f"Table 2 per planner (same references, seed and rollout budget, {result['controller']['population']} "
+            "sequences per step):",
+            "",
+            "| planner | model | ITAE | mean error | median error | step time ms |",
+            "|---|---|---|---|---|---|",
+        ]
+        for planner in ["nempc", *compared]:
+            for key, label in (("rig_surrogate", "N_sim"), ("rig_combined", "N_sim + N_err")):
+                m = ex.get(key if planner == "nempc" else f"{key}@{planner}")
+                if m is not None:
+                    lines.append(
+                        f"| {planner} | {label} | {m['itae']:.4f} | {m['mean_error']:.4f} | "
+                        f"{m['median_error']:.4f} | {m.get('step_time_ms_median', float('nan')):.2f} |"
+                    )
     return "\n".join(lines) + "\n"

@@ -216,6 +216,13 @@ class ExperimentCreate(RecordMeta, ExperimentSpec):
         return ExperimentSpec.model_validate(self.model_dump(exclude={"name", "tags", "notes"}))
 
 
+PlannerName = Literal["nempc", "mppi", "cem", "ps"]
+
+
+def _nempc_only() -> list[PlannerName]:
+    return ["nempc"]
+
+
 class PipelineCreate(RecordMeta):
     """The whole reproduce: data → N_sim → N_err → experiments → Table 2 (core.experiments.reproduce).
 
@@ -240,6 +247,18 @@ class PipelineCreate(RecordMeta):
         max_length=32,
         description="Fan out over rig instances (null = the default robot), × seeds",
     )
+    planners: list[PlannerName] = Field(
+        default_factory=_nempc_only,
+        min_length=1,
+        max_length=4,
+        description="Also run Table 2's experiments with these planners at the preset's rollout budget",
+    )
+    mode: Literal["simulated", "realtime"] = Field(
+        "simulated", description="Every experiment in simulated time or against plants on the wall clock"
+    )
+    planning: Literal["sync", "async"] = Field(
+        "sync", description="realtime: sync or async (docs/realtime.md)"
+    )
 
     @model_validator(mode="before")
     @classmethod
@@ -254,6 +273,10 @@ class PipelineCreate(RecordMeta):
             values = getattr(self, name)
             if values is not None and len(set(values)) != len(values):
                 raise ValueError(f"{name}: must not repeat a value")
+        if self.planning == "async" and self.mode != "realtime":
+            raise ValueError("planning: async planning runs in real time (mode = realtime)")
+        if len(set(self.planners)) != len(self.planners):
+            raise ValueError("planners: must not repeat a value")
         kind = self.plant.plant if self.plant is not None else "rig"
         if kind != "rig" and (self.seeds or self.instance_seeds):
             raise ValueError(f"seeds: a fan-out runs on the virtual rig, not on plant = {kind}")

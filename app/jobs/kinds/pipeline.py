@@ -31,6 +31,9 @@ def run_pipeline(ctx: JobContext) -> dict[str, Any]:
         p.get("plant"),
         ctx.progress,
         context=ctx.plant_context(),
+        planners=tuple(p.get("planners") or ("nempc",)),
+        mode=str(p.get("mode", "simulated")),
+        planning=str(p.get("planning", "sync")),
     )
     ctx.progress(ProgressEvent(1.0, "recording the pipeline's datasets, models and experiments"))
     link_pipeline_children(ctx, results)
