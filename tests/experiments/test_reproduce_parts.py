@@ -62,3 +62,32 @@ def test_table2_puts_the_paper_beside_ours() -> None:
 def test_presets_share_one_controller_shape() -> None:
     assert EXPERIMENT_PRESETS["paper"].population == 1500 and EXPERIMENT_PRESETS["paper"].control_dt == 0.01
     assert EXPERIMENT_PRESETS["smoke"].meaningless and not EXPERIMENT_PRESETS["quick"].meaningless
+
+
+def test_compared_planners_share_the_presets_horizon_rates_and_rollout_budget() -> None:
+    from core.control.planners import rollout_budget
+    from core.experiments.presets import PRESETS
+    from core.experiments.reproduce import comparable_planner
+
+    p = PRESETS["quick"]
+    for kind in ("mppi", "cem", "ps"):
+        cfg = comparable_planner(kind, p, seed=4)
+        assert cfg.planner == kind and cfg.seed == 4
+        assert (cfg.horizon, cfg.knots, cfg.control_dt, cfg.dt) == (p.horizon, p.knots, p.control_dt, 0.02)
+        assert tuple(cfg.q) == tuple(p.planner.q) and tuple(cfg.r) == tuple(p.planner.r)
+        assert abs(rollout_budget(cfg) - p.population) <= 0.1 * p.population
+    with pytest.raises(ValueError, match="planners"):
+        comparable_planner("teapot", p, seed=0)
+
+
+def test_table2_lists_every_planner_beside_nempc() -> None:
+    m = {"itae": 2.5, "mean_error": 0.2, "median_error": 0.1, "std_error": 0.15, "step_time_ms_median": 12.0}
+    result = {
+        "preset": "quick", "seed": 0, "rig": {"plant": "rig"}, "meaningless": False, "timing": {"threads": 1},
+        "controller": {"population": 400}, "improvement": {},
+        "experiments": {"rig_surrogate": m, "rig_combined": m, "rig_surrogate@mppi": {**m, "itae": 3.0},
+                        "rig_combined@mppi": {**m, "itae": 1.0}},
+    }  # fmt: skip
+    table = table2_markdown(result)
+    assert "| mppi | N_sim + N_err | 1.0000 |" in table and "| nempc | N_sim | 2.5000 |" in table
+    assert "| rig_combined@mppi |" not in table  # not listed again among the other experiments
