@@ -1,0 +1,90 @@
+"""Bodies and answers of /pipelines (the whole reproduce)."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import Field, model_validator
+
+from app.api.schemas.common import Preset, RecordMeta, RecordPublic, Seed
+from app.api.schemas.legacy import legacy_plant
+from core.experiments.spec import BundleModelRef, HardwarePlantSpec, LearnedPlantSpec, RigPlantSpec
+
+PlannerName = Literal["nempc", "mppi", "cem", "ps"]
+
+
+def _nempc_only() -> list[PlannerName]:
+    return ["nempc"]
+
+
+class PipelineCreate(RecordMeta):
+    """The whole reproduce: data → N_sim → N_err → experiments → Table 2 (core.experiments.reproduce).
+
+    ``plant`` is what stands for the rig (default: the virtual rig): rig options, another rig instance, a
+    learned plant or a robot (its data collected from it, its experiments in real time)."""
+
+    preset: Preset = "smoke"
+    seed: Seed = 0
+    plant: RigPlantSpec | LearnedPlantSpec | HardwarePlantSpec | None = Field(
+        None, discriminator="plant", description="The plant standing for the rig (default: the virtual rig)"
+    )
+    seeds: list[Seed] | None = Field(
+        None,
+        min_length=1,
+        max_length=32,
+        description="Fan out: one reproduce per seed (× instance_seeds), aggregated with means and 95 % CIs; "
+        "on Ray when the service's executor is ray",
+    )
+    instance_seeds: list[Seed | None] | None = Field(
+        None,
+        min_length=1,
+        max_length=32,
+        description="Fan out over rig instances (null = the default robot), × seeds",
+    )
+    planners: list[PlannerName] = Field(
+        default_factory=_nempc_only,
+        min_length=1,
+        max_length=4,
+        description="Also run Table 2's experiments with these planners at the preset's rollout budget",
+    )
+    mode: Literal["simulated", "realtime"] = Field(
+        "simulated", description="Every experiment in simulated time or against plants on the wall clock"
+    )
+    planning: Literal["sync", "async"] = Field(
+        "sync", description="realtime: sync or async (docs/realtime.md)"
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _legacy(cls, data: Any) -> Any:
+        if isinstance(data, dict) and data.get("rig") is not None and data.get("hardware") is not None:
+            raise ValueError("hardware: give either rig overrides or a robot, not both")
+        return legacy_plant(data, default=None)
+
+    @model_validator(mode="after")
+    def _one_rig(self) -> PipelineCreate:
+        for name in ("seeds", "instance_seeds"):
+            values = getattr(self, name)
+            if values is not None and len(set(values)) != len(values):
+                raise ValueError(f"{name}: must not repeat a value")
+        if self.planning == "async" and self.mode != "realtime":
+            raise ValueError("planning: async planning runs in real time (mode = realtime)")
+        if len(set(self.planners)) != len(self.planners):
+            raise ValueError("planners: must not repeat a value")
+        kind = self.plant.plant if self.plant is not None else "rig"
+        if kind != "rig" and (self.seeds or self.instance_seeds):
+            raise ValueError(f"seeds: a fan-out runs on the virtual rig, not on plant = {kind}")
+        if isinstance(self.plant, LearnedPlantSpec) and isinstance(self.plant.model, BundleModelRef):
+            raise ValueError("plant.model.path: a request never names a server path")
+        if (
+            isinstance(self.plant, RigPlantSpec)
+            and self.plant.instance_seed is not None
+            and self.instance_seeds
+        ):
+            raise ValueError("instance_seeds: give the instances here or plant.instance_seed, not both")
+        return self
+
+
+class PipelinePublic(RecordPublic):
+    preset: str
+    children: dict[str, list[int]] = Field(default_factory=dict)
