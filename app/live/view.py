@@ -364,8 +364,15 @@ class _Panel:
         parts = [f"tracking error **{err:.3f} rad**"]
         if "step_time_ms" in metrics:
             parts.append(f"step time **{float(metrics['step_time_ms']):.1f} ms**")
+        # real time (docs/realtime.md): plan age, latency and deadline misses, named as an operator reads them
+        for key, label in (("plan_age_ms", "plan age"), ("latency_ms", "latency")):
+            if isinstance(metrics.get(key), int | float):
+                parts.append(f"{label} **{float(metrics[key]):.0f} ms**")
+        if isinstance(metrics.get("deadline_misses"), int | float):
+            parts.append(f"deadline misses **{float(metrics['deadline_misses']):.0f}**")
+        shown = ("step_time_ms", "tracking_error", "step", "plan_age_ms", "latency_ms", "deadline_misses")
         for k, v in metrics.items():
-            if k not in ("step_time_ms", "tracking_error", "step") and isinstance(v, int | float):
+            if k not in shown and isinstance(v, int | float):
                 parts.append(f"{k} {float(v):.3g}")
         _set_text(self.metrics_md, " · ".join(parts))
 

@@ -736,7 +736,8 @@ def _sync_wall_loop(
                 age=latency,  # the plan is used the moment it is made
                 lag=sent.t_send - t_tick,
             )
-            frame(k, t, m.x, m.truth, sent.u, plan_q, compute, {"latency_ms": latency * 1e3})
+            frame(k, t, m.x, m.truth, sent.u, plan_q, compute,
+                  {"plan_age_ms": latency * 1e3, "latency_ms": latency * 1e3, "deadline_misses": float(rows.n_miss)})  # fmt: skip
             nxt = max(tick + 1, math.ceil((sent.t_send - tick0) / control_dt - 1e-9))
             skipped += nxt - tick - 1
             tick = nxt

@@ -311,6 +311,17 @@ function realtimeFlag(metrics) {
   const period = Number(record?.params?.nempc?.control_dt ?? record?.params?.planner?.control_dt);
   const misses = Number(metrics.deadline_misses);
   const median = Number(metrics.step_time_ms_median);
+  // Real-time runs: plan age and latency in plain words (docs/realtime.md), also when no deadline was missed.
+  const age = Number(metrics.plan_age_p99_ms);
+  const lat = Number(metrics.latency_median_ms);
+  const timing = Number.isFinite(age) || Number.isFinite(lat)
+    ? ` Timing: ${Number.isFinite(lat) ? `latency ${fmtNum(lat, 3)} ms (median, the state's arrival to the command's send)` : ""}${Number.isFinite(lat) && Number.isFinite(age) ? ", " : ""}${Number.isFinite(age) ? `plan age ${fmtNum(age, 3)} ms (99th percentile)` : ""}.`
+    : "";
+  if (!(misses > 0) && timing && Number.isFinite(period)) {
+    document.getElementById("rt-flag-text").textContent = `No control tick missed its deadline.${timing}`;
+    box.hidden = false;
+    return;
+  }
   if (!(misses > 0) || !Number.isFinite(period)) {
     box.hidden = true;
     return;
@@ -326,7 +337,7 @@ function realtimeFlag(metrics) {
     ? " On the robot each late command arrived after its period: the plan acted on an older state than it was made for."
     : " In simulation the plant waited for each plan, so the results are those of an idealised controller that had the time; a robot would not. The run also took that much longer on the wall clock.";
   document.getElementById("rt-flag-text").textContent =
-    `${fmtNum(misses)}${of} control steps${share} missed their deadline.${slow}${effect} A smaller population or horizon (the smoke or quick preset) or a faster device keeps up.`;
+    `${fmtNum(misses)}${of} control steps${share} missed their deadline.${slow}${effect}${timing} A smaller population or horizon (the smoke or quick preset) or a faster device keeps up.`;
   box.hidden = false;
 }
 
