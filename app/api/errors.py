@@ -71,8 +71,25 @@ class ApiError(Exception):
         self.headers = headers
 
 
+#: Fields holding a tagged union (the experiment spec's): pydantic puts the member's tag after them in a location.
+_UNION_FIELDS = {"plant", "model", "planner", "reference", "transport"}
+#: pydantic's own names of union members without a tag (``float | tuple``) and of validator wrappers.
+_INTERNAL = re.compile(r"^(constrained-|function-|tuple\[|list\[|dict\[|(int|float|str|bool)$)")
+
+
 def _loc(loc: tuple[Any, ...] | list[Any]) -> str:
-    return ".".join(str(p) for p in loc)
+    """The dotted location of a field as a client wrote it: ``body.plant.stiffness_scale``, without the tag of
+    the union member pydantic chose (``body.plant.rig.stiffness_scale``) or its internal member names."""
+    parts = [str(p) for p in loc]
+    out: list[str] = []
+    for i, p in enumerate(parts):
+        if _INTERNAL.match(p):
+            continue
+        after_union = i > 0 and (parts[i - 1] in _UNION_FIELDS or (i > 1 and parts[i - 2] == "controllers"))
+        if after_union and i + 1 < len(parts) and not p.isdigit():
+            continue  # the tag of the member: the field path goes on after it
+        out.append(p)
+    return ".".join(out)
 
 
 #: A validator's message that starts by naming its field: ``"runs: required unless preset is given"``.

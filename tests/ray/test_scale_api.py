@@ -110,7 +110,7 @@ def test_bad_requests_are_problems_naming_the_field(api: httpx.Client, tmp_path:
         422,
         "body.controllers.a.population",
     )
-    _problem(api.post("/experiment-batches", json={"model_id": 987654}), 404, "body.model_id")
+    _problem(api.post("/experiment-batches", json={"model_id": 987654}), 404, "body.model.id")
     r = api.post("/experiment-batches", json={"plant": "analytical", "instance_seeds": [3]})
     assert r.status_code == 422 and "instance_seeds" in r.json()["detail"]
     assert api.get("/sweeps/987654").status_code == 404

@@ -36,11 +36,11 @@ def _post(api: httpx.Client, path: str, body: Any) -> httpx.Response:
 
 
 def _fields(r: httpx.Response) -> list[str]:
-    """The fields a problem names; a rig embedded as the plant spec (``body.plant.rig.…``, the plant union keyed
-    by ``plant``) reads as ``body.rig.…``, the flat form, so that either body shape is checked the same way."""
+    """The fields a problem names; a rig embedded as the plant spec (``body.plant.…``) also reads as
+    ``body.rig.…``, the earlier flat form, so that either body shape is checked the same way."""
     assert r.headers["content-type"].startswith("application/problem+json"), (r.status_code, r.text)
     fields = [e["field"] for e in r.json()["errors"]] or [r.json()["detail"]]
-    return [f.replace("body.plant.rig.", "body.rig.", 1) for f in fields]
+    return fields + [f.replace("body.plant.", "body.rig.", 1) for f in fields if f.startswith("body.plant.")]
 
 
 def _totals(api: httpx.Client) -> tuple[int, int, int]:
