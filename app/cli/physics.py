@@ -66,10 +66,13 @@ def _x0(text: str | None) -> np.ndarray:
 
 
 def _make(plant: str, params: dict[str, Any], dt: float, seed: int) -> Any:
+    import core.experiments.spec  # noqa: F401 - registers every plant kind (the learned plant, the robot)
+    from app.cli.control import DEFAULT_DLMPC
+    from core.plants.registry import PlantContext
     from core.plants.simulate import make_simulation_plant
 
     try:
-        return make_simulation_plant(plant, params, dt, seed)
+        return make_simulation_plant(plant, params, dt, seed, context=PlantContext(paper_dir=DEFAULT_DLMPC))
     except ValidationError as exc:
         fail(_validation_message("--params", exc))
     except FileNotFoundError as exc:

@@ -7,11 +7,18 @@ from typing import Any
 import numpy as np
 
 from core.plants.base import Plant
+from core.plants.registry import PlantContext
 from core.state import STATE_NAMES, STATE_UNITS
 
 
 def make_simulation_plant(
-    plant: str, params: dict[str, Any], dt: float, seed: int, *, bundle: str | None = None
+    plant: str,
+    params: dict[str, Any],
+    dt: float,
+    seed: int,
+    *,
+    bundle: str | None = None,
+    context: PlantContext | None = None,
 ) -> Plant:
     """The plant for an open-loop simulation at output step ``dt`` (s), through the one plant factory.
 
@@ -19,7 +26,7 @@ def make_simulation_plant(
     largest ≤ 1 ms that divides ``dt``), RigConfig fields for ``rig``, and for ``learned`` a bundle (``bundle``,
     or ``{"bundle": PATH}`` / ``{"dlmpc_dir": DIR}``). ``dt`` must be a whole multiple of the plant's step.
     Raises ``ValueError`` (or pydantic's ``ValidationError``, a subclass) naming the problem. ``seed`` seeds the
-    plant at its reset.
+    plant at its reset; ``context``: where a learned plant's model references resolve (the paper's networks).
     """
     from core.plants.registry import make_plant, validate_plant_spec
 
@@ -31,7 +38,7 @@ def make_simulation_plant(
     fit = getattr(spec, "for_output_step", None)
     if callable(fit):
         spec = fit(dt)
-    pl = make_plant(spec)
+    pl = make_plant(spec, context)
     ratio = dt / pl.dt
     if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
         pl.close()

@@ -75,6 +75,10 @@ def test_simulate_rig_reports_sensors_unless_truth() -> None:
 
 
 def test_simulate_learned_paper_networks(dlmpc_dir) -> None:
+    default = _sim("--plant", "learned", "--u", "[300, 100, 200, 200]", "--dt", "0.02", "--steps", "5")
+    assert (
+        len(default["x"]) == 6
+    )  # no params: the learned plant is the paper's networks (the CLI knows where)
     p = json.dumps({"dlmpc_dir": str(dlmpc_dir)})
     out = _sim(
         "--plant", "learned", "--params", p, "--u", "[300, 100, 200, 200]", "--dt", "0.02", "--steps", "50"
@@ -188,7 +192,21 @@ BAD = [
         ],
         "--params",
     ),
-    (["--plant", "learned", "--u", "[8,8,8,8]", "--dt", "0.02", "--steps", "1"], "dlmpc_dir"),
+    (
+        [
+            "--plant",
+            "learned",
+            "--params",
+            '{"teapot": 1}',
+            "--u",
+            "[8,8,8,8]",
+            "--dt",
+            "0.02",
+            "--steps",
+            "1",
+        ],
+        "teapot",
+    ),
 ]
 
 

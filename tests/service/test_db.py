@@ -184,6 +184,8 @@ def test_recording_helper_records_success_and_failure(tmp_path: Path) -> None:
                 "rig",
                 ["cli"],
             )
+            reasons = ds.metrics.pop("null_reasons")  # a non-finite metric is null, and says why
+            assert set(reasons) == {"bad"}
             assert (
                 ds.metrics == {"runs": 1, "bad": None} and ds.artifact_dir == f"artifacts/datasets/{rec.id}"
             )

@@ -90,6 +90,7 @@ class SimulateResponse(Strict):
 
 def run_simulation(req: SimulateRequest, bundle: str | None = None) -> dict[str, Any]:
     """Simulate ``req`` (the contract of ``softmpc simulate``); raises ApiError naming a bad field."""
+    import core.experiments.spec  # noqa: F401 - registers every plant kind (the learned plant, the robot)
     from core.plants.simulate import make_simulation_plant, simulate_open_loop
 
     u = np.asarray(req.u, dtype=np.float64)
