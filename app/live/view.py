@@ -48,7 +48,7 @@ PLOT_WINDOW_S = 10.0
 PLOT_PERIOD_S = 0.25
 PLOT_POINTS = 250
 #: A follow request (the experiment page's iframe) is given to the next browser that connects within this (s).
-FOLLOW_HINT_S = 20.0
+FOLLOW_HINT_S = 60.0  # a page loads its iframe at once; a loaded machine may take tens of seconds
 #: The camera a browser starts with: the joint (≈0.21 m tall, bending up to ≈0.15 m sideways) fills the view.
 CAMERA_POSITION = (0.24, -0.30, 0.22)
 CAMERA_LOOK_AT = (0.0, 0.0, 0.10)

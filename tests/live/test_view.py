@@ -179,13 +179,13 @@ def test_each_browser_follows_its_own_experiment(service: tuple[Any, str]) -> No
                 first = browser.new_page(viewport={"width": 900, "height": 600})
                 first.goto(f"{base}/viser/")
                 first.wait_for_function(TIP_JS, timeout=60_000)
-                assert wait(lambda: shows(first, tip_b), 30)  # auto: the newest running run
+                assert wait(lambda: shows(first, tip_b), 90)  # auto: the newest running run
                 # An experiment page for run a: it asks for its run, then loads its iframe.
                 assert httpx.post(f"{base}/live/follow", params={"experiment": "701"}).status_code == 204
                 second = browser.new_page(viewport={"width": 900, "height": 600})
                 second.goto(f"{base}/viser/")
                 second.wait_for_function(TIP_JS, timeout=60_000)
-                assert wait(lambda: shows(second, tip_a), 30)
+                assert wait(lambda: shows(second, tip_a), 90)
                 time.sleep(0.5)
                 assert shows(first, tip_b), "the first browser was switched by the second one's choice"
                 assert sorted(p.selected for p in view.panels().values()) == [("auto", ""), ("live", "701")]
