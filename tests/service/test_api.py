@@ -149,7 +149,7 @@ HUGE = list(range(50_000))  # ≈ 340 kB: under the body limit, over every list 
         ("/datasets", [1, 2, 3], "body"),
         ("/models", {"kind": "error", "dataset_id": 1}, "base_model_id"),
         ("/models", {"kind": "hybrid", "dataset_id": 1, "base_model_id": 1}, "base_model_id"),
-        ("/datasets", {"plant": "rig", "runs": 1, "duration_s": 1, "rig": {"bogus": 1}}, "rig.bogus"),
+        ("/datasets", {"plant": "rig", "runs": 1, "duration_s": 1, "rig": {"bogus": 1}}, "plant.bogus"),
         ("/datasets", {"plant": "analytical", "runs": 1, "duration_s": 1, "rig": {}}, "rig"),
         ("/models", {"kind": "surrogate", "dataset_id": 10**6}, "dataset_id"),
         ("/models", {"kind": "surrogate", "dataset_id": 1, "overrides": {"lr": -1}}, "overrides.lr"),

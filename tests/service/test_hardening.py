@@ -230,7 +230,7 @@ def test_a_model_validator_error_names_its_field(api: httpx.Client) -> None:
     assert [e["field"] for e in errors] == ["body.runs"], errors
     assert errors[0]["message"] == "required unless preset is given"
     r = _post(api, "/experiments", {"reference": {"kind": "random_steps", "bound": 0.2, "min_jump": 0.5}})
-    assert [e["field"] for e in r.json()["errors"]] == ["body.reference.random_steps.min_jump"], r.json()
+    assert [e["field"] for e in r.json()["errors"]] == ["body.reference.min_jump"], r.json()  # no union tag
 
 
 def test_a_chunked_body_over_the_limit_gets_413(api: httpx.Client) -> None:
