@@ -77,7 +77,7 @@ _UNION_FIELDS = {"plant", "model", "planner", "reference", "transport"}
 _INTERNAL = re.compile(r"^(constrained-|function-|tuple\[|list\[|dict\[|(int|float|str|bool)$)")
 
 
-def _loc(loc: tuple[Any, ...] | list[Any]) -> str:
+def field_path(loc: tuple[Any, ...] | list[Any]) -> str:
     """The dotted location of a field as a client wrote it: ``body.plant.stiffness_scale``, without the tag of
     the union member pydantic chose (``body.plant.rig.stiffness_scale``) or its internal member names."""
     parts = [str(p) for p in loc]
@@ -123,7 +123,7 @@ def _validation_errors(exc: RequestValidationError) -> list[FieldError]:
             msg = f"{msg}: {ctx_err}"
         elif err.get("type") == "value_error" and ctx_err is not None:
             loc, msg = named_field(loc, str(ctx_err))
-        out.append(FieldError(field=_loc(loc), message=msg, type=str(err.get("type", ""))))
+        out.append(FieldError(field=field_path(loc), message=msg, type=str(err.get("type", ""))))
     return out
 
 

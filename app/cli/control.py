@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import re
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -116,24 +115,15 @@ SPEC_OPTIONS = {"plant": "--plant", "model": "--model", "planner": "--planner", 
 
 
 def spec_error(exc: ValidationError) -> str:
-    """One line naming the flag and the field: ``--planner: population: Input should be ...``. A discriminated
-    union's tag (``rig``, ``nempc``, ``paper``, ...) is left out of the field's path."""
+    """One line naming the flag and the field: ``--planner: population: Input should be ...``; the field's path
+    as the REST API names it (:func:`app.api.errors.field_path`: no union member tags)."""
+    from app.api.errors import field_path
+
     err = exc.errors()[0]
-    loc = [str(p) for p in err["loc"]]
-    if loc and loc[0] in SPEC_OPTIONS:
-        rest = loc[1:]
-        if rest and rest[0] in SPEC_TAGS:
-            rest = rest[1:]
-        where = ".".join(r for r in rest if not _PYDANTIC_TAG.match(r))
-        return f"{SPEC_OPTIONS[loc[0]]}: {where + ': ' if where else ''}{err['msg']}"
-    return f"{'.'.join(loc) or 'value'}: {err['msg']}"
-
-
-_PYDANTIC_TAG = re.compile(r"^(constrained-|function-|tuple\[|list\[|dict\[|(int|float|str|bool)$)")
-
-#: The tags of the spec's discriminated unions (plant, model, planner and reference kinds).
-SPEC_TAGS = {"analytical", "rig", "learned", "hardware", "record", "bundle", "paper", "nempc", "mppi", "cem",
-             "predictive_sampling", "ps", "steps", "random_steps", "sine", "ramp", "function-after[_check()]"}  # fmt: skip
+    head, _, where = field_path(err["loc"]).partition(".")
+    if head in SPEC_OPTIONS:
+        return f"{SPEC_OPTIONS[head]}: {where + ': ' if where else ''}{err['msg']}"
+    return f"{field_path(err['loc']) or 'value'}: {err['msg']}"
 
 
 def _record_resolver(rec: Any) -> Any:

@@ -22,7 +22,8 @@ import numpy as np
 import torch
 from pydantic import Field
 
-from core.control.sampling import OneStepModel, SamplingConfig, SamplingPlanner, colored_noise
+from core.control.config import SamplingConfig
+from core.control.sampling import OneStepModel, SamplingPlanner, colored_noise
 from core.state import N_INPUT
 
 

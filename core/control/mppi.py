@@ -23,7 +23,8 @@ import numpy as np
 import torch
 from pydantic import Field, model_validator
 
-from core.control.sampling import OneStepModel, SamplingConfig, SamplingPlanner, gaussian
+from core.control.config import SamplingConfig
+from core.control.sampling import OneStepModel, SamplingPlanner, gaussian
 from core.state import N_INPUT
 
 

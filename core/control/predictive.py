@@ -20,7 +20,8 @@ import numpy as np
 import torch
 from pydantic import Field
 
-from core.control.sampling import OneStepModel, SamplingConfig, SamplingPlanner
+from core.control.config import SamplingConfig
+from core.control.sampling import OneStepModel, SamplingPlanner
 from core.state import N_INPUT
 
 

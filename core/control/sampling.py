@@ -16,16 +16,14 @@ implements ``reset`` and ``step``; each step makes exactly one device-to-host co
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Literal, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from core.control.config import DEFAULT_Q
 from core.control.cost import trajectory_cost
 from core.control.knots import interp_matrix, knot_positions
-from core.state import ANGLES, DT_MODEL, N_INPUT, N_STATE, P_MAX, P_MIN, PRESSURES, VELOCITIES
+from core.state import ANGLES, N_INPUT, N_STATE, PRESSURES, VELOCITIES
 
 #: How many next-best members' predicted paths a step keeps for ``elite_angles`` (for the live view).
 MAX_ELITE_PATHS = 8
@@ -56,69 +54,6 @@ class Plan:
         return self.x[:, ANGLES]
 
 
-class SamplingConfig(BaseModel):
-    """The fields every sampling planner shares with :class:`~core.control.config.NEMPCConfig` (same names,
-    defaults, bounds and meaning). Units: s, kPa, rad; weights act on raw units (kPa, rad/s, rad).
-
-    Cost (Eq. 7): ``J = Σ_{t=1}^{T-1} e_tᵀ Q e_t + Σ_{t=0}^{T-1} Δu_tᵀ R Δu_t + e_Tᵀ Q_f e_T`` (+ state-bound penalty).
-    """
-
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-    horizon: int = Field(5, ge=1, le=200, description="Model steps in the prediction horizon (T).")
-    dt: float = Field(DT_MODEL, gt=0, le=1.0, description="Model step (s); must equal the model's dt.")
-    control_dt: float = Field(
-        0.01, gt=0, le=1.0, description="Control period (s): 0.01 = 100 Hz (the paper)."
-    )
-    knots: int = Field(
-        1,
-        ge=1,
-        le=200,
-        description="Knot points per sequence, linearly (convexly) interpolated; 1 = constant.",
-    )
-    q: tuple[float, ...] = Field(DEFAULT_Q, description="Diagonal of Q (8), state order [p×4, u̇, v̇, u, v].")
-    q_final: tuple[float, ...] | None = Field(None, description="Diagonal of Q_f (8); None = qf_scale · Q.")
-    qf_scale: float = Field(5.0, ge=0, le=1e6, description="Q_f = qf_scale · Q when q_final is None.")
-    r: tuple[float, ...] = Field((1e-4,) * 4, description="Diagonal of R (4) on Δu (kPa⁻²).")
-    u_min: float = Field(P_MIN, ge=P_MIN, le=P_MAX, description="Lower input bound (kPa).")
-    u_max: float = Field(P_MAX, ge=P_MIN, le=P_MAX, description="Upper input bound (kPa).")
-    angle_limit: float = Field(
-        1.55, gt=0, le=3.2, description="State bound |u|, |v| ≤ limit (rad), a penalty."
-    )
-    velocity_limit: float = Field(30.0, gt=0, le=1e3, description="State bound |u̇|, |v̇| (rad/s), a penalty.")
-    bound_weight: float = Field(1e3, ge=0, le=1e9, description="Weight of the squared state-bound violation.")
-    precision: Literal["float32", "bfloat16"] = Field(
-        "float32", description="Model arithmetic; bfloat16 runs the model under autocast, state in float32."
-    )
-    fuse: bool = Field(
-        True,
-        description="Roll out pairs of the public architecture's nets (N_sim + N_err) through one fused, padded "
-        "inference path (same result up to float rounding; faster).",
-    )
-    seed: int = Field(0, ge=0, description="Seed of every random draw of the planner (reset reseeds).")
-
-    @model_validator(mode="after")
-    def _check_shared(self) -> SamplingConfig:
-        if len(self.q) != 8:
-            raise ValueError("q: needs 8 values")
-        if self.q_final is not None and len(self.q_final) != 8:
-            raise ValueError("q_final: needs 8 values")
-        if len(self.r) != 4:
-            raise ValueError("r: needs 4 values")
-        if any(w < 0 for w in (*self.q, *(self.q_final or ()), *self.r)):
-            raise ValueError("q, q_final, r: weights must be ≥ 0")
-        if self.u_min >= self.u_max:
-            raise ValueError("u_min: must be below u_max")
-        if self.knots > self.horizon:
-            raise ValueError("knots: at most horizon")
-        return self
-
-    @property
-    def q_final_diag(self) -> tuple[float, ...]:
-        """The diagonal of Q_f actually used."""
-        return self.q_final if self.q_final is not None else tuple(self.qf_scale * w for w in self.q)
-
-
 def model_device(model: object) -> torch.device | None:
     """The device of the model's first parameter (None for a model without parameters)."""
     params = getattr(model, "parameters", None)
@@ -132,7 +67,7 @@ class SamplingPlanner:
     """The shared part of every planner over a batched one-step model (see the module docstring).
 
     model: ``step(x, u)`` (surrogate, combined, analytical, hybrid, or a state-history model); config: the
-    planner's config (the fields of :class:`SamplingConfig`); device: where the samples live (default: the
+    planner's config (the fields of :class:`~core.control.config.SamplingConfig`); device: where the samples live (default: the
     model's device, else cpu). Subclasses implement :meth:`reset` and :meth:`step` and
     :meth:`rollouts_per_step`.
     """
