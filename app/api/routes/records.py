@@ -20,6 +20,7 @@ from fastapi.responses import FileResponse, StreamingResponse
 from sqlalchemy import delete, func, select, text
 from sqlalchemy.orm import Session
 
+from app.api import search
 from app.api.deps import DbDep, ReadSessionDep, SettingsDep
 from app.api.errors import ApiError, api_router
 from app.api.schemas import (
@@ -200,8 +201,14 @@ def make_record_router(record_type: str) -> APIRouter:
         ] = "-created_at",
         limit: Annotated[int, Query(ge=1, le=500)] = 50,
         offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
+        filter_: Annotated[
+            str | None, Query(alias="filter", max_length=2000, description=search.FILTER_HELP)
+        ] = None,
+        order_by: Annotated[str | None, Query(max_length=400, description=search.ORDER_HELP)] = None,
     ) -> dict[str, Any]:
         q = select(cls)
+        if filter_:  # the runs table's search (app/api/search.py): bound parameters only
+            q = q.where(*search.where(session, cls, filter_))
         if status is not None:
             q = q.where(cls.status == status)
         if tag is not None:
@@ -209,7 +216,7 @@ def make_record_router(record_type: str) -> APIRouter:
                 text(f"EXISTS (SELECT 1 FROM json_each({cls.__tablename__}.tags) AS t WHERE t.value = :tag)")
             ).params(tag=tag)
         total = session.scalar(select(func.count()).select_from(q.subquery())) or 0
-        q = q.order_by(*sort_clauses(cls, sort))
+        q = q.order_by(*(search.order(session, cls, order_by) if order_by else []), *sort_clauses(cls, sort))
         items = session.scalars(q.limit(limit).offset(offset)).all()
         return {
             "items": [to_public(r, session) for r in items],
