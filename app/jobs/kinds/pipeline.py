@@ -4,11 +4,13 @@ and rig instances; the datasets, models and experiments it wrote become child re
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
 from app.db.base import json_safe
 from app.jobs.context import JobCancelled, JobContext
+from app.jobs.kinds.stages import RECORDING, StageBoard, plan_stages
 from core.progress import ProgressEvent
 
 
@@ -18,26 +20,60 @@ def _json_safe(d: dict[str, Any]) -> dict[str, Any]:
 
 
 def run_pipeline(ctx: JobContext) -> dict[str, Any]:
+    """One reproduce in the job's artifact directory. Its stages are listed with their states and times as they
+    happen (``stages.json``, :mod:`app.jobs.kinds.stages`); each dataset and model becomes a child record as
+    soon as its stage has finished (a model with the training curves, metrics, dataset and training time a
+    model trained from the form has), the experiments once the closed loop is done."""
     from core.experiments.reproduce import reproduce
 
     p = ctx.params
     if p.get("seeds") or p.get("instance_seeds"):
         return _run_pipeline_fanout(ctx)
-    results = reproduce(
-        p.get("preset", "smoke"),
-        ctx.artifact_dir,
-        int(p.get("seed", 0)),
-        ctx.device,
-        p.get("plant"),
-        ctx.progress,
-        context=ctx.plant_context(),
-        planners=tuple(p.get("planners") or ("nempc",)),
-        mode=str(p.get("mode", "simulated")),
-        planning=str(p.get("planning", "sync")),
-    )
-    ctx.progress(ProgressEvent(1.0, "recording the pipeline's datasets, models and experiments"))
-    link_pipeline_children(ctx, results)
+    _publish_artifact_dir(ctx)
+    children = PipelineChildren(ctx, ctx.artifact_dir)
+    board = StageBoard(children.observe(ctx.progress), ctx.artifact_dir, plan_stages(p),
+                       on_stage_end=children.stage_ended)  # fmt: skip
+    children.board = board
+    try:
+        results = reproduce(
+            p.get("preset", "smoke"),
+            ctx.artifact_dir,
+            int(p.get("seed", 0)),
+            ctx.device,
+            p.get("plant"),
+            board,
+            context=ctx.plant_context(),
+            planners=tuple(p.get("planners") or ("nempc",)),
+            mode=str(p.get("mode", "simulated")),
+            planning=str(p.get("planning", "sync")),
+        )
+        board(ProgressEvent(1.0, RECORDING))
+        link_pipeline_children(ctx, results, children=children)
+        board.close("done")
+    except JobCancelled:
+        board.close("cancelled")
+        raise
+    except BaseException:
+        board.close("failed")
+        raise
     return {"metrics": pipeline_metrics(results)}
+
+
+def _publish_artifact_dir(ctx: JobContext) -> None:
+    """The pipeline record's artifact directory from the start (not only at the end), so that its stages and
+    files can be read while it runs."""
+    from app.db.base import utcnow
+    from app.db.models import Pipeline
+    from app.jobs import store
+
+    if ctx.record_type != "pipeline" or ctx.record_id is None:
+        return
+    with ctx.db.write() as s:
+        if not store.fenced(s, ctx.job_id, ctx.attempt, heartbeat_at=utcnow()):
+            raise JobCancelled("this attempt no longer owns the job")
+        rec = s.get(Pipeline, ctx.record_id)
+        if rec is not None and not rec.artifact_dir:
+            rec.artifact_dir = ctx.relative(ctx.artifact_dir)
 
 
 def _run_pipeline_fanout(ctx: JobContext) -> dict[str, Any]:
@@ -115,84 +151,227 @@ def _experiment_model(name: str) -> str | None:
     return None
 
 
-def link_pipeline_children(
-    ctx: JobContext, results: dict[str, Any], *, out: Path | None = None, tag: str | None = None
-) -> dict[str, list[int]]:
-    """Child records (``pipeline_id``) for the datasets, models and experiments a reproduce run wrote into
-    ``out`` (default: the job's artifact directory); ``tag`` is added to their tags (a fan-out's combination)."""
-    import shutil
+#: The dataset each reproduce model is trained on (a directory of ``<out>/datasets``).
+MODEL_DATASETS = {"surrogate": "analytical", "combined": "rig", "hybrid": "rig", "combined_history": "rig"}
+#: The model under each error model (None: the analytical model, or none).
+MODEL_BASES = {"combined": "surrogate", "combined_history": "surrogate"}
+#: The training stage of reproduce (its announcement, :mod:`app.jobs.kinds.stages`) → the model it trains.
+TRAINING_STAGES = {
+    "training N_sim": "surrogate",
+    "training N_err (combined)": "combined",
+    "training N_err on the analytical model (hybrid)": "hybrid",
+}
+#: The training history keys a progress event after validation carries (core.learning.train.fit).
+HISTORY_KEYS = ("epoch", "step", "loss", "val_loss", "horizon", "stage")
 
-    import pyarrow.csv as pacsv
-    import pyarrow.parquet as pq
 
-    from app.db.base import utcnow
-    from app.db.models import Dataset, Experiment, Model
-    from app.jobs import store
-    from core.version import __version__, code_revision
+def _model_of_stage(key: str) -> str | None:
+    if key.startswith("training N_err with the last"):
+        return "combined_history"
+    return TRAINING_STAGES.get(key)
 
-    out = ctx.artifact_dir if out is None else out
-    common = {
-        "status": "succeeded",
-        "origin": "api",
-        "software_version": __version__,
-        "code_revision": code_revision(),
-        "pipeline_id": ctx.record_id,
-        "job_id": ctx.job_id,
-        "created_at": utcnow(),
-        "finished_at": utcnow(),
-        "seed": int(results.get("seed", ctx.params.get("seed", 0))),
-        "tags": ["pipeline"] + ([tag] if tag else []),
-    }
-    children: dict[str, list[int]] = {"datasets": [], "models": [], "experiments": []}
-    with ctx.db.write() as s:
-        if not store.fenced(s, ctx.job_id, ctx.attempt, heartbeat_at=utcnow()):
-            raise JobCancelled("this attempt no longer owns the job")
-        for d in sorted((out / "datasets").glob("*/metadata.json")):
+
+def _parse_time(text: str | None) -> Any:
+    from datetime import datetime
+
+    if not text:
+        return None
+    try:
+        return datetime.fromisoformat(text.removesuffix("Z"))
+    except ValueError:
+        return None
+
+
+class PipelineChildren:
+    """The child records (``pipeline_id``) of one reproduce output ``out``: datasets, models and experiments.
+
+    ``observe(forward)`` wraps the progress callback to keep each training stage's per-epoch history (the
+    events after validation); ``stage_ended`` (the :class:`StageBoard`'s hook) records a stage's datasets or
+    model at once; :meth:`record_rest` what is left at the end. A model gets what a model trained from the form
+    gets (app/jobs/kinds/model.py): metrics (the bundle's), the training curves as metric series, its dataset,
+    its base model and its training time (started/finished at its stage's times). ``tag`` is added to every
+    child's tags (a fan-out's combination)."""
+
+    def __init__(self, ctx: JobContext, out: Path, tag: str | None = None, seed: int | None = None) -> None:
+        self.ctx, self.out, self.tag = ctx, out, tag
+        self.seed = int(ctx.params.get("seed", 0) if seed is None else seed)
+        self.ids: dict[str, dict[str, int]] = {"datasets": {}, "models": {}, "experiments": {}}
+        self.histories: dict[str, list[dict[str, float]]] = {}
+        self.times: dict[str, tuple[Any, Any]] = {}
+        self.board: StageBoard | None = None
+
+    # ---------------------------------------------------------------------------------- progress
+
+    def observe(self, forward: Any) -> Any:
+        def cb(ev: ProgressEvent) -> None:
+            cur = self.board.current if self.board is not None else None
+            role = _model_of_stage(cur.key) if cur is not None else None
+            m = ev.metrics
+            if role is not None and "epoch" in m and "val_loss" in m and "loss" in m:
+                row = {k: float(m[k]) for k in HISTORY_KEYS if k in m}
+                rows = self.histories.setdefault(role, [])
+                if not rows or rows[-1].get("epoch") != row["epoch"]:
+                    rows.append(row)
+            forward(ev)
+
+        return cb
+
+    def stage_ended(self, stage: Any) -> None:
+        started, finished = _parse_time(stage.started_at), _parse_time(stage.finished_at)
+        role = _model_of_stage(stage.key)
+        if stage.group == "data":
+            for name in ("analytical", "rig", "eval_analytical", "eval_rig"):
+                self.times.setdefault(f"dataset:{name}", (started, finished))
+            self.record(datasets=True)
+        elif role is not None:
+            self.times[f"model:{role}"] = (started, finished)
+            self.record(datasets=True, models=True)
+
+    # ----------------------------------------------------------------------------------- records
+
+    def _common(self, kind: str, name: str) -> dict[str, Any]:
+        from app.db.base import utcnow
+        from core.version import __version__, code_revision
+
+        started, finished = self.times.get(f"{kind}:{name}", (None, None))
+        return {
+            "status": "succeeded",
+            "origin": "api",
+            "software_version": __version__,
+            "code_revision": code_revision(),
+            "pipeline_id": self.ctx.record_id,
+            "job_id": self.ctx.job_id,
+            "created_at": utcnow(),
+            "started_at": started,
+            "finished_at": finished or utcnow(),
+            "seed": self.seed,
+            "tags": ["pipeline"] + ([self.tag] if self.tag else []),
+        }
+
+    def record(
+        self, *, datasets: bool = False, models: bool = False, results: dict[str, Any] | None = None
+    ) -> None:
+        """Records (in one fenced transaction) the datasets and models found in ``out`` that have none yet,
+        and with ``results`` (reproduce's) the experiments."""
+        from app.db.base import utcnow
+        from app.jobs import store
+
+        with self.ctx.db.write() as s:
+            if not store.fenced(s, self.ctx.job_id, self.ctx.attempt, heartbeat_at=utcnow()):
+                raise JobCancelled("this attempt no longer owns the job")
+            if datasets:
+                self._datasets(s)
+            if models:
+                self._models(s)
+            if results is not None:
+                self._experiments(s, results)
+
+    def _datasets(self, s: Any) -> None:
+        from app.db.models import Dataset
+
+        for d in sorted((self.out / "datasets").glob("*/metadata.json")):
+            name = d.parent.name
+            if name in self.ids["datasets"]:
+                continue
             meta = json.loads(d.read_text())
             plant = meta.get("plant", {})
             ds = Dataset(
-                name=d.parent.name, params={"source": "pipeline", "name": d.parent.name},
+                name=name, params={"source": "pipeline", "name": name},
                 metrics={"runs": len(meta.get("runs", []))},
                 plant=plant.get("kind", "") if isinstance(plant, dict) else str(plant),
                 runs=len(meta.get("runs", [])), duration_s=meta.get("duration_s"), content_hash=meta.get("hash"),
-                artifact_dir=ctx.relative(d.parent), **common,
+                artifact_dir=self.ctx.relative(d.parent), **self._common("dataset", name),
             )  # fmt: skip
             s.add(ds)
             s.flush()
-            children["datasets"].append(ds.id)
-        model_ids: dict[str, int] = {}
-        models_metrics = results.get("models") or {}
+            self.ids["datasets"][name] = ds.id
+
+    def _models(self, s: Any) -> None:
+        from app.db.models import MetricPoint, Model
+
         for name, kind in PIPELINE_MODELS.items():
-            path = out / "models" / name
-            if not path.is_dir():
+            path = self.out / "models" / name
+            if name in self.ids["models"] or not (path / "metadata.json").is_file():
                 continue
-            mm = models_metrics.get(name) if isinstance(models_metrics, dict) else None
+            meta = json.loads((path / "metadata.json").read_text())
+            metrics = {k: v for k, v in (meta.get("metrics") or {}).items() if isinstance(v, int | float)}
+            dataset_id = self.ids["datasets"].get(MODEL_DATASETS.get(name, ""))
+            base = MODEL_BASES.get(name)
+            base_id = self.ids["models"].get(base) if base else None
+            params: dict[str, Any] = {
+                "source": "pipeline", "name": name, "kind": kind, "preset": self.ctx.params.get("preset", "smoke"),
+                "seed": self.seed, "dataset_id": dataset_id,
+            }  # fmt: skip
+            if base is not None:
+                params["base_model_id"] = base_id
+            stages = (meta.get("train_config") or {}).get("stages")
+            if isinstance(stages, list):  # the rollout curriculum: the horizon and epochs of each stage
+                params["curriculum"] = [
+                    {"horizon": st.get("horizon"), "epochs": st.get("epochs")} for st in stages if isinstance(st, dict)
+                ]  # fmt: skip
             m = Model(
-                name=name, kind=kind, params={"source": "pipeline", "name": name},
-                metrics=_json_safe(mm) if isinstance(mm, dict) else {},
-                artifact_dir=ctx.relative(path), **common,
+                name=name, kind=kind, params=params, metrics=_json_safe(metrics), dataset_id=dataset_id,
+                base_model_id=base_id, artifact_dir=self.ctx.relative(path), **self._common("model", name),
             )  # fmt: skip
             s.add(m)
             s.flush()
-            model_ids[name] = m.id
-            children["models"].append(m.id)
+            self.ids["models"][name] = m.id
+            points = [
+                {"record_type": "model", "record_id": m.id, "name": key, "step": row["epoch"], "value": value}
+                for row in self.histories.get(name, [])
+                for key, value in row.items()
+                if key != "epoch" and math.isfinite(value)
+            ]
+            if points:
+                s.add_all([MetricPoint(**pt) for pt in points])
+
+    def _experiments(self, s: Any, results: dict[str, Any]) -> None:
+        import shutil
+
+        import pyarrow.csv as pacsv
+        import pyarrow.parquet as pq
+
+        from app.db.models import Experiment
+
         for name, em in (results.get("experiments") or {}).items():
+            if name in self.ids["experiments"]:
+                continue
             key = _experiment_model(name)
             e = Experiment(
                 name=name, plant="analytical" if name.startswith("sim_") else "rig",
-                model_id=model_ids.get(key) if key else None, params={"source": "pipeline", "name": name},
-                metrics=_json_safe(em) if isinstance(em, dict) else {}, **common,
+                model_id=self.ids["models"].get(key) if key else None, params={"source": "pipeline", "name": name},
+                metrics=_json_safe(em) if isinstance(em, dict) else {}, **self._common("experiment", name),
             )  # fmt: skip
             s.add(e)
             s.flush()
-            csv = out / "timeseries" / f"{name}.csv"
+            csv = self.out / "timeseries" / f"{name}.csv"
             if csv.is_file():
-                edir = ctx.data_dir / "artifacts" / "experiments" / str(e.id)
+                edir = self.ctx.data_dir / "artifacts" / "experiments" / str(e.id)
                 edir.mkdir(parents=True, exist_ok=True)
                 pq.write_table(pacsv.read_csv(csv), edir / "timeseries.parquet", compression="zstd")
                 shutil.copyfile(csv, edir / "timeseries.csv")
                 if csv.with_suffix(".plan.npy").is_file():  # the whole predicted path, for the MCAP export
                     shutil.copyfile(csv.with_suffix(".plan.npy"), edir / "plan.npy")
-                e.artifact_dir = ctx.relative(edir)
-            children["experiments"].append(e.id)
-    return children
+                e.artifact_dir = self.ctx.relative(edir)
+            self.ids["experiments"][name] = e.id
+
+    def listed(self) -> dict[str, list[int]]:
+        return {k: sorted(v.values()) for k, v in self.ids.items()}
+
+
+def link_pipeline_children(
+    ctx: JobContext,
+    results: dict[str, Any],
+    *,
+    out: Path | None = None,
+    tag: str | None = None,
+    children: PipelineChildren | None = None,
+) -> dict[str, list[int]]:
+    """Child records (``pipeline_id``) for the datasets, models and experiments a reproduce run wrote into
+    ``out`` (default: the job's artifact directory) that have none yet; ``tag`` is added to their tags (a
+    fan-out's combination); ``children``: the recorder that recorded some of them already."""
+    if children is None:
+        out = ctx.artifact_dir if out is None else out
+        children = PipelineChildren(ctx, out, tag, int(results.get("seed", ctx.params.get("seed", 0))))
+    children.record(datasets=True, models=True, results=results)
+    return children.listed()
