@@ -1,7 +1,8 @@
 // Compare experiments: Table 2's layout from GET /api/v1/compare, overlaid θ/φ plots and error histograms.
-import { API, api, items } from "./api.js";
-import { columns, COLORS, histChart, lineChart } from "./plots.js";
-import { badge, clear, el, fmtNum, muted, qp, recordName, showError } from "./ui.js";
+import { API, api, items, total } from "./api.js";
+import { columns, histChart, lineChart } from "./plots.js";
+import { andFilters, fieldsOf, runColor, show, toFilter, valueOf } from "./runs.js";
+import { badge, clear, el, fmtNum, muted, recordName, showError } from "./ui.js";
 
 /** Table 2's columns: [metric key, header, unit]. */
 export const TABLE2 = [
@@ -12,44 +13,147 @@ export const TABLE2 = [
 ];
 
 export async function init() {
-  const ids = (qp("experiments") || "").split(",").map((s) => s.trim()).filter(Boolean);
-  const pipeline = qp("pipeline");
-  await pickList(ids);
+  const params = new URLSearchParams(location.search);
+  const pickKind = params.get("models") ? "models" : "experiments";
+  const ids = (params.get(pickKind) || "").split(",").map((s) => s.trim()).filter((s) => /^\d+$/.test(s));
+  const pipeline = params.get("pipeline");
+  picker.kind = pickKind;
+  ids.forEach((i) => picker.selected.add(i));
+  for (const r of document.querySelectorAll('input[name="pick-kind"]')) {
+    r.checked = r.value === pickKind;
+    r.addEventListener("change", () => {
+      picker.kind = r.value;
+      picker.selected.clear();
+      setTitle();
+      loadPicker();
+    });
+  }
+  setTitle();
+  const search = document.getElementById("pick-search");
+  let timer = null;
+  search.addEventListener("input", () => {
+    clearTimeout(timer);
+    timer = setTimeout(() => loadPicker(), 350);
+  });
+  search.addEventListener("keydown", (ev) => {
+    if (ev.key === "Enter") {
+      ev.preventDefault();
+      clearTimeout(timer);
+      loadPicker();
+    }
+  });
+  document.getElementById("pick-failed").addEventListener("change", () => loadPicker());
+  document.getElementById("only-diff").addEventListener("change", (ev) => {
+    document.getElementById("params-card").classList.toggle("only-diff", ev.target.checked);
+  });
+  await loadPicker();
   const pid = pipeline && /^\d+$/.test(pipeline) ? pipeline : null;
   if (pid && !ids.length) comparePipeline(pid);
   document.getElementById("pick").addEventListener("submit", (ev) => {
     ev.preventDefault();
-    const chosen = [...document.querySelectorAll("#pick-list input:checked")].map((i) => i.value);
-    history.replaceState(null, "", chosen.length ? `/compare?experiments=${chosen.join(",")}` : "/compare");
-    compare(chosen);
+    const chosen = [...picker.selected];
+    history.replaceState(null, "", chosen.length ? `/compare?${picker.kind}=${chosen.join(",")}` : "/compare");
+    run(chosen);
   });
-  if (ids.length) compare(ids, pid);
+  if (ids.length) await run(ids, pid);
 }
 
-async function pickList(ids) {
+function setTitle() {
+  document.getElementById("cmp-title").textContent = picker.kind === "models" ? "Compare models" : "Compare experiments";
+}
+
+function run(ids, pid = null) {
+  return picker.kind === "models" ? compareModels(ids) : compare(ids, pid);
+}
+
+// ------------------------------------------------------------------------------------------------ picker
+
+const PICK = 100;
+const picker = { kind: "experiments", selected: new Set(), names: new Map(), offset: 0 };
+const HIDE_FAILED = "attributes.status != 'failed' and attributes.status != 'lost'";
+
+async function loadPicker(more = false) {
   const box = document.getElementById("pick-list");
+  const err = document.getElementById("pick-error");
+  const search = document.getElementById("pick-search");
+  const showFailed = document.getElementById("pick-failed").checked;
+  picker.offset = more ? picker.offset + PICK : 0;
+  const filter = andFilters(toFilter(search.value), showFailed ? "" : HIDE_FAILED);
+  const q = new URLSearchParams({ limit: String(PICK), offset: String(picker.offset), sort: "-created_at" });
+  if (filter) q.set("filter", filter);
+  let resp;
   try {
-    const list = items(await api(`${API}/experiments?limit=200&sort=-created_at`));
-    if (!list.length) {
-      clear(box, muted("No experiments yet. A pipeline's experiments are compared from its page."));
-      return;
-    }
-    clear(
-      box,
-      list.map((e) =>
-        el(
-          "label",
-          {},
-          el("input", { type: "checkbox", name: "experiments", value: String(e.id), checked: ids.includes(String(e.id)) }),
-          `${recordName(e, "#")}`,
-          el("span", { class: "muted small" }, ` #${e.id}${e.metrics?.mean_error != null ? ` · mean ${fmtNum(e.metrics.mean_error)} rad` : ""}`),
-          e.status === "succeeded" ? null : badge(e.status),
-        ),
-      ),
-    );
-  } catch (err) {
-    clear(box, muted(`Cannot list experiments: ${err.message}`));
+    resp = await api(`${API}/${picker.kind}?${q}`);
+  } catch (e) {
+    const msg = e.problem?.errors?.[0]?.message || e.message;
+    showError(err, new Error(`Search: ${msg}`));
+    search.setAttribute("aria-invalid", "true");
+    return;
   }
+  showError(err, null);
+  search.setAttribute("aria-invalid", "false");
+  const list = items(resp);
+  const n = total(resp) ?? list.length;
+  for (const r of list) picker.names.set(String(r.id), recordName(r, "#"));
+  const label = (e) =>
+    el(
+      "label",
+      { dataset: { id: String(e.id) } },
+      el("input", {
+        type: "checkbox",
+        name: picker.kind,
+        value: String(e.id),
+        checked: picker.selected.has(String(e.id)),
+        onchange: (ev) => {
+          if (ev.target.checked) picker.selected.add(String(e.id));
+          else picker.selected.delete(String(e.id));
+          renderSelected();
+        },
+      }),
+      swatch(e.id),
+      `${recordName(e, "#")}`,
+      el("span", { class: "muted small" }, ` #${e.id}${pickNote(e)}`),
+      e.status === "succeeded" ? null : badge(e.status),
+    );
+  if (!more) {
+    if (!list.length) {
+      clear(box, muted(search.value.trim() || !showFailed ? `No ${picker.kind} match${showFailed ? "" : " (failed runs hidden)"}.` : `No ${picker.kind} yet. A pipeline's experiments are compared from its page.`));
+    } else clear(box, list.map(label));
+  } else box.append(...list.map(label));
+  const more_ = document.getElementById("pick-more");
+  const shown = picker.offset + list.length;
+  more_.hidden = n <= shown;
+  clear(more_, n > shown ? [`Showing ${shown} of ${n}. `, el("button", { type: "button", class: "button small", onclick: () => loadPicker(true) }, "Show more")] : []);
+  renderSelected();
+}
+
+function pickNote(e) {
+  if (picker.kind === "models") return e.metrics?.val_angle_mae_2s != null ? ` · angle MAE ${fmtNum(e.metrics.val_angle_mae_2s)} rad` : e.kind ? ` · ${e.kind}` : "";
+  return e.metrics?.mean_error != null ? ` · mean ${fmtNum(e.metrics.mean_error)} rad` : "";
+}
+
+function renderSelected() {
+  const box = document.getElementById("selected-runs");
+  clear(
+    box,
+    [...picker.selected].map((id) =>
+      el("span", { class: "chip", dataset: { id } }, swatch(id), picker.names.get(id) || `#${id}`),
+    ),
+  );
+}
+
+function swatch(id, type = null) {
+  const s = el("span", { class: "swatch", "aria-hidden": "true" });
+  s.style.background = runColor(id, type || (picker.kind === "models" ? "model" : "experiment"));
+  return s;
+}
+
+// ------------------------------------------------------------------------------------------------ compare
+
+const ALL_CARDS = ["table-card", "params-card", "metrics-card", "history-card", "scatter-card", "parcoords-card", "plots-card", "hist-card"];
+
+function hideAll() {
+  ALL_CARDS.forEach((i) => (document.getElementById(i).hidden = true));
 }
 
 async function compare(ids, pid = null) {
@@ -57,7 +161,7 @@ async function compare(ids, pid = null) {
   showError(errBox, null);
   const cards = ["table-card", "plots-card", "hist-card"].map((i) => document.getElementById(i));
   if (!ids.length) {
-    cards.forEach((c) => (c.hidden = true));
+    hideAll();
     showError(errBox, new Error("Pick at least one experiment."));
     return;
   }
@@ -65,7 +169,7 @@ async function compare(ids, pid = null) {
   try {
     cmp = await api(`${API}/compare?experiments=${ids.map(encodeURIComponent).join(",")}`);
   } catch (err) {
-    cards.forEach((c) => (c.hidden = true));
+    hideAll();
     showError(errBox, err);
     return;
   }
@@ -73,8 +177,12 @@ async function compare(ids, pid = null) {
   cards[0].hidden = false;
   // From a reproduce pipeline's page: its results carry the paper's numbers and the preset's caveat.
   const results = pid ? (await pipelineResults(pid).catch(() => null))?.results : null;
-  const records = await Promise.all(rows.map((r) => api(`${API}/experiments/${r.id}`).catch(() => null)));
-  clear(document.getElementById("table2"), renderTable2(cmp, { results, references: referencesOf(records.filter(Boolean)) }));
+  const records = (await Promise.all(rows.map((r) => api(`${API}/experiments/${r.id}`).catch(() => null)))).filter(Boolean);
+  const references = referencesOf(records);
+  clear(document.getElementById("table2"), renderTable2(cmp, { results, references, colors: true }));
+  renderSides(records, "experiment");
+  renderCharts(records, "experiment", references);
+  await renderHistories(records, "experiment", references);
   // Overlaid plots from each experiment's time series.
   const series = [];
   for (const r of rows) {
@@ -86,6 +194,271 @@ async function compare(ids, pid = null) {
     }
   }
   drawOverlays(series);
+}
+
+async function compareModels(ids) {
+  const errBox = document.getElementById("cmp-error");
+  showError(errBox, null);
+  hideAll();
+  if (!ids.length) {
+    showError(errBox, new Error("Pick at least one model."));
+    return;
+  }
+  let records;
+  try {
+    records = await Promise.all(ids.map((id) => api(`${API}/models/${encodeURIComponent(id)}`)));
+  } catch (err) {
+    showError(errBox, err);
+    return;
+  }
+  renderSides(records, "model");
+  renderCharts(records, "model", null);
+  await renderHistories(records, "model", null);
+}
+
+// ------------------------------------------------------------------------------------- side by side
+
+const label = (r) => recordName(r, "#") + (r.name ? ` (#${r.id})` : "");
+
+/** Equal as values (numbers within 1e-12 relative, lists and objects by their JSON). */
+function same(a, b) {
+  if (typeof a === "number" && typeof b === "number") return a === b || Math.abs(a - b) <= 1e-12 * Math.max(Math.abs(a), Math.abs(b));
+  return JSON.stringify(a ?? null) === JSON.stringify(b ?? null);
+}
+
+/** Fields of `records` as rows [{field, values, differs}], `prefix` "params." or "metrics.". */
+export function sideBySide(records, prefix) {
+  const per = records.map((r) => fieldsOf(r));
+  const fields = [...new Set(per.flatMap((f) => Object.keys(f).filter((k) => k.startsWith(prefix))))].sort();
+  return fields.map((field) => {
+    const values = per.map((f) => f[field]);
+    return { field, values, differs: values.some((v) => !same(v, values[0])) };
+  });
+}
+
+function sideTable(records, rows, type, id) {
+  if (!rows.length) return muted("None recorded.");
+  const head = el("tr", {}, el("th", { scope: "col" }, "Field"), records.map((r) => el("th", { scope: "col" }, swatch(r.id, type), el("a", { href: `/${type}s/${r.id}` }, label(r)))));
+  const trs = rows.map((row) =>
+    el(
+      "tr",
+      { class: row.differs ? "differs" : null, dataset: { field: row.field, differs: String(row.differs) } },
+      el("th", { scope: "row" }, row.field.replace(/^(params|metrics)\./, "")),
+      row.values.map((v) => el("td", { class: typeof v === "number" ? "num" : null }, show(v, fmtNum))),
+    ),
+  );
+  const n = rows.filter((r) => r.differs).length;
+  return el(
+    "div",
+    { class: "table-wrap" },
+    el("table", { class: "side", id }, el("caption", {}, records.length > 1 ? `${n} of ${rows.length} differ (highlighted, marked ≠).` : `${rows.length} fields.`), el("thead", {}, head), el("tbody", {}, trs)),
+  );
+}
+
+function renderSides(records, type) {
+  const pc = document.getElementById("params-card");
+  const mc = document.getElementById("metrics-card");
+  pc.hidden = mc.hidden = false;
+  clear(document.getElementById("params-side"), sideTable(records, sideBySide(records, "params."), type, "params-table"));
+  clear(document.getElementById("metrics-side"), sideTable(records, sideBySide(records, "metrics."), type, "metrics-table"));
+}
+
+// ---------------------------------------------------------------------------------------- histories
+
+/** Rows of several runs' (step, value) series on one x: the union of their steps, null where a run has none. */
+export function alignSeries(list) {
+  const xs = [...new Set(list.flatMap((s) => s.step))].sort((a, b) => a - b);
+  const index = new Map(xs.map((x, i) => [x, i]));
+  const data = list.map((s) => {
+    const out = new Array(xs.length).fill(null);
+    s.step.forEach((x, i) => (out[index.get(x)] = s.value[i]));
+    return out;
+  });
+  return { x: xs, data };
+}
+
+async function renderHistories(records, type, references) {
+  const card = document.getElementById("history-card");
+  const box = clear(document.getElementById("cmp-history"));
+  const got = await Promise.all(records.map((r) => api(`${API}/${type}s/${r.id}/metrics`).then((m) => ({ r, series: m.series || [] })).catch(() => ({ r, series: [] }))));
+  const names = [...new Set(got.flatMap((g) => g.series.map((s) => s.name)))].sort();
+  card.hidden = !names.length;
+  if (!names.length) return;
+  // Experiments' histories are compared only among runs of the same reference (like with like).
+  const groups = new Map();
+  for (const g of got) {
+    const key = references ? references[String(g.r.id)] || "" : "";
+    if (!groups.has(key)) groups.set(key, []);
+    groups.get(key).push(g);
+  }
+  for (const name of names) {
+    for (const [ref, members] of groups) {
+      const list = members.map((g) => ({ r: g.r, s: g.series.find((s) => s.name === name) })).filter((x) => x.s && x.s.step.length);
+      if (!list.length) continue;
+      const { x, data } = alignSeries(list.map((l) => l.s));
+      const positive = data.flat().every((v) => v == null || v > 0);
+      lineChart(box, {
+        title: `${name}${groups.size > 1 ? ` — reference: ${ref || "unknown"}` : ""}`,
+        xlabel: type === "model" ? "epoch" : "t (s)",
+        ylabel: name,
+        log: type === "model" && positive && /loss/.test(name),
+        x,
+        series: list.map((l, i) => ({ label: label(l.r), data: data[i], color: runColor(l.r.id, type) })),
+      });
+    }
+  }
+}
+
+// ------------------------------------------------------------------------------ scatter, parallel coords
+
+/** Numeric fields of `records` (metrics first, then parameters that differ, then the rest). */
+export function numericFields(records) {
+  const per = records.map((r) => fieldsOf(r));
+  const all = [...new Set(per.flatMap((f) => Object.keys(f)))].filter((k) => per.some((f) => typeof f[k] === "number" && Number.isFinite(f[k])));
+  const differs = (k) => per.some((f) => !same(f[k], per[0][k]));
+  const rank = (k) => (k.startsWith("metrics.") ? 0 : differs(k) ? 1 : 2);
+  return all.sort((a, b) => rank(a) - rank(b) || a.localeCompare(b)).map((k) => ({ field: k, differs: differs(k) }));
+}
+
+const SVG = "http://www.w3.org/2000/svg";
+function svgEl(tag, attrs = {}, ...children) {
+  const n = document.createElementNS(SVG, tag);
+  for (const [k, v] of Object.entries(attrs)) if (v !== null && v !== undefined) n.setAttribute(k, String(v));
+  for (const c of children.flat()) if (c !== null && c !== undefined) n.append(c instanceof Node ? c : document.createTextNode(String(c)));
+  return n;
+}
+
+function extent(values) {
+  const v = values.filter((x) => typeof x === "number" && Number.isFinite(x));
+  if (!v.length) return [0, 1];
+  let lo = Math.min(...v);
+  let hi = Math.max(...v);
+  if (hi === lo) {
+    const d = Math.abs(lo) * 0.1 || 1;
+    lo -= d;
+    hi += d;
+  }
+  const pad = (hi - lo) * 0.06;
+  return [lo - pad, hi + pad];
+}
+
+function refNote(records, references) {
+  if (!references) return null;
+  const refs = new Set(records.map((r) => references[String(r.id)] || ""));
+  if (refs.size < 2) return null;
+  return el("p", { class: "note differ" }, `These runs tracked ${refs.size} different references: their metrics are not comparable across references (Table 2 groups them; each point's tooltip names its reference).`);
+}
+
+function renderCharts(records, type, references) {
+  const fields = numericFields(records);
+  const sc = document.getElementById("scatter-card");
+  const pc = document.getElementById("parcoords-card");
+  sc.hidden = pc.hidden = !fields.length;
+  if (!fields.length) return;
+  const xs = document.getElementById("scatter-x");
+  const ys = document.getElementById("scatter-y");
+  const options = () => fields.map((f) => el("option", { value: f.field }, f.field + (f.differs ? "  ≠" : "")));
+  clear(xs, options());
+  clear(ys, options());
+  const metricsF = fields.filter((f) => f.field.startsWith("metrics."));
+  const paramsF = fields.filter((f) => f.field.startsWith("params.") && f.differs);
+  const preferredY = type === "experiment" ? "metrics.itae" : "metrics.val_angle_mae_2s";
+  ys.value = fields.some((f) => f.field === preferredY) ? preferredY : (metricsF[0] || fields[0]).field;
+  xs.value = (paramsF[0] || metricsF.find((f) => f.field !== ys.value) || fields[0]).field;
+  const draw = () => drawScatter(records, type, xs.value, ys.value, references);
+  xs.onchange = ys.onchange = draw;
+  draw();
+  // parallel coordinates: differing parameters and the main metrics by default
+  const defaults = [...paramsF.slice(0, 5), ...metricsF.filter((f) => f.differs).slice(0, 4)].map((f) => f.field);
+  const chosen = new Set(defaults.length >= 2 ? defaults : fields.slice(0, 6).map((f) => f.field));
+  const axes = document.getElementById("parcoords-axes");
+  const redraw = () => drawParcoords(records, type, fields.map((f) => f.field).filter((f) => chosen.has(f)), references);
+  clear(
+    axes,
+    fields.map((f) =>
+      el(
+        "label",
+        { class: "inline-check" },
+        el("input", { type: "checkbox", value: f.field, checked: chosen.has(f.field), onchange: (ev) => { if (ev.target.checked) chosen.add(f.field); else chosen.delete(f.field); redraw(); } }),
+        f.field,
+      ),
+    ),
+  );
+  redraw();
+}
+
+function ticks(lo, hi, n = 5) {
+  return Array.from({ length: n }, (_, i) => lo + ((hi - lo) * i) / (n - 1));
+}
+
+function drawScatter(records, type, fx, fy, references) {
+  const box = clear(document.getElementById("scatter-box"));
+  const W = 720, H = 380, L = 70, R = 20, T = 16, B = 48;
+  const pts = records.map((r) => ({ r, x: valueOf(r, fx), y: valueOf(r, fy) })).filter((p) => typeof p.x === "number" && typeof p.y === "number");
+  const [x0, x1] = extent(pts.map((p) => p.x));
+  const [y0, y1] = extent(pts.map((p) => p.y));
+  const sx = (v) => L + ((v - x0) / (x1 - x0)) * (W - L - R);
+  const sy = (v) => H - B - ((v - y0) / (y1 - y0)) * (H - T - B);
+  const svg = svgEl("svg", { class: "chart", id: "scatter", viewBox: `0 0 ${W} ${H}`, role: "img", "aria-label": `Scatter of ${fy} against ${fx}` });
+  for (const v of ticks(x0, x1)) svg.append(svgEl("line", { class: "grid", x1: sx(v), x2: sx(v), y1: T, y2: H - B }), svgEl("text", { x: sx(v), y: H - B + 16, "text-anchor": "middle" }, fmtNum(v, 3)));
+  for (const v of ticks(y0, y1)) svg.append(svgEl("line", { class: "grid", x1: L, x2: W - R, y1: sy(v), y2: sy(v) }), svgEl("text", { x: L - 6, y: sy(v) + 4, "text-anchor": "end" }, fmtNum(v, 3)));
+  svg.append(
+    svgEl("g", { class: "axis" }, svgEl("line", { x1: L, x2: W - R, y1: H - B, y2: H - B }), svgEl("line", { x1: L, x2: L, y1: T, y2: H - B })),
+    svgEl("text", { x: (L + W - R) / 2, y: H - 8, "text-anchor": "middle" }, fx),
+    svgEl("text", { x: 14, y: (T + H - B) / 2, "text-anchor": "middle", transform: `rotate(-90 14 ${(T + H - B) / 2})` }, fy),
+  );
+  for (const p of pts) {
+    const ref = references?.[String(p.r.id)];
+    svg.append(
+      svgEl("circle", { class: "run-dot", cx: sx(p.x), cy: sy(p.y), r: 6, fill: runColor(p.r.id, type), "data-id": String(p.r.id) },
+        svgEl("title", {}, `${label(p.r)}: ${fx} = ${fmtNum(p.x)}, ${fy} = ${fmtNum(p.y)}${ref ? ` · ${ref}` : ""}`)),
+    );
+  }
+  box.append(svg, legend(records, type), refNote(records, references) || "");
+  if (pts.length < records.length) box.append(muted(`${records.length - pts.length} run(s) without both values are not drawn.`));
+}
+
+function drawParcoords(records, type, axes, references) {
+  const box = clear(document.getElementById("parcoords-box"));
+  if (axes.length < 2) {
+    box.append(muted("Choose at least two axes."));
+    return;
+  }
+  const W = Math.max(720, 130 * axes.length), H = 380, T = 40, B = 40, L = 60, R = 60;
+  const ax = (i) => L + (i * (W - L - R)) / (axes.length - 1);
+  const scales = axes.map((f) => extent(records.map((r) => valueOf(r, f))));
+  const sy = (i, v) => H - B - ((v - scales[i][0]) / (scales[i][1] - scales[i][0])) * (H - T - B);
+  const svg = svgEl("svg", { class: "chart", id: "parcoords", viewBox: `0 0 ${W} ${H}`, role: "img", "aria-label": `Parallel coordinates over ${axes.join(", ")}` });
+  axes.forEach((f, i) => {
+    const short = f.split(".").slice(-2).join(".");
+    svg.append(
+      svgEl("g", { class: "axis" }, svgEl("line", { x1: ax(i), x2: ax(i), y1: T, y2: H - B })),
+      svgEl("text", { x: ax(i), y: T - 22, "text-anchor": "middle" }, short, svgEl("title", {}, f)),
+      svgEl("text", { x: ax(i), y: T - 8, "text-anchor": "middle" }, fmtNum(scales[i][1], 3)),
+      svgEl("text", { x: ax(i), y: H - B + 16, "text-anchor": "middle" }, fmtNum(scales[i][0], 3)),
+    );
+  });
+  for (const r of records) {
+    const vals = axes.map((f) => valueOf(r, f));
+    let d = "";
+    let pen = false;
+    vals.forEach((v, i) => {
+      if (typeof v !== "number" || !Number.isFinite(v)) {
+        pen = false;
+        return;
+      }
+      d += `${pen ? "L" : "M"}${ax(i).toFixed(1)},${sy(i, v).toFixed(1)} `;
+      pen = true;
+    });
+    if (!d) continue;
+    const ref = references?.[String(r.id)];
+    svg.append(svgEl("path", { class: "run-line", d: d.trim(), stroke: runColor(r.id, type), "data-id": String(r.id) }, svgEl("title", {}, `${label(r)}${ref ? ` · ${ref}` : ""}`)));
+  }
+  box.append(svg, legend(records, type), refNote(records, references) || "");
+}
+
+function legend(records, type) {
+  return el("div", { class: "legend" }, records.map((r) => el("span", {}, swatch(r.id, type), label(r))));
 }
 
 /** Runs that tracked the same reference (same length and values), in order of first appearance. */
@@ -124,7 +497,7 @@ function drawOverlays(series) {
         x: t,
         series: [
           { label: `${sym} reference`, data: g.members[0].cols[`ref_${axis}`], color: "#000000", dash: [6, 4] },
-          ...g.members.map((s, i) => ({ label: s.row.label, data: s.cols[axis], color: COLORS[i % COLORS.length] })),
+          ...g.members.map((s) => ({ label: s.row.label, data: s.cols[axis], color: runColor(s.row.id) })),
         ],
       });
     }
@@ -133,7 +506,7 @@ function drawOverlays(series) {
         title: `${sym} tracking error${which}`,
         xlabel: `${sym}_ref − ${sym} (rad)`,
         symmetric: true,
-        series: g.members.map((s, i) => ({ label: s.row.label, color: COLORS[i % COLORS.length], values: s.cols[`ref_${axis}`].map((r, k) => r - s.cols[axis][k]) })),
+        series: g.members.map((s) => ({ label: s.row.label, color: runColor(s.row.id), values: s.cols[`ref_${axis}`].map((r, k) => r - s.cols[axis][k]) })),
       });
     }
   });
@@ -165,7 +538,7 @@ async function comparePipeline(pid) {
     try {
       const text = await api(a.url);
       const cols = parseCsv(typeof text === "string" ? text : "");
-      if (cols.t?.length) series.push({ row: { label: name }, cols });
+      if (cols.t?.length) series.push({ row: { id: name, label: name }, cols });
     } catch {
       /* left out */
     }
@@ -251,7 +624,7 @@ export function compareRows(cmp) {
 /** The Table 2 layout: one row per experiment, the paper's four columns, best value in bold — among the runs
  *  that tracked the same reference only (a 2 s sine is never "beaten" by a 12 s step run). `references`:
  *  {experiment id: label of what it tracked}; rows are grouped under one heading per reference when they differ. */
-export function renderTable2(cmp, { results = null, pipeline = null, paperRows = true, references = null } = {}) {
+export function renderTable2(cmp, { results = null, pipeline = null, paperRows = true, references = null, colors = false } = {}) {
   const rows = compareRows(cmp);
   if (!rows.length) return muted("Nothing to compare.");
   const refOf = (r) => references?.[String(r.id)] ?? r.raw?.reference ?? "";
@@ -282,7 +655,7 @@ export function renderTable2(cmp, { results = null, pipeline = null, paperRows =
     el(
       "tr",
       { dataset: { experiment: String(r.id), reference: refOf(r) } },
-      el("th", { scope: "row" }, pipeline ? r.label : el("a", { href: `/experiments/${r.id}` }, r.label)),
+      el("th", { scope: "row" }, colors ? swatch(r.id, "experiment") : null, pipeline ? r.label : el("a", { href: `/experiments/${r.id}` }, r.label)),
       TABLE2.map(([key, , , scale]) => {
         const v = r.metrics[key];
         const n = Number(v);
