@@ -31,10 +31,11 @@ def _figure(results: dict[str, ExperimentResult], names: list[str], title: str, 
     fig, (au, av) = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
     for i, n in enumerate(present):
         _tracking(au, av, results[n], n, ref=i == 0)
-    au.set_title(title)
-    au.legend(fontsize=8, loc="upper right")
+    fig.suptitle(title)
+    # Above the axes, not over the curves (a sine fills the whole plot).
+    au.legend(fontsize=8, loc="lower left", bbox_to_anchor=(0.0, 1.01), ncol=len(present) + 1, frameon=False)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path
 
