@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -45,6 +46,41 @@ ACRONYMS = {"nempc": "NEMPC controller", "dt": "Model step dt (s)", "control_dt"
 UNITS = {"s": "s", "ms": "ms", "kpa": "kPa", "hz": "Hz", "rad": "rad"}
 
 _MAX_DEPTH = 4
+
+#: Defaults a form gives where the schema has none (a required field): the dataset form starts on the rig.
+FORM_DEFAULTS: dict[str, dict[str, Any]] = {"dataset": {"plant": {"plant": "rig"}}}
+
+#: Class and module names in the schemas' descriptions (written for the API docs) → the operator's words
+#: (docs/glossary.md). Longer phrases first.
+OPERATOR_WORDS: dict[str, str] = {
+    "RigConfig overrides": "rig settings to change",
+    "TrainConfig fields to override": "training settings to change",
+    "RigConfig's fields": "the rig's settings",
+    "RigConfig": "the rig's settings",
+    "TrainConfig": "the training settings",
+    "NEMPCConfig": "NEMPC settings",
+    "SamplingConfig": "sampling planner settings",
+    "ExperimentSpec": "experiment spec",
+    "JointParams": "joint parameters",
+    "DEFAULTS entry": "rig parameter",
+    "OVERRIDE_BOUNDS": "the rig's parameter bounds",
+    "(kind = error)": "(kind = combined)",
+}
+_ROLE = re.compile(r":(?:class|func|meth|mod|data|attr|obj):`~?([\w.]+)`")
+_MODULE = re.compile(r"\s*\((?:see )?core(?:\.\w+)+\)|\bcore(?:\.\w+)+\.?")
+
+
+def operator_text(text: str) -> str:
+    """``text`` (a schema description or title) in an operator's words: no Sphinx roles, no module paths, no
+    class names (:data:`OPERATOR_WORDS`), no reST literals' backquotes."""
+    if not text:
+        return text
+    text = _ROLE.sub(lambda m: m.group(1).rsplit(".", 1)[-1], text)
+    text = _MODULE.sub("", text)
+    for name, words in OPERATOR_WORDS.items():
+        text = text.replace(name, words)
+    text = text.replace("``", "")
+    return " ".join(text.split())
 
 
 @dataclass
@@ -208,7 +244,7 @@ def _field(
     via_ref = "$ref" in prop
     prop = _resolve(openapi, prop)
     # A referenced model's title is its class name (e.g. "NEMPCConfig"): label the field by its own name.
-    label = label_for(name, None if via_ref else prop.get("title"))
+    label = operator_text(label_for(name, None if via_ref else prop.get("title")))
     help_text = _first_sentence(prop.get("description", ""))
     default = prop.get("default")
     nullable = False
@@ -302,8 +338,9 @@ def _const_key(openapi: dict[str, Any], variants: list[dict[str, Any]]) -> str |
 
 
 def _first_sentence(text: str) -> str:
-    """The first sentence of a docstring-like description (the rest is for the API docs)."""
-    text = " ".join(text.split())
+    """The first sentence of a docstring-like description (the rest is for the API docs), in an operator's
+    words (:func:`operator_text`)."""
+    text = operator_text(" ".join(text.split()))
     for stop in (". ", ".\n"):
         if stop in text:
             return text[: text.index(stop) + 1]
@@ -344,7 +381,7 @@ def _variant(
                 name=f"{path}#{value}",
                 label=str(value).replace("_", " "),
                 kind="group",
-                help=v.get("description", ""),
+                help=_first_sentence(v.get("description", "")),
                 children=children,
             )
         )

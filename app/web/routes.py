@@ -24,7 +24,14 @@ from app.web.auth import (
     token_matches,
     token_required,
 )
-from app.web.forms import FORMS, factory_defaults, fields_from_schema, request_schema
+from app.web.forms import (
+    FORM_DEFAULTS,
+    FORMS,
+    factory_defaults,
+    fields_from_schema,
+    operator_text,
+    request_schema,
+)
 from core.version import __version__
 
 templates = Jinja2Templates(directory=str(ROOT / "web" / "templates"))
@@ -109,7 +116,8 @@ def new_form(request: Request, form: str) -> Response:
     api_path, title, redirect = FORMS[form]
     openapi = request.app.openapi()
     schema = request_schema(openapi, api_path)
-    fields = fields_from_schema(openapi, schema, defaults=factory_defaults(form)) if schema else []
+    defaults = {**factory_defaults(form), **FORM_DEFAULTS.get(form, {})}
+    fields = fields_from_schema(openapi, schema, defaults=defaults) if schema else []
     return _render(
         request,
         "form.html",
@@ -119,7 +127,7 @@ def new_form(request: Request, form: str) -> Response:
         api_path=api_path,
         redirect=redirect,
         fields=fields,
-        description=" ".join((schema or {}).get("description", "").split("\n\n")[0].split()),
+        description=operator_text(" ".join((schema or {}).get("description", "").split("\n\n")[0].split())),
         available=schema is not None,
         presets=experiment_presets() if form in ("experiment", "batch") else {},
     )
