@@ -15,6 +15,8 @@ implements ``reset`` and ``step``; each step makes exactly one device-to-host co
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -89,6 +91,11 @@ class SamplingPlanner:
         self.device = (
             torch.device(device) if device is not None else (model_device(model) or torch.device("cpu"))
         )
+        #: The model arithmetic that runs ("float32" | "bfloat16"): ``precision="auto"`` resolved here once
+        #: (:func:`core.control.precision.resolve_precision`); ``config`` then names it, so records say what ran.
+        self.precision = _resolve_precision(cfg, self.rollout_model, self.device, self.rollouts_per_step)
+        if cfg.precision != self.precision:
+            self.config = cfg = cfg.model_copy(update={"precision": self.precision})
         #: k of a state-history model (1: the paper's models); its past measurements are every stride-th.
         self.history = int(getattr(model, "history", 1))
         self._hist_stride = max(1, round(cfg.dt / cfg.control_dt))
@@ -123,6 +130,8 @@ class SamplingPlanner:
         self._plan_cost: torch.Tensor | None = None
         self._last_costs: torch.Tensor | None = None
         self._elites_q: tuple[torch.Tensor, torch.Tensor] | None = None
+        #: intra-op threads for the model's products while a step runs its bookkeeping serially (None: as set)
+        self._model_threads: int | None = None
 
     # ------------------------------------------------------------------ to implement
     def reset(self, x0: np.ndarray | torch.Tensor | None = None) -> None:
@@ -183,6 +192,53 @@ class SamplingPlanner:
             self.model.step(x, u)
         total = counter.get_total_flops()
         return float(total * self.config.horizon) if total else None
+
+    #: Config fields a running planner takes in place, keeping its warm start (the cost and its bounds); a
+    #: change of any other field builds a new planner (:func:`core.experiments.control.RunControl`).
+    LIVE_FIELDS = frozenset(
+        {"q", "q_final", "qf_scale", "r", "angle_limit", "velocity_limit", "bound_weight"}
+    )
+
+    def apply_settings(self, config: Any) -> bool:
+        """Take ``config`` in place if it differs from the current one only in :attr:`LIVE_FIELDS` (same planner
+        kind); return False (nothing changed) where a new planner is needed."""
+        if type(config) is not type(self.config):
+            return False
+        old, new = self.config.model_dump(), config.model_dump()
+        if any(old[k] != new[k] for k in old if k not in self.LIVE_FIELDS):
+            return False
+        dev, f32 = self.device, torch.float32
+        self.config = config
+        self.q = torch.tensor(config.q, device=dev, dtype=f32)
+        self.q_final = torch.tensor(config.q_final_diag, device=dev, dtype=f32)
+        self.r = torch.tensor(config.r, device=dev, dtype=f32)
+        for i in range(VELOCITIES.start, VELOCITIES.stop):
+            self.x_lo[i], self.x_hi[i] = -config.velocity_limit, config.velocity_limit
+        for i in range(ANGLES.start, ANGLES.stop):
+            self.x_lo[i], self.x_hi[i] = -config.angle_limit, config.angle_limit
+        return True
+
+    def swap_model(self, model: OneStepModel) -> None:
+        """Roll out ``model`` from the next step on (same ``dt``), keeping the warm start (a hot swap)."""
+        model_dt = getattr(model, "dt", None)
+        if model_dt is not None and abs(float(model_dt) - self.config.dt) > 1e-9:
+            raise ValueError(
+                f"dt: the new model's {model_dt} s differs from the planner's {self.config.dt} s"
+            )
+        if int(getattr(model, "history", 1)) != self.history:
+            raise ValueError("model: a hot swap keeps the state-history length")
+        fused = getattr(model, "fused_for_inference", None)
+        self.model = model
+        self.rollout_model = (fused() or model) if self.config.fuse and callable(fused) else model
+
+    def set_warm_start_shift(self, elapsed_s: float) -> None:
+        """Make the warm start shift the knots by ``elapsed_s`` (s) instead of ``control_dt`` (the asynchronous
+        planner: by the time that actually passed between two steps)."""
+        cfg = self.config
+        shift = knot_positions(cfg.knots, cfg.horizon) + max(float(elapsed_s), 0.0) / cfg.dt
+        self.w_shift = interp_matrix(shift, cfg.knots, cfg.horizon).to(
+            self.w_shift.device, self.w_shift.dtype
+        )
 
     def shift(self, knots: torch.Tensor) -> torch.Tensor:
         """The warm start: knot sequences (N, K, 4) or (K, 4) shifted forward by ``control_dt``, the tail held."""
@@ -266,17 +322,22 @@ class SamplingPlanner:
         (k−1, 8) the window of a state-history model, shared by every member and shifted along the rollout."""
         n, horizon, _ = u_seq.shape
         xs = [x0.expand(n, N_STATE)]
-        use_bf16 = self.config.precision == "bfloat16"
+        use_bf16 = self.precision == "bfloat16"
+        threads = self._model_threads  # the model's products on every thread (the rest may run serially)
         with torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=use_bf16):
             if past is None:
                 for t in range(horizon):
-                    xs.append(self.rollout_model.step(xs[-1], u_seq[:, t]).float())
+                    with intra_op_threads(threads):
+                        nxt = self.rollout_model.step(xs[-1], u_seq[:, t])
+                    xs.append(nxt.float())
             else:
                 window = past.expand(n, *past.shape)
                 for t in range(horizon):
                     if t > 0:
                         window = torch.cat([window[:, 1:], xs[-2][:, None]], 1)
-                    xs.append(self.model.step(xs[-1], u_seq[:, t], window).float())  # type: ignore[call-arg]
+                    with intra_op_threads(threads):
+                        nxt = self.model.step(xs[-1], u_seq[:, t], window)  # type: ignore[call-arg]
+                    xs.append(nxt.float())
         return torch.stack(xs, dim=1)
 
     def _keep(
@@ -297,6 +358,58 @@ class SamplingPlanner:
         self.u_prev = u_now
         self.generation += 1
         return u_now.cpu().numpy().astype(np.float64)
+
+
+#: Up to this many numbers per batch tensor (P · (T+1) · 8), a CPU step runs everything but the model's
+#: products on one thread: tensors that small do not pay for a parallel region (on a loaded machine each costs
+#: a scheduling quantum while the other thread is descheduled), the products do.
+SERIAL_BOOKKEEPING_MAX = 1 << 20
+
+
+@contextmanager
+def intra_op_threads(n: int | None) -> Iterator[None]:
+    """torch's intra-op CPU threads set to ``n`` inside the block and restored after (None: left as they are)."""
+    if n is None or n == torch.get_num_threads():
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+@contextmanager
+def serial_bookkeeping(planner: SamplingPlanner, numbers: int) -> Iterator[None]:
+    """Run a step's bookkeeping (sampling, cost, selection, breeding) on one CPU thread and the model's products
+    on all of them, where the batch tensors hold at most :data:`SERIAL_BOOKKEEPING_MAX` numbers; else as is."""
+    threads = torch.get_num_threads()
+    if planner.device.type != "cpu" or threads <= 1 or numbers > SERIAL_BOOKKEEPING_MAX:
+        yield
+        return
+    planner._model_threads = threads
+    try:
+        with intra_op_threads(1):
+            yield
+    finally:
+        planner._model_threads = None
+
+
+def _resolve_precision(cfg: Any, model: Any, device: torch.device, rows: Any) -> str:
+    """``cfg.precision`` as it runs on ``device`` ("auto": probed on ``model`` at the planner's batch)."""
+    from core.control.precision import resolve_precision, rollout_probe
+
+    if cfg.precision != "auto":
+        return str(cfg.precision)
+    try:
+        n = int(rows())
+    except (NotImplementedError, AttributeError):  # a planner whose budget needs its own fields set first
+        n = 256
+    try:
+        return resolve_precision("auto", device, rollout_probe(model, device, max(8, n)))
+    except (TypeError, RuntimeError):  # a model the probe cannot step alone (state history): the safe choice
+        return "float32"
 
 
 def gaussian(

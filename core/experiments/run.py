@@ -15,6 +15,7 @@ from collections.abc import Callable
 from typing import Any
 
 from core.control.planners import make_planner
+from core.experiments.control import RunControl
 from core.experiments.references import make_reference
 from core.experiments.runner import ExperimentResult, run_closed_loop
 from core.experiments.spec import ExperimentSpec, build_plant
@@ -39,13 +40,16 @@ def run_experiment(
     context: PlantContext | None = None,
     model: Any | None = None,
     name: str = "experiment",
+    control: RunControl | None = None,
 ) -> ExperimentResult:
     """Run the experiment ``spec`` describes and return its time series and metrics.
 
     on_frame: live frames (see :func:`run_closed_loop`); progress: progress events; should_stop: set it to end
     the run early (the steps done are kept); context: where record ids, the paper's networks and a robot's
     e-stop registry resolve (the service's settings); model: an already loaded model standing for
-    ``spec.model`` (reproduce hands over the models it just trained and saved).
+    ``spec.model`` (reproduce hands over the models it just trained and saved); control: a
+    :class:`~core.experiments.control.RunControl` through which planner settings, the planner, the model, pause
+    and pace change while the run lasts (recorded per row and in ``meta["events"]``).
     """
     plant = build_plant(spec.plant, context)
     try:
@@ -55,7 +59,9 @@ def run_experiment(
         if plant.dt > control_dt + 1e-12:  # e.g. a learned plant steps at 0.02 s: control at a multiple of it
             control_dt = math.ceil(plant.dt / control_dt - 1e-9) * control_dt
             cfg = type(cfg).model_validate({**cfg.model_dump(), "control_dt": control_dt})
-        planner = make_planner(cfg, net, device)
+        planner: Any = make_planner(cfg, net, device)
+        if control is not None:
+            planner = control.wrap(planner, model=net, device=device)
         result = run_closed_loop(
             plant,
             planner,
@@ -71,6 +77,7 @@ def run_experiment(
             seed=spec.seed,
             name=name,
             stop=should_stop,
+            control=control,
         )
     finally:
         plant.close()

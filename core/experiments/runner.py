@@ -44,6 +44,7 @@ from typing import Any, Literal, Protocol
 
 import numpy as np
 
+from core.experiments.control import RunControl
 from core.experiments.metrics import compute_metrics
 from core.experiments.references import Reference
 from core.hardware.realtime import Measurement, RealtimePlant, WallClockPlant, is_realtime
@@ -79,7 +80,9 @@ class ExperimentResult:
     state_seq: (N,) int, the state the applied plan was computed from (the row index in simulated mode);
     latency_s: (N,) s from that state's arrival to the command's send (0 in simulated mode); plan_age_s: (N,) s
     from that state's arrival to the tick (0 in simulated mode); send_lag_s: (N,) s from the tick to the send.
-    The timing arrays are None only for results built elsewhere without them.
+    The timing arrays are None only for results built elsewhere without them. settings_version / model_version:
+    (N,) int, the planner settings and the model the row's plan was computed with (0: as the run started, raised
+    by each change through a :class:`~core.experiments.control.RunControl`); planner: (N,) str, its kind.
     """
 
     t: np.ndarray
@@ -98,6 +101,9 @@ class ExperimentResult:
     latency_s: np.ndarray | None = None
     plan_age_s: np.ndarray | None = None
     send_lag_s: np.ndarray | None = None
+    settings_version: np.ndarray | None = None
+    model_version: np.ndarray | None = None
+    planner: np.ndarray | None = None
 
     @property
     def q(self) -> np.ndarray:
@@ -127,6 +133,12 @@ class ExperimentResult:
             cols["plan_age_s"] = self.plan_age_s
         if self.send_lag_s is not None:
             cols["send_lag_s"] = self.send_lag_s
+        if self.settings_version is not None:
+            cols["settings_version"] = self.settings_version.astype(float)
+        if self.model_version is not None:
+            cols["model_version"] = self.model_version.astype(float)
+        if self.planner is not None:
+            cols["planner"] = self.planner.astype(str)
         return cols
 
     def write_csv(self, path: str | Path) -> Path:
@@ -135,13 +147,14 @@ class ExperimentResult:
         path.parent.mkdir(parents=True, exist_ok=True)
         cols = self.columns()
         names = list(cols)
-        data = np.column_stack([cols[n] for n in names])
+        data = [cols[n].tolist() for n in names]
         with path.open("w", newline="") as f:
             w = csv.writer(f)
             w.writerow(names)
-            ints = [n == "state_seq" for n in names]  # sequence numbers stay exact
+            exact = {"state_seq", "settings_version", "model_version"}  # sequence numbers stay exact
+            fmt = ["s" if cols[n].dtype.kind in "US" else (".0f" if n in exact else ".6g") for n in names]
             w.writerows(
-                [[f"{v:.0f}" if i else f"{v:.6g}" for v, i in zip(row, ints, strict=True)] for row in data]
+                [[format(v, f) for v, f in zip(row, fmt, strict=True)] for row in zip(*data, strict=True)]
             )
         return path
 
@@ -191,7 +204,8 @@ class TimedPlan:
 
     state_seq / t_state / t_recv: the state it was computed from (seq, plant time s, arrival monotonic s);
     u: (T, 4) kPa, u[i] held over [i·dt, (i+1)·dt) after the state; angles: (T+1, 2) predicted rad; cost: its cost;
-    compute_s: the controller step's wall time; t_published: monotonic s; generation: 1, 2, ...
+    compute_s: the controller step's wall time; t_published: monotonic s; generation: 1, 2, ...; versions:
+    (settings_version, model_version, planner) it was computed with.
     """
 
     state_seq: int
@@ -205,6 +219,7 @@ class TimedPlan:
     t_published: float
     generation: int
     elites: np.ndarray | None = None
+    versions: tuple[int, int, str] = (0, 0, "")
 
     def input_at(self, now: float) -> np.ndarray:
         """The plan's input for monotonic time ``now``: its time axis shifted by its age (held past its end)."""
@@ -229,6 +244,7 @@ class _Log:
         self.latency: list[float] = []
         self.age: list[float] = []
         self.lag: list[float] = []
+        self.ver: list[tuple[int, int, str]] = []
         self.err_sum = 0.0
         self.n_miss = 0
 
@@ -248,6 +264,7 @@ class _Log:
         latency: float,
         age: float,
         lag: float,
+        versions: tuple[int, int, str] = (0, 0, ""),
     ) -> None:
         self.t.append(t)
         self.ref.append(ref)
@@ -264,6 +281,7 @@ class _Log:
         self.latency.append(latency)
         self.age.append(age)
         self.lag.append(lag)
+        self.ver.append(versions)
         q_now = (truth if truth is not None else x_meas)[ANGLES]
         self.err_sum += float(np.linalg.norm(ref - q_now))
 
@@ -280,28 +298,21 @@ def _plan_of(controller: Controller, u: np.ndarray, x: np.ndarray, horizon: int,
     return np.asarray(u, dtype=float).reshape(1, 4), np.tile(x[ANGLES], (horizon + 1, 1)), cost
 
 
-def _shift_setter(controller: Controller) -> Callable[[float], None] | None:
-    """How to make the controller's next warm start shift by the actual elapsed time (s), where it can.
+def _marker(controller: Controller) -> Callable[[int, float], None] | None:
+    fn = getattr(controller, "mark", None)
+    return fn if callable(fn) else None
 
-    A controller may offer ``set_warm_start_shift(elapsed_s)``; a sampling planner with a knot shift matrix
-    (``w_shift``, ``config.knots``/``horizon``/``dt``: NEMPC) gets its matrix recomputed for the elapsed time."""
-    fn = getattr(controller, "set_warm_start_shift", None)
-    if callable(fn):
-        return fn  # type: ignore[no-any-return]
-    cfg = getattr(controller, "config", None)
-    w = getattr(controller, "w_shift", None)
-    if w is None or not all(hasattr(cfg, a) for a in ("knots", "horizon", "dt")):
-        return None
-    from core.control.knots import interp_matrix, knot_positions
 
-    knots, horizon, dt = int(cfg.knots), int(cfg.horizon), float(cfg.dt)  # type: ignore[union-attr]
-
-    def set_shift(elapsed_s: float) -> None:
-        shift = knot_positions(knots, horizon) + max(elapsed_s, 0.0) / dt
-        cur = controller.w_shift  # type: ignore[attr-defined]
-        controller.w_shift = interp_matrix(shift, knots, horizon).to(cur.device, cur.dtype)  # type: ignore[attr-defined]
-
-    return set_shift
+def _versions(controller: Controller) -> tuple[int, int, str]:
+    """(settings_version, model_version, planner) the controller's last step ran with."""
+    v = getattr(controller, "step_versions", None)
+    if v is not None:
+        return v  # type: ignore[no-any-return]
+    return (
+        0,
+        0,
+        str(getattr(getattr(controller, "config", None), "planner", type(controller).__name__.lower())),
+    )
 
 
 class _Planner:
@@ -329,7 +340,9 @@ class _Planner:
         self.error: BaseException | None = None
         self.generations = 0
         self.want_elites = False
-        self.set_shift = _shift_setter(controller)
+        fn = getattr(controller, "set_warm_start_shift", None)
+        #: warm start by the time that actually passed (s), where the controller can (every sampling planner)
+        self.set_shift: Callable[[float], None] | None = fn if callable(fn) else None
         self.thread = threading.Thread(target=self._run, name="planner", daemon=True)
 
     def _elites(self) -> np.ndarray | None:
@@ -352,6 +365,9 @@ class _Planner:
                 goal = self.reference.goal(
                     m.t - self.t_start, self.horizon, self.model_dt, preview=self.preview
                 )
+                mark = getattr(self.controller, "mark", None)
+                if callable(mark):
+                    mark(-1, m.t - self.t_start)
                 t0 = time.perf_counter()
                 u = np.asarray(self.controller.step(m.x, goal), dtype=float)
                 compute = time.perf_counter() - t0
@@ -369,6 +385,7 @@ class _Planner:
                     time.monotonic(),
                     self.generations,
                     self._elites(),
+                    _versions(self.controller),
                 )
                 self.first.set()
                 last = m
@@ -407,6 +424,7 @@ def run_closed_loop(
     max_plan_age_s: float | None = None,
     deadline_slack_s: float | None = None,
     first_plan_timeout_s: float = 30.0,
+    control: RunControl | None = None,
 ) -> ExperimentResult:
     """Run ``controller`` against ``plant`` following ``reference`` and return the logged time series + metrics.
 
@@ -418,7 +436,9 @@ def run_closed_loop(
     max_plan_age_s: the asynchronous loop's stale-plan bound (default: the plan's horizon T·dt, at least five
     control periods); deadline_slack_s: a command leaving later than its tick + this is a deadline miss (default:
     one control period); first_plan_timeout_s: how long the asynchronous loop waits for the first plan (the
-    warm-up) before it starts its clock.
+    warm-up) before it starts its clock. control: the run's :class:`~core.experiments.control.RunControl` (pause
+    and real-time factor of a simulated run; its applied changes become ``meta["events"]``); planner changes
+    reach the steps through the controller it wrapped.
     """
     if mode not in ("simulated", "realtime"):
         raise ValueError(f"mode: {mode!r} is not 'simulated' or 'realtime'")
@@ -568,6 +588,7 @@ def run_closed_loop(
                 report=report,
                 wall0=wall0,
                 u0=np.asarray(sample.x[:4], dtype=float).copy(),
+                control=control,
             )
     except SafetyStop as exc:  # a hardware plant's safety layer (or the stale-plan bound) stopped the run
         safety_stop = exc.event.to_dict()
@@ -578,6 +599,7 @@ def run_closed_loop(
             wrapped.stop_clock()
     tracker.update(n_max, f"{name}: done")
     result = _result(log_rows, reference, horizon, control_dt, mode)
+    events = _events(control, result)
     if mode == "realtime":
         result.metrics["deadline_misses"] = float(result.deadline_miss.sum())
         result.metrics.update(_timing_metrics(result, loop, timing))
@@ -605,6 +627,11 @@ def run_closed_loop(
             result.meta["max_plan_age_s"] = max_age
     if safety_stop is not None:
         result.meta["safety_stop"] = safety_stop
+    if control is not None:
+        result.meta["events"] = events
+        result.meta["controller_final"] = (
+            control.config.model_dump(mode="json") if control.config is not None else None
+        )
     if wrapped is not None:
         result.meta["wall_clock"] = wrapped.stats()
     link_metrics = getattr(plant, "link_metrics", None)  # a hardware plant: latency and deadline statistics
@@ -632,16 +659,35 @@ def _stepped_loop(
     report: Callable[[int, float], None],
     wall0: float,
     u0: np.ndarray,
+    control: RunControl | None = None,
 ) -> dict[str, float]:
-    """The runner steps the plant: simulated time, or paced to the wall clock with the compute delay applied."""
+    """The runner steps the plant: simulated time, or paced to the wall clock with the compute delay applied.
+
+    control (simulated time only): pause between steps, and pace plant time to its real-time factor."""
+    mark = _marker(controller)
     u_prev = u0
     k = skipped = 0
+    pace_wall = pace_t = (
+        0.0  # the real-time factor's anchor: (wall, plant time) when it was last set or resumed
+    )
+    pace_rtf: float | None = None
     while True:
         t = plant.t - t_start
         if t > duration - control_dt / 2 or (stop is not None and stop.is_set()):
             break
+        if control is not None and not realtime:
+            if control.wait_running(stop) > 0 or control.realtime_factor != pace_rtf:
+                pace_wall, pace_t, pace_rtf = time.perf_counter(), t, control.realtime_factor
+            if stop is not None and stop.is_set():
+                break
+            if pace_rtf is not None:
+                ahead = pace_wall + (t - pace_t) / pace_rtf - time.perf_counter()
+                if ahead > 0:
+                    time.sleep(ahead)
         x_meas = np.asarray(plant.measure().x, dtype=float)
         goal = reference.goal(t, horizon, model_dt, preview=preview)
+        if mark is not None:
+            mark(k, t)
         t0 = time.perf_counter()
         u = np.asarray(controller.step(x_meas, goal), dtype=float)
         compute = time.perf_counter() - t0
@@ -662,6 +708,7 @@ def _stepped_loop(
             latency=delay,
             age=delay,
             lag=delay,
+            versions=_versions(controller),
         )
         frame(k, t, x_meas, truth, u, plan_q, compute, {})
         if not realtime:
@@ -703,6 +750,7 @@ def _sync_wall_loop(
     timing: dict[str, float],
 ) -> None:
     """One controller step per control tick on a plant in wall-clock time; a late step skips ticks."""
+    mark = _marker(controller)
     tick0 = time.monotonic()
     k = tick = 0
     skipped = 0
@@ -715,6 +763,8 @@ def _sync_wall_loop(
             if t > duration - control_dt / 2 or (stop is not None and stop.is_set()):
                 break
             goal = reference.goal(t, horizon, model_dt, preview=preview)
+            if mark is not None:
+                mark(k, t)
             t0 = time.perf_counter()
             u = np.asarray(controller.step(m.x, goal), dtype=float)
             compute = time.perf_counter() - t0
@@ -735,6 +785,7 @@ def _sync_wall_loop(
                 latency=latency,
                 age=latency,  # the plan is used the moment it is made
                 lag=sent.t_send - t_tick,
+                versions=_versions(controller),
             )
             frame(k, t, m.x, m.truth, sent.u, plan_q, compute,
                   {"plan_age_ms": latency * 1e3, "latency_ms": latency * 1e3, "deadline_misses": float(rows.n_miss)})  # fmt: skip
@@ -781,7 +832,6 @@ def _async_wall_loop(
         stop=done,
     )
     planner.want_elites = want_elites
-    own_shift = getattr(controller, "w_shift", None)  # restored after the run: the controller may be reused
     planner.thread.start()
     skipped = tick = 0
     try:
@@ -859,6 +909,7 @@ def _async_wall_loop(
                 latency=latency,
                 age=age,
                 lag=sent.t_send - t_tick,
+                versions=plan.versions,
             )
             frame(
                 k,
@@ -881,8 +932,10 @@ def _async_wall_loop(
     finally:
         done.set()
         planner.thread.join(timeout=30.0)
-        if own_shift is not None and planner.set_shift is not None and not planner.thread.is_alive():
-            controller.w_shift = own_shift  # type: ignore[attr-defined]
+        if planner.set_shift is not None and not planner.thread.is_alive():
+            planner.set_shift(
+                control_dt
+            )  # the controller may be reused: its warm start shifts by a period again
         # also when a stop ends the run: rows + skipped = the tick it ended on
         timing.update(ticks=float(tick), ticks_skipped=float(skipped), generations=float(planner.generations))
 
@@ -915,6 +968,20 @@ def _timing_metrics(result: ExperimentResult, loop: str, timing: dict[str, float
     return out
 
 
+def _events(control: RunControl | None, result: ExperimentResult) -> list[dict[str, Any]]:
+    """The applied changes, each with ``step``: the first row whose plan ran with it (None: no row did)."""
+    if control is None:
+        return []
+    out = []
+    for ev in control.events:
+        col = result.settings_version if ev["kind"] == "settings" else result.model_version
+        key = "settings_version" if ev["kind"] == "settings" else "model_version"
+        rows = np.flatnonzero(col >= ev[key]) if col is not None else np.array([], dtype=int)
+        step = int(rows[0]) if len(rows) else None
+        out.append({**ev, "step": step, "t": float(result.t[step]) if step is not None else ev["t"]})
+    return out
+
+
 def _result(rows: _Log, reference: Reference, horizon: int, control_dt: float, mode: str) -> ExperimentResult:
     n = len(rows)
     t_arr = np.array(rows.t)
@@ -934,6 +1001,9 @@ def _result(rows: _Log, reference: Reference, horizon: int, control_dt: float, m
         latency_s=np.array(rows.latency, dtype=float) if mode == "realtime" else np.zeros(n),
         plan_age_s=np.array(rows.age, dtype=float) if mode == "realtime" else np.zeros(n),
         send_lag_s=np.array(rows.lag, dtype=float) if mode == "realtime" else np.zeros(n),
+        settings_version=np.array([v[0] for v in rows.ver], dtype=np.int64),
+        model_version=np.array([v[1] for v in rows.ver], dtype=np.int64),
+        planner=np.array([v[2] for v in rows.ver], dtype=str),
     )
     result.metrics = compute_metrics(
         t_arr,

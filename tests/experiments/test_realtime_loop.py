@@ -16,7 +16,7 @@ import torch
 
 from core.control import NEMPC, NEMPCConfig
 from core.experiments.references import StepReference
-from core.experiments.runner import _shift_setter, run_closed_loop
+from core.experiments.runner import run_closed_loop
 from core.hardware.realtime import WallClockPlant
 from tests.experiments.conftest import RelaxModel, RelaxPlant
 
@@ -123,8 +123,7 @@ def test_async_nempc_tracks_and_its_warm_start_shifts_by_the_elapsed_time() -> N
     cfg = NEMPCConfig(population=64, knots=3, control_dt=0.01, seed=0)
     ctrl = NEMPC(RelaxModel(), cfg)
     # the shift for the configured period is NEMPC's own; another elapsed time moves the knots by that much
-    setter = _shift_setter(ctrl)
-    assert setter is not None
+    setter = ctrl.set_warm_start_shift
     own = ctrl.w_shift.clone()
     setter(cfg.control_dt)
     torch.testing.assert_close(ctrl.w_shift, own)
