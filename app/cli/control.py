@@ -437,30 +437,32 @@ def register(cli: typer.Typer) -> None:
         horizon: int = typer.Option(5, help="Horizon (model steps of 0.02 s)."),
         model: str = typer.Option("combined", help="surrogate | combined | analytical (paper-size)."),
         device: str = typer.Option("cpu", help="cpu | cuda."),
-        dtype: str = typer.Option("float32", help="float32 | bfloat16."),
+        dtype: str = typer.Option(
+            "auto", help="auto (float32, and bfloat16 only where native) | float32 | bfloat16 (forced)."
+        ),
         threads: int | None = typer.Option(None, help="torch CPU threads (default: torch's)."),
         repeats: int = typer.Option(20, help="Timed generations."),
         dlmpc_dir: Path = typer.Option(DEFAULT_DLMPC, help="The paper's networks."),
         fuse: bool = typer.Option(True, help="Fused inference path (and the unfused one as baseline)."),
         as_json: bool = typer.Option(False, "--json", help="Print one JSON line."),
     ) -> None:
-        """Time one NEMPC generation; compare with a GEMM of the same dtype in the same run."""
-        from core.experiments.bench import bench_nempc
+        """Time one NEMPC generation; compare with the GEMM at the model's shape, same dtype, in the same run."""
+        from core.experiments.bench import bench_nempc_suite
 
         if model not in ("surrogate", "combined", "analytical"):
             fail(f"--model: {model!r} is not surrogate, combined or analytical")
-        if dtype not in ("float32", "bfloat16"):
-            fail(f"--dtype: {dtype!r} is not float32 or bfloat16")
+        if dtype not in ("auto", "float32", "bfloat16"):
+            fail(f"--dtype: {dtype!r} is not auto, float32 or bfloat16")
         if not 8 <= population <= 200_000:
             fail("--population: must be in 8..200000")
         if not 1 <= horizon <= 200:
             fail("--horizon: must be in 1..200")
         if repeats < 1:
             fail("--repeats: must be ≥ 1")
-        r = bench_nempc(
-            population,
-            horizon,
-            model,  # type: ignore[arg-type]
+        r = bench_nempc_suite(
+            population=population,
+            horizon=horizon,
+            model=model,
             device=device,
             dtype=dtype,  # type: ignore[arg-type]
             threads=threads,
@@ -470,6 +472,25 @@ def register(cli: typer.Typer) -> None:
         )
         if as_json:
             typer.echo(json.dumps(r))
-        else:
-            for k, v in r.items():
+            return
+
+        def show(run: dict[str, Any]) -> None:
+            for k, v in run.items():
+                if k in ("runs", "bfloat16_skipped"):
+                    continue
+                if isinstance(v, dict):
+                    v = ", ".join(
+                        f"{a}={b:.4g}" if isinstance(b, float) else f"{a}={b}" for a, b in v.items()
+                    )
+                elif isinstance(v, list):
+                    sep = " – " if k.endswith("_range") else " × "
+                    v = sep.join(f"{b:.4g}" if isinstance(b, float) else str(b) for b in v)
                 typer.echo(f"{k:28s} {v:.4g}" if isinstance(v, float) else f"{k:28s} {v}")
+
+        runs = list(r["runs"].items())
+        show(runs[0][1])
+        for name, run in runs[1:]:
+            typer.echo(f"--- {name}")
+            show({k: v for k, v in run.items() if k not in r or r[k] != v or k in ("dtype", "precision")})
+        if r["bfloat16_skipped"]:
+            typer.echo(r["bfloat16_skipped"])

@@ -44,8 +44,11 @@ class SamplingConfig(BaseModel):
     )
     velocity_limit: float = Field(30.0, gt=0, le=1e3, description="State bound |u̇|, |v̇| (rad/s), a penalty.")
     bound_weight: float = Field(1e3, ge=0, le=1e9, description="Weight of the squared state-bound violation.")
-    precision: Literal["float32", "bfloat16"] = Field(
-        "float32", description="Model arithmetic; bfloat16 runs the model under autocast, state in float32."
+    precision: Literal["float32", "bfloat16", "auto"] = Field(
+        "float32",
+        description="Model arithmetic; bfloat16 runs the model under autocast, state in float32; auto picks "
+        "bfloat16 only where it is native (AMX / AVX512-BF16 CPU, CUDA with bf16) and faster in a short probe at "
+        "equal quality, else float32. The planner's config then names the one that ran.",
     )
     fuse: bool = Field(
         True,

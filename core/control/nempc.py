@@ -24,9 +24,9 @@ import numpy as np
 import torch
 
 from core.control.config import NEMPCConfig
-from core.control.sampling import MAX_ELITE_PATHS, OneStepModel, Plan, SamplingPlanner
+from core.control.sampling import MAX_ELITE_PATHS, OneStepModel, Plan, SamplingPlanner, serial_bookkeeping
 from core.control.sampling import model_device as _model_device
-from core.state import N_INPUT
+from core.state import N_INPUT, N_STATE
 
 __all__ = ["MAX_ELITE_PATHS", "NEMPC", "OneStepModel", "Plan", "_model_device"]
 
@@ -68,17 +68,21 @@ class NEMPC(SamplingPlanner):
         x_meas: (8,) the measured state; x_goal: (8,) constant over the horizon (the paper) or (T, 8) with
         x_goal[i] the goal for the state (i+1)·dt ahead (a previewed reference).
         """
-        x0, goal = self._inputs(x_meas, x_goal)
-        if self.generation > 0:
-            self.population = self.shift(self.population)
-        u_seq, x, cost = self._evaluate(x0, goal, self.population, self._past_or_none(x0))
-        order = torch.argsort(cost)  # +inf (incl. former NaN) sorts last
-        best = order[0]
-        finite = torch.isfinite(cost[best])
-        u_now = torch.where(finite, u_seq[best, 0], self.u_prev)
-        self._keep(x, u_seq, cost, order, best)
-        self.population = self._breed(self.population[order[: self.n_elite]], u_now)
-        return self._apply(u_now)  # the one host copy per step
+        cfg = self.config
+        with serial_bookkeeping(
+            self, cfg.population * (cfg.horizon + 1) * N_STATE
+        ):  # the model: every thread
+            x0, goal = self._inputs(x_meas, x_goal)
+            if self.generation > 0:
+                self.population = self.shift(self.population)
+            u_seq, x, cost = self._evaluate(x0, goal, self.population, self._past_or_none(x0))
+            order = torch.argsort(cost)  # +inf (incl. former NaN) sorts last
+            best = order[0]
+            finite = torch.isfinite(cost[best])
+            u_now = torch.where(finite, u_seq[best, 0], self.u_prev)
+            self._keep(x, u_seq, cost, order, best)
+            self.population = self._breed(self.population[order[: self.n_elite]], u_now)
+            return self._apply(u_now)  # the one host copy per step
 
     # ------------------------------------------------------------------ internals
     def _uniform(self, n: int) -> torch.Tensor:

@@ -1,8 +1,17 @@
 """``softmpc bench nempc``: the speed of one NEMPC generation against the device's GEMM rate, in the same run.
 
-roofline_ratio = generation time ÷ (model FLOP per generation ÷ measured GEMM rate): 1.0 means the generation
-runs as fast as the model's matrix products could at the GEMM peak; the rest (elementwise work, the genetic
-operators, per-op overhead) shows as the ratio above 1.
+roofline_ratio = generation time ÷ (model FLOP per generation ÷ GEMM rate): 1.0 means the generation runs as fast
+as the model's matrix products could at the GEMM rate; the rest (elementwise work, the genetic operators, per-op
+overhead) shows as the ratio above 1.
+
+The GEMM rate is an honest limit for this model on this machine: the product at the model's own hidden-layer
+shape, (P × H) @ (H × H) (P the population, H the widest layer's width: 1500 × 505 @ 505 × 505 for the paper's
+nets), in the run's dtype and threads, through both kernels torch offers on the CPU (``torch.mm`` → MKL, and
+oneDNN with the weight packed once) and the faster of the two taken. It is timed in every repeat right after
+the generations (interleaved, so both see the same load), and the ratio is the median of the per-repeat ratios.
+Every FLOP of the model is charged at that rate, the skinny first and last layers too (which run slower in
+practice), so the limit is strict. The square 2048³ GEMM of earlier versions is kept as
+``gemm_gflops_square`` for comparison.
 """
 
 from __future__ import annotations
@@ -45,6 +54,67 @@ def gemm_gflops(
     return 2.0 * n**3 / statistics.median(times) / 1e9
 
 
+def hidden_shape(model: Any) -> tuple[int, int] | None:
+    """(in, out) of the model's largest ``nn.Linear`` (by in × out; the hidden layer), None without one."""
+    best: tuple[int, int] | None = None
+    mods = model.modules() if isinstance(model, torch.nn.Module) else []
+    for m in mods:
+        if isinstance(m, torch.nn.Linear) and (
+            best is None or m.in_features * m.out_features > best[0] * best[1]
+        ):
+            best = (m.in_features, m.out_features)
+    return best
+
+
+class ShapeGemm:
+    """The GEMM (rows × k) @ (k × n) in ``dtype`` on ``device``, through each kernel available there.
+
+    ``time()`` → {kernel: seconds per product} over ``calls`` back-to-back products each (kernels: ``mm``, and
+    ``onednn`` — the weight packed once, no bias, no post-op — on a CPU with oneDNN). Operands are drawn from a
+    generator seeded with 0.
+    """
+
+    def __init__(
+        self, rows: int, k: int, n: int, device: torch.device, dtype: torch.dtype, calls: int = 4
+    ) -> None:
+        g = torch.Generator().manual_seed(0)
+        self.rows, self.k, self.n, self.calls, self.device = rows, k, n, calls, device
+        self.a = torch.randn(rows, k, generator=g).to(device, dtype)
+        w = torch.randn(n, k, generator=g).to(device, dtype)  # (out, in), as nn.Linear keeps it
+        self.b = w.t().contiguous()
+        self.out = torch.empty(rows, n, device=device, dtype=dtype)
+        self.kernels: dict[str, Any] = {"mm": lambda: torch.mm(self.a, self.b, out=self.out)}
+        if device.type == "cpu" and torch.backends.mkldnn.is_available():
+            try:
+                packed = torch.ops.mkldnn._reorder_linear_weight(w, rows)
+                linear = torch.ops.mkldnn._linear_pointwise
+
+                def onednn() -> None:
+                    linear(self.a, packed, None, "none", [], "")
+
+                onednn()
+                self.kernels["onednn"] = onednn
+            except (RuntimeError, AttributeError, NotImplementedError):
+                pass
+        for fn in self.kernels.values():
+            fn()
+
+    @property
+    def flop(self) -> float:
+        return 2.0 * self.rows * self.k * self.n
+
+    def time(self) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for name, fn in self.kernels.items():
+            _sync(self.device)
+            t0 = time.perf_counter()
+            for _ in range(self.calls):
+                fn()
+            _sync(self.device)
+            out[name] = (time.perf_counter() - t0) / self.calls
+        return out
+
+
 def bench_model(
     kind: Literal["surrogate", "combined", "analytical"], device: torch.device, dlmpc_dir: Path | None = None
 ) -> Any:
@@ -61,20 +131,28 @@ def bench_nempc(
     model: Literal["surrogate", "combined", "analytical"] = "combined",
     *,
     device: str = "cpu",
-    dtype: Literal["float32", "bfloat16"] = "float32",
+    dtype: Literal["float32", "bfloat16", "auto"] = "float32",
     knots: int = 1,
     repeats: int = 20,
     threads: int | None = None,
     dlmpc_dir: Path | None = None,
     fuse: bool = True,
+    square: int | None = 2048,
 ) -> dict[str, Any]:
     """Median time of one generation and the figures around it (one JSON-able dict).
 
     With ``fuse`` (the controller's default) and a model the fused inference path applies to
     (:mod:`core.learning.fused`), the unfused controller is timed too, interleaved with the fused one in the same
     run, as the baseline: ``unfused_generation_ms`` and ``fused_speedup``. FLOP are always counted on the model
-    as it is (the fused path's padding is not counted as useful work).
+    as it is (the fused path's padding is not counted as useful work). The GEMM at the model's hidden shape is
+    timed in every repeat after the generations (the module docstring); ``roofline_ratio`` is the median of the
+    per-repeat ratios, ``roofline_ratio_range`` their (min, max); ``square``: the side of the square GEMM also
+    timed once for comparison (``gemm_gflops_square``; None: not timed). ``precision`` is what the planner ran
+    (``dtype="auto"`` resolved), ``dtype`` what was asked. The CPU's model, flags and torch's version are
+    included (:func:`core.control.precision.cpu_info`).
     """
+    from core.control.precision import cpu_info
+
     if threads is not None:
         torch.set_num_threads(threads)
     dev = torch.device(device)
@@ -83,10 +161,14 @@ def bench_nempc(
         population=population, horizon=horizon, knots=min(knots, horizon), precision=dtype, fuse=fuse
     )
     ctrl = NEMPC(net, cfg, dev)
+    precision = ctrl.precision
     fused = ctrl.rollout_model is not net
     ctrls = {"main": ctrl}
     if fused:
-        ctrls["unfused"] = NEMPC(net, cfg.model_copy(update={"fuse": False}), dev)
+        ctrls["unfused"] = NEMPC(net, ctrl.config.model_copy(update={"fuse": False}), dev)
+    tdtype = torch.bfloat16 if precision == "bfloat16" else torch.float32
+    shape = hidden_shape(net)
+    gemm = ShapeGemm(population, *shape, dev, tdtype) if shape is not None else None
     rng = np.random.default_rng(0)
     x0 = default_x0()
     x0[:4] = 200.0
@@ -97,6 +179,7 @@ def bench_nempc(
         for _ in range(3):
             c.step(x0, goal)
     times: dict[str, list[float]] = {k: [] for k in ctrls}
+    gemm_s: dict[str, list[float]] = {k: [] for k in (gemm.kernels if gemm else ())}
     for _ in range(repeats):
         x = x0.copy()
         x[6:] += rng.normal(0, 0.05, 2)
@@ -106,26 +189,80 @@ def bench_nempc(
             c.step(x, goal)
             _sync(dev)
             times[k].append(time.perf_counter() - t0)
+        if gemm is not None:  # and the GEMM right after, under the same load
+            for k, t in gemm.time().items():
+                gemm_s[k].append(t)
     gen_s = statistics.median(times["main"])
     flop = ctrl.generation_flops()
-    tdtype = torch.bfloat16 if dtype == "bfloat16" else torch.float32
-    gemm = gemm_gflops(dev, tdtype)
+    square_rate = gemm_gflops(dev, tdtype, n=square) if square else None
+    rates = {k: gemm.flop / statistics.median(v) / 1e9 for k, v in gemm_s.items()} if gemm else {}
+    if gemm is not None:
+        best_s = [min(ts) for ts in zip(*gemm_s.values(), strict=True)]  # the faster kernel in each repeat
+        rate = gemm.flop / statistics.median(best_s) / 1e9
+        ratios = (
+            []
+            if flop is None
+            else [g / (flop * b / gemm.flop) for g, b in zip(times["main"], best_s, strict=True)]
+        )
+    else:  # no linear layer (the analytical model): the square GEMM is the only rate there is
+        rate = square_rate if square_rate is not None else gemm_gflops(dev, tdtype)
+        ratios = [] if flop is None else [g / (flop / (rate * 1e9)) for g in times["main"]]
     return {
         "population": population,
         "horizon": horizon,
         "model": model,
         "device": str(dev),
+        "device_name": torch.cuda.get_device_name(dev) if dev.type == "cuda" else cpu_info()["cpu_model"],
         "dtype": dtype,
+        "precision": precision,
         "threads": torch.get_num_threads(),
         "generation_ms": gen_s * 1e3,
         "generation_ms_p90": float(np.percentile(times["main"], 90)) * 1e3,
+        "generation_ms_range": [min(times["main"]) * 1e3, max(times["main"]) * 1e3],
         "fused": fused,
         "unfused_generation_ms": statistics.median(times["unfused"]) * 1e3 if fused else None,
         "fused_speedup": statistics.median(times["unfused"]) / gen_s if fused else None,
         "model_gflop_per_generation": None if flop is None else flop / 1e9,
-        "gemm_gflops": gemm,
-        "roofline_ratio": None if flop is None else gen_s / (flop / (gemm * 1e9)),
+        "gemm_shape": None if gemm is None else [gemm.rows, gemm.k, gemm.n],
+        "gemm_gflops": rate,
+        "gemm_gflops_by_kernel": rates,
+        "gemm_gflops_square": square_rate,
+        "roofline_ratio": statistics.median(ratios) if ratios else None,
+        "roofline_ratio_range": [min(ratios), max(ratios)] if ratios else None,
         "rollouts_per_s": population / gen_s,
         "repeats": repeats,
+        "load_avg_1min": _load_avg(),
+        **{k: v for k, v in cpu_info().items() if k != "threads"},
         "code_revision": code_revision(),
     }
+
+
+#: What ``softmpc bench nempc`` says instead of a bfloat16 figure on a CPU that would emulate it.
+BF16_SKIPPED = "bfloat16: emulated on this CPU, skipped (use --dtype bfloat16 to force)"
+
+
+def bench_nempc_suite(
+    dtype: Literal["float32", "bfloat16", "auto"] = "auto", **kwargs: Any
+) -> dict[str, Any]:
+    """``softmpc bench nempc``: ``dtype="auto"`` runs float32, and bfloat16 only where it is native on the device
+    (never an emulated bfloat16 run unless ``dtype="bfloat16"`` forces it). The first run's figures at the top
+    level (as :func:`bench_nempc`), every run under ``runs`` by dtype, and ``bfloat16_skipped``: the reason, or
+    None. ``kwargs`` go to :func:`bench_nempc`."""
+    from core.control.precision import native_bfloat16
+
+    native = native_bfloat16(torch.device(kwargs.get("device", "cpu")))
+    wanted = ["float32", "bfloat16"] if dtype == "auto" else [dtype]
+    skipped = None
+    if dtype == "auto" and not native:
+        wanted, skipped = ["float32"], BF16_SKIPPED
+    runs = {d: bench_nempc(dtype=d, **kwargs) for d in wanted}  # type: ignore[arg-type]
+    return {**runs[wanted[0]], "runs": runs, "bfloat16_skipped": skipped}
+
+
+def _load_avg() -> float | None:
+    try:
+        import os
+
+        return float(os.getloadavg()[0])
+    except (OSError, AttributeError):
+        return None

@@ -10,10 +10,18 @@ layers as one product, and sums the last layers into one accumulator, with in-pl
     h2_n = act(h1[:, n-th block] W2_n)  (B, H')
     Δx = Σ_n h2_n W3_n                 (B, 8)
 
-The biases ride inside the products (a constant-1 input and a constant-1 hidden unit per layer), the width
-H + 1 is zero-padded to a multiple of 64 (505 + 1 → H' = 512) and, on the CPU, the batch goes through in blocks of
-rows that keep the activations in cache. What this buys is measured by ``softmpc bench nempc``, which times
-the unfused controller beside it in the same run (docs/control.md).
+The biases ride inside the products (a constant-1 input and a constant-1 hidden unit per layer) and the width
+H + 1 is zero-padded to a multiple of 64 (505 + 1 → H' = 512).
+
+On the CPU in float32 (no autocast, no gradient) the products go through oneDNN with **weights packed once**
+(``torch.ops.mkldnn._reorder_linear_weight``, the blocked layout its kernels read, as inductor's CPU freezing
+does), the LeakyReLU **fused into the product** as a post-op and the second net's last layer **accumulated onto
+the first's** (a sum post-op): six kernel calls per step, each over the whole population (one block: on a
+loaded 2-core machine every parallel region costs a scheduling quantum, so fewer, larger ones win), no
+separate activation pass, no copy of a sliced activation. Where oneDNN is missing or its self-check at packing
+fails, the same algebra runs through ``torch.mm`` (the portable path, also the GPU's and autocast's). What
+this buys is measured by ``softmpc bench nempc``, which times the unfused controller beside it in the same run
+(docs/control.md).
 
 It is exact up to float rounding (the algebra is the same; tested against the unfused model) and only ever used
 for inference (``step``, no gradient). :func:`fuse_for_inference` returns it for the models it applies to — a
@@ -25,7 +33,7 @@ controller then calls as it is.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Literal
 
 import torch
 from torch import nn
@@ -58,7 +66,9 @@ class FusedPublicStep(nn.Module):
     ``nets``: the PublicNets whose outputs are summed (N_sim, and N_err when present); ``negative_slope``: their
     LeakyReLU's; ``guards``: an optional :class:`~core.learning.config.GuardConfig` applied to the next state as
     :meth:`core.learning.networks.StepModel.step` does. Weights are folded in float64, then stored in the first
-    net's dtype and device.
+    net's dtype and device. ``chunk_rows`` > 0: the portable path takes the batch in blocks of that many rows
+    (0: one block); ``packed``: the oneDNN packed-weight path on the CPU in float32 (None: wherever available;
+    False: never, the portable path).
     """
 
     dt: float
@@ -74,7 +84,8 @@ class FusedPublicStep(nn.Module):
         negative_slope: float = 0.01,
         guards: Any | None = None,
         pad_to: int = 64,
-        chunk_rows: int = 768,
+        chunk_rows: int = 0,
+        packed: bool | None = None,
     ) -> None:
         super().__init__()
         if not nets:
@@ -115,19 +126,102 @@ class FusedPublicStep(nn.Module):
         self.dt = float(dt)
         self.negative_slope = float(negative_slope)
         self.guards = guards if guards is not None and getattr(guards, "enabled", False) else None
+        self.packed = packed
+        #: the oneDNN-packed weights per net ((K1, K2, K3) each), made on first use; False: unavailable here
+        self._pack: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] | Literal[False] | None = None
+        #: the (B, 13) input buffer [u, x, 1] of the packed path, kept per batch size (no per-step allocation)
+        self._z: torch.Tensor | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)  # packed (opaque) weights are not picklable: they are made again on use
+        state["_pack"], state["_z"] = None, None
+        return state
 
     def delta(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """Summed change of state (B, 8) over dt from x: (B, 8) and u: (B, 4) kPa.
 
-        On the CPU the batch goes through in blocks of ``chunk_rows`` rows, so that a block's hidden activations
-        stay in cache between the layers (1500 rows × 2 nets × 512 floats would not); on a GPU in one pass.
+        On the CPU in float32: the packed oneDNN path over the whole batch (where available). Otherwise the
+        portable ``torch.mm`` path, on the CPU in blocks of ``chunk_rows`` rows where that is > 0 (a block's
+        activations then stay in cache between the layers), else in one pass.
         """
         n = x.shape[0]
+        packed = self._packed_weights(x, u)
+        if packed is not None:
+            return self._delta_packed(packed, x, u)
         if x.device.type != "cpu" or n <= self.chunk_rows or self.chunk_rows <= 0:
             return self._delta(x, u)
         out = torch.empty(n, N_STATE, device=x.device, dtype=self.w1.dtype)
         for i in range(0, n, self.chunk_rows):  # a handful of row blocks, never a loop over members
             out[i : i + self.chunk_rows] = self._delta(x[i : i + self.chunk_rows], u[i : i + self.chunk_rows])
+        return out
+
+    def _packed_weights(
+        self, x: torch.Tensor, u: torch.Tensor
+    ) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] | None:
+        """The packed weights where the packed path applies to this call (CPU, float32 weights and inputs, no
+        autocast, no gradient wanted), else None. Packed once, on first use, and checked once against the
+        portable path on a few rows (within float rounding); any failure there turns the packed path off."""
+        if (
+            self.packed is False
+            or self._pack is False
+            or x.device.type != "cpu"
+            or self.w1.dtype != torch.float32
+            or x.dtype != torch.float32
+            or torch.is_autocast_enabled("cpu")
+            or (torch.is_grad_enabled() and (x.requires_grad or u.requires_grad))
+        ):
+            return None
+        if self._pack is None:
+            self._pack = self._make_packed()
+        return self._pack if isinstance(self._pack, list) else None
+
+    def _make_packed(self) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] | Literal[False]:
+        if not torch.backends.mkldnn.is_available():
+            return False
+        try:
+            hp, rows = self.hidden, 1500  # the packing's batch hint: the paper's population
+            reorder = torch.ops.mkldnn._reorder_linear_weight
+            pack = [
+                (
+                    reorder(self.w1[:, i * hp : (i + 1) * hp].t().contiguous(), rows),  # (hp, 13) out × in
+                    reorder(self.w2[i].t().contiguous(), rows),  # (hp, hp)
+                    reorder(self.w3[i].t().contiguous(), rows),  # (8, hp)
+                )
+                for i in range(self.n_nets)
+            ]
+            g = torch.Generator().manual_seed(0)
+            x = torch.randn(7, N_STATE, generator=g)
+            u = 8 + 392 * torch.rand(7, N_INPUT, generator=g)
+            with torch.no_grad():
+                got, want = self._delta_packed(pack, x, u), self._delta(x, u)
+            scale = float(want.abs().max()) + 1.0
+            if not bool(torch.isfinite(got).all()) or float((got - want).abs().max()) > 1e-4 * scale:
+                return False
+        except (RuntimeError, AttributeError, NotImplementedError):  # no oneDNN kernel for this build / CPU
+            return False
+        return pack
+
+    def _delta_packed(
+        self, pack: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]], x: torch.Tensor, u: torch.Tensor
+    ) -> torch.Tensor:
+        """Δx (B, 8) through oneDNN: per net act(z K1) → act(· K2) → · K3, the nets' outputs summed in place."""
+        n = x.shape[0]
+        z = self._z
+        if z is None or z.shape[0] != n:
+            z = self._z = torch.empty(n, N_STATE + N_INPUT + 1)
+            z[:, -1] = 1.0
+        z[:, :N_INPUT] = u
+        z[:, N_INPUT : N_INPUT + N_STATE] = x
+        linear = torch.ops.mkldnn._linear_pointwise
+        act, slope = "leaky_relu", [self.negative_slope]
+        out: torch.Tensor | None = None
+        for k1, k2, k3 in pack:  # N = 1 or 2 nets (never a loop over members)
+            h = linear(z, k1, None, act, slope, "")  # (B, hp), activation fused
+            h = linear(h, k2, None, act, slope, "")  # (B, hp)
+            out = (
+                linear(h, k3, None, "none", [], "") if out is None else linear.binary(h, out, k3, None, "add")
+            )
+        assert out is not None
         return out
 
     def _weights(self, device_type: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import copy
+import pickle
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -50,22 +53,29 @@ def _batch(n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
     pad_to=st.sampled_from([1, 8, 64]),
     chunk=st.sampled_from([0, 1, 97, 512]),
     with_err=st.booleans(),
+    packed=st.sampled_from([None, False]),
 )
 def test_fused_equals_the_nets_it_replaces(
-    seed: int, rows: int, hidden: int, pad_to: int, chunk: int, with_err: bool
+    seed: int, rows: int, hidden: int, pad_to: int, chunk: int, with_err: bool, packed: bool | None
 ) -> None:
     sim = _random_public(seed, hidden)
     err = _random_public(seed + 1, hidden) if with_err else None
     model = DlmpcModel(sim, err).eval()
-    fused = FusedPublicStep([sim] + ([err] if err else []), dt=0.02, pad_to=pad_to, chunk_rows=chunk)
+    fused = FusedPublicStep(
+        [sim] + ([err] if err else []), dt=0.02, pad_to=pad_to, chunk_rows=chunk, packed=packed
+    )
     x, u = _batch(rows, seed)
     want = model.step(x, u)
     got = fused.step(x, u)
     assert got.shape == (rows, 8)
+    assert isinstance(fused._pack, list) == (packed is None and ONEDNN)  # the path this case took
     torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-3)
     if pad_to > 1:
         assert fused.hidden % pad_to == 0 and fused.hidden >= hidden
 
+
+#: Whether this torch has oneDNN (the packed CPU path); without it the portable path runs everywhere.
+ONEDNN = torch.backends.mkldnn.is_available()
 
 #: float32 unit roundoff.
 U32 = 2.0**-24
@@ -146,9 +156,14 @@ def test_the_paper_networks_fused_match_within_float_rounding(dlmpc_dir: Path) -
     ref = model64.step(x64, u64)
     slack = 1e-9  # the float64 reference's own rounding, far below
     e_fused = (fused.step(x, u).double() - ref).abs()
+    assert isinstance(fused._pack, list) == ONEDNN  # the packed oneDNN path where this torch has it
+    portable = FusedPublicStep([model.sim, model.err], dt=model.dt, packed=False)
+    e_portable = (portable.step(x, u).double() - ref).abs()
+    assert portable._pack is None
     e_plain = (model.step(x, u).double() - ref).abs()
     b_fused, b_plain = _fused_bound(fused, x64, u64), _plain_bound(model64, x64, u64)
     assert bool((e_fused <= b_fused + slack).all()), float((e_fused - b_fused).max())
+    assert bool((e_portable <= b_fused + slack).all()), float((e_portable - b_fused).max())
     assert bool((e_plain <= b_plain + slack).all()), float((e_plain - b_plain).max())
     # the bound says something: below 0.2 % of the state's scale (pressures ≤ 400 kPa, angles ≤ 2 rad)
     assert float(b_fused[:, :4].max()) < 1.0 and float(b_fused[:, 4:].max()) < 0.1
@@ -221,3 +236,27 @@ def test_the_fused_path_runs_under_bfloat16_autocast(dlmpc_dir: Path) -> None:
     goal = np.zeros(8)
     goal[6:] = (0.2, 0.1)
     assert np.all(np.isfinite(ctrl.step(x0, goal)))
+
+
+def test_the_packed_path_falls_back_cleanly_and_survives_a_copy(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Without oneDNN (or where its self-check fails) the portable path runs, with the same result; a fused model
+    that has packed its weights can still be pickled and copied (the packed weights are made again on use)."""
+    sim, err = _random_public(5, hidden=40), _random_public(6, hidden=40)
+    x, u = _batch(200, 7)
+    packed = FusedPublicStep([sim, err], dt=0.02)
+    got = packed.step(x, u)
+    monkeypatch.setattr(torch.backends.mkldnn, "is_available", lambda: False)
+    plain = FusedPublicStep([sim, err], dt=0.02)
+    want = plain.step(x, u)
+    assert plain._pack is False  # tried once, then never again
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-4)
+    monkeypatch.undo()
+    twin = pickle.loads(pickle.dumps(packed))
+    assert twin._pack is None
+    torch.testing.assert_close(twin.step(x, u), got, rtol=0, atol=0)
+    assert copy.deepcopy(packed).step(x, u).shape == (200, 8)
+    # bfloat16 autocast and gradients take the portable path
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        assert packed.step(x, u).dtype == torch.float32
+    xg = x.clone().requires_grad_(True)
+    assert packed.delta(xg, u).requires_grad
