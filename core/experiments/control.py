@@ -70,6 +70,12 @@ class RunControl:
         with self._lock:
             return self._config
 
+    @property
+    def requested_versions(self) -> tuple[int, int]:
+        """(settings, model) versions of the newest accepted requests (applied at the next step)."""
+        with self._lock:
+            return self._requested_settings, self._requested_models
+
     def update_planner(self, changes: dict[str, Any], *, source: str = "user") -> int:
         """Merge ``changes`` (planner spec fields; ``planner`` switches the kind) onto the current config, validate,
         and queue it for the next step. Returns the settings version it will run as. Raises ValueError naming the

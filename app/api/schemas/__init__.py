@@ -26,7 +26,12 @@ from app.api.schemas.common import (
     UTCDateTime,
 )
 from app.api.schemas.datasets import DatasetCreate, DatasetPublic
-from app.api.schemas.experiments import ExperimentCreate, ExperimentPublic
+from app.api.schemas.experiments import (
+    ExperimentControl,
+    ExperimentControlState,
+    ExperimentCreate,
+    ExperimentPublic,
+)
 from app.api.schemas.jobs import MAX_SLEEP_POINTS, JobPublic, SleepJobCreate
 from app.api.schemas.legacy import legacy_plant
 from app.api.schemas.models import ModelCreate, ModelPublic
@@ -51,6 +56,8 @@ __all__ = [
     "CompareRow",
     "DatasetCreate",
     "DatasetPublic",
+    "ExperimentControl",
+    "ExperimentControlState",
     "ExperimentCreate",
     "ExperimentPublic",
     "IdPath",

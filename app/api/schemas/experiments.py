@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
-from pydantic import model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt, StringConstraints, model_validator
 
 from app.api.schemas.common import RecordMeta, RecordPublic
 from app.api.schemas.legacy import legacy_model, legacy_plant, no_server_paths
@@ -36,3 +36,72 @@ class ExperimentCreate(RecordMeta, ExperimentSpec):
 class ExperimentPublic(RecordPublic):
     plant: str
     model_id: int | None
+
+
+#: A planner field's value in a live change: a number, a flag, a name, a short list of numbers, or null.
+PlannerValue = (
+    StrictBool
+    | StrictInt
+    | float
+    | Annotated[str, StringConstraints(max_length=64)]
+    | None
+    | Annotated[list[float], Field(max_length=64)]
+)
+
+
+class ExperimentControl(BaseModel):
+    """A change to a running experiment (docs/live-view.md): taken between two controller steps and recorded in
+    its time series (``settings_version``, ``model_version``, ``planner``) and its ``events``."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    planner: (
+        Annotated[dict[Annotated[str, StringConstraints(max_length=64)], PlannerValue], Field(max_length=64)]
+        | None
+    ) = Field(
+        None,
+        description='Planner spec fields to change (e.g. {"q": [...]} or {"planner": "mppi"}); horizon, dt '
+        "and control_dt stay fixed while the run lasts",
+    )
+    paused: StrictBool | None = Field(None, description="Pause (true) or resume (false) a simulated run")
+    realtime_factor: float | None = Field(
+        None, gt=0, le=1000, description="Pace a simulated run: plant seconds per wall second"
+    )
+    model_id: StrictInt | None = Field(
+        None, ge=1, le=2**53, description="A finished model record to hot-swap in"
+    )
+    clear_realtime_factor: StrictBool = Field(
+        False, description="Run a simulated experiment as fast as it computes"
+    )
+
+    @model_validator(mode="after")
+    def _something(self) -> ExperimentControl:
+        if not self.model_fields_set - {"clear_realtime_factor"} and not self.clear_realtime_factor:
+            raise ValueError("give at least one of planner, paused, realtime_factor, model_id")
+        return self
+
+    def request(self) -> dict[str, Any]:
+        """The control channel's request (app.jobs.control)."""
+        out: dict[str, Any] = {"source": "api"}
+        for key in ("planner", "paused", "model_id"):
+            if getattr(self, key) is not None:
+                out[key] = getattr(self, key)
+        if self.realtime_factor is not None or self.clear_realtime_factor:
+            out["realtime_factor"] = self.realtime_factor
+        return out
+
+
+class ExperimentControlState(BaseModel):
+    """What a running experiment runs with now."""
+
+    running: bool
+    planner: dict[str, Any] | None = None
+    settings_version: int = Field(0, description="The settings the newest step ran with")
+    model_version: int = 0
+    requested_settings_version: int = Field(
+        0, description="The newest accepted change (from the next step on)"
+    )
+    requested_model_version: int = 0
+    paused: bool = False
+    realtime_factor: float | None = None
+    events: list[dict[str, Any]] = Field(default_factory=list)

@@ -16,6 +16,8 @@ from typing import Any
 import numpy as np
 
 from app.jobs.context import JobCancelled, JobContext
+from app.jobs.control import ControlServer
+from core.experiments.control import RunControl
 
 MAX_SERIES_POINTS = 2000
 
@@ -39,6 +41,10 @@ def run_experiment_job(ctx: JobContext) -> dict[str, Any]:
 
     spec = ExperimentSpec.model_validate(ctx.params)
     publisher = _live_publisher(ctx, f"experiment {ctx.record_id}: {spec.label()}")
+    control = RunControl()
+    server = ControlServer(
+        control, ctx.artifact_dir, load_model=lambda mid: _load_record_model(ctx, mid)
+    ).start()
     try:
         result = run_experiment(
             spec,
@@ -48,14 +54,25 @@ def run_experiment_job(ctx: JobContext) -> dict[str, Any]:
             device=ctx.device,
             context=ctx.plant_context(),
             name=f"experiment-{ctx.record_id}",
+            control=control,
         )
     finally:
+        server.close()
         if publisher is not None:
             publisher.close("cancelled" if ctx.cancelled.is_set() else "finished")
     _save(ctx, result)
     if ctx.cancelled.is_set():
         raise JobCancelled("cancelled; the steps done so far are saved")
     return {"metrics": {k: float(v) for k, v in result.metrics.items()}}
+
+
+def _load_record_model(ctx: JobContext, model_id: int) -> tuple[Any, str]:
+    """A finished model record, loaded for a hot swap (on the control channel's thread, off the loop)."""
+    from core.learning.loader import RecordModelRef, load_model
+
+    pc = ctx.plant_context()
+    model = load_model(RecordModelRef(id=model_id), device=ctx.device, resolve_record=pc.resolve_record)
+    return model, f"model {model_id}"
 
 
 def _save(ctx: JobContext, result: Any) -> None:
