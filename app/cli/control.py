@@ -444,6 +444,9 @@ def register(cli: typer.Typer) -> None:
         repeats: int = typer.Option(20, help="Timed generations."),
         dlmpc_dir: Path = typer.Option(DEFAULT_DLMPC, help="The paper's networks."),
         fuse: bool = typer.Option(True, help="Fused inference path (and the unfused one as baseline)."),
+        ablation: bool = typer.Option(
+            False, help="Also time the fused path as it was before the packed one (portable, 768-row blocks)."
+        ),
         as_json: bool = typer.Option(False, "--json", help="Print one JSON line."),
     ) -> None:
         """Time one NEMPC generation; compare with the GEMM at the model's shape, same dtype, in the same run."""
@@ -469,6 +472,7 @@ def register(cli: typer.Typer) -> None:
             repeats=repeats,
             dlmpc_dir=dlmpc_dir,
             fuse=fuse,
+            ablation=ablation,
         )
         if as_json:
             typer.echo(json.dumps(r))

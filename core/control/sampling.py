@@ -25,6 +25,7 @@ import torch
 
 from core.control.cost import trajectory_cost
 from core.control.knots import interp_matrix, knot_positions
+from core.parallel import intra_op_threads
 from core.state import ANGLES, N_INPUT, N_STATE, PRESSURES, VELOCITIES
 
 #: How many next-best members' predicted paths a step keeps for ``elite_angles`` (for the live view).
@@ -367,25 +368,14 @@ SERIAL_BOOKKEEPING_MAX = 1 << 20
 
 
 @contextmanager
-def intra_op_threads(n: int | None) -> Iterator[None]:
-    """torch's intra-op CPU threads set to ``n`` inside the block and restored after (None: left as they are)."""
-    if n is None or n == torch.get_num_threads():
-        yield
-        return
-    before = torch.get_num_threads()
-    torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
-
-
-@contextmanager
 def serial_bookkeeping(planner: SamplingPlanner, numbers: int) -> Iterator[None]:
     """Run a step's bookkeeping (sampling, cost, selection, breeding) on one CPU thread and the model's products
     on all of them, where the batch tensors hold at most :data:`SERIAL_BOOKKEEPING_MAX` numbers; else as is."""
     threads = torch.get_num_threads()
-    if planner.device.type != "cpu" or threads <= 1 or numbers > SERIAL_BOOKKEEPING_MAX:
+    off = not getattr(
+        planner, "serial_bookkeeping", True
+    )  # a planner may opt out (the bench's baseline does)
+    if off or planner.device.type != "cpu" or threads <= 1 or numbers > SERIAL_BOOKKEEPING_MAX:
         yield
         return
     planner._model_threads = threads

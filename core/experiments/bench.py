@@ -6,8 +6,9 @@ overhead) shows as the ratio above 1.
 
 The GEMM rate is an honest limit for this model on this machine: the product at the model's own hidden-layer
 shape, (P × H) @ (H × H) (P the population, H the widest layer's width: 1500 × 505 @ 505 × 505 for the paper's
-nets), in the run's dtype and threads, through both kernels torch offers on the CPU (``torch.mm`` → MKL, and
-oneDNN with the weight packed once) and the faster of the two taken. It is timed in every repeat right after
+nets), and at the aligned width H' the fused path pads it to (H + 1 up to a multiple of 64: 512), in the run's
+dtype and threads, through both kernels torch offers on the CPU (``torch.mm`` → MKL, and oneDNN with the weight
+packed once); the fastest of these (GFLOP/s of each product's own FLOP) is taken. It is timed in every repeat right after
 the generations (interleaved, so both see the same load), and the ratio is the median of the per-repeat ratios.
 Every FLOP of the model is charged at that rate, the skinny first and last layers too (which run slower in
 practice), so the limit is strict. The square 2048³ GEMM of earlier versions is kept as
@@ -138,6 +139,7 @@ def bench_nempc(
     dlmpc_dir: Path | None = None,
     fuse: bool = True,
     square: int | None = 2048,
+    ablation: bool = False,
 ) -> dict[str, Any]:
     """Median time of one generation and the figures around it (one JSON-able dict).
 
@@ -147,7 +149,9 @@ def bench_nempc(
     as it is (the fused path's padding is not counted as useful work). The GEMM at the model's hidden shape is
     timed in every repeat after the generations (the module docstring); ``roofline_ratio`` is the median of the
     per-repeat ratios, ``roofline_ratio_range`` their (min, max); ``square``: the side of the square GEMM also
-    timed once for comparison (``gemm_gflops_square``; None: not timed). ``precision`` is what the planner ran
+    timed once for comparison (``gemm_gflops_square``; None: not timed). ``ablation``: the fused path as it was
+    before the packed one (portable ``torch.mm`` path in 768-row blocks, every operation on every thread) is
+    timed too, interleaved: ``before_generation_ms``, ``before_roofline_ratio``, ``speedup_vs_before``. ``precision`` is what the planner ran
     (``dtype="auto"`` resolved), ``dtype`` what was asked. The CPU's model, flags and torch's version are
     included (:func:`core.control.precision.cpu_info`).
     """
@@ -166,9 +170,22 @@ def bench_nempc(
     ctrls = {"main": ctrl}
     if fused:
         ctrls["unfused"] = NEMPC(net, ctrl.config.model_copy(update={"fuse": False}), dev)
+        if ablation:
+            before = NEMPC(net, ctrl.config, dev)
+            before.rollout_model.packed = False  # type: ignore[attr-defined]
+            before.rollout_model.chunk_rows = 768  # type: ignore[attr-defined]
+            before.serial_bookkeeping = False  # type: ignore[attr-defined]
+            ctrls["before"] = before
     tdtype = torch.bfloat16 if precision == "bfloat16" else torch.float32
     shape = hidden_shape(net)
-    gemm = ShapeGemm(population, *shape, dev, tdtype) if shape is not None else None
+    gemms: list[ShapeGemm] = []
+    if (
+        shape is not None
+    ):  # the hidden product at the model's width, and at the aligned width the fused path pads to
+        gemms.append(ShapeGemm(population, *shape, dev, tdtype))
+        k_pad, n_pad = (-(-(w + 1) // 64) * 64 for w in shape)
+        if (k_pad, n_pad) != shape:
+            gemms.append(ShapeGemm(population, k_pad, n_pad, dev, tdtype))
     rng = np.random.default_rng(0)
     x0 = default_x0()
     x0[:4] = 200.0
@@ -179,7 +196,8 @@ def bench_nempc(
         for _ in range(3):
             c.step(x0, goal)
     times: dict[str, list[float]] = {k: [] for k in ctrls}
-    gemm_s: dict[str, list[float]] = {k: [] for k in (gemm.kernels if gemm else ())}
+    #: per repeat, GFLOP/s of each kernel at each shape ("onednn 512": oneDNN at P × 512 @ 512 × 512)
+    gemm_rate: dict[str, list[float]] = {f"{k} {g.n}": [] for g in gemms for k in g.kernels}
     for _ in range(repeats):
         x = x0.copy()
         x[6:] += rng.normal(0, 0.05, 2)
@@ -189,24 +207,26 @@ def bench_nempc(
             c.step(x, goal)
             _sync(dev)
             times[k].append(time.perf_counter() - t0)
-        if gemm is not None:  # and the GEMM right after, under the same load
-            for k, t in gemm.time().items():
-                gemm_s[k].append(t)
+        for g in gemms:  # and the GEMM right after, under the same load
+            for k, t in g.time().items():
+                gemm_rate[f"{k} {g.n}"].append(g.flop / t / 1e9)
     gen_s = statistics.median(times["main"])
     flop = ctrl.generation_flops()
     square_rate = gemm_gflops(dev, tdtype, n=square) if square else None
-    rates = {k: gemm.flop / statistics.median(v) / 1e9 for k, v in gemm_s.items()} if gemm else {}
-    if gemm is not None:
-        best_s = [min(ts) for ts in zip(*gemm_s.values(), strict=True)]  # the faster kernel in each repeat
-        rate = gemm.flop / statistics.median(best_s) / 1e9
-        ratios = (
-            []
-            if flop is None
-            else [g / (flop * b / gemm.flop) for g, b in zip(times["main"], best_s, strict=True)]
+    rates = {k: statistics.median(v) for k, v in gemm_rate.items()}
+    if gemms:
+        best = [max(rs) for rs in zip(*gemm_rate.values(), strict=True)]  # the fastest GEMM in each repeat
+        rate = statistics.median(best)
+        per_repeat = (
+            {k: [g / (flop / (b * 1e9)) for g, b in zip(ts, best, strict=True)] for k, ts in times.items()}
+            if flop
+            else {}
         )
+        ratios = per_repeat.get("main", [])
     else:  # no linear layer (the analytical model): the square GEMM is the only rate there is
         rate = square_rate if square_rate is not None else gemm_gflops(dev, tdtype)
-        ratios = [] if flop is None else [g / (flop / (rate * 1e9)) for g in times["main"]]
+        per_repeat = {k: [g / (flop / (rate * 1e9)) for g in ts] for k, ts in times.items()} if flop else {}
+        ratios = per_repeat.get("main", [])
     return {
         "population": population,
         "horizon": horizon,
@@ -223,12 +243,22 @@ def bench_nempc(
         "unfused_generation_ms": statistics.median(times["unfused"]) * 1e3 if fused else None,
         "fused_speedup": statistics.median(times["unfused"]) / gen_s if fused else None,
         "model_gflop_per_generation": None if flop is None else flop / 1e9,
-        "gemm_shape": None if gemm is None else [gemm.rows, gemm.k, gemm.n],
+        "gemm_shape": [gemms[0].rows, gemms[0].k, gemms[0].n] if gemms else None,
+        "gemm_shapes": [[g.rows, g.k, g.n] for g in gemms],
         "gemm_gflops": rate,
         "gemm_gflops_by_kernel": rates,
         "gemm_gflops_square": square_rate,
         "roofline_ratio": statistics.median(ratios) if ratios else None,
         "roofline_ratio_range": [min(ratios), max(ratios)] if ratios else None,
+        **(
+            {
+                "before_generation_ms": statistics.median(times["before"]) * 1e3,
+                "before_roofline_ratio": statistics.median(per_repeat["before"]) if flop else None,
+                "speedup_vs_before": statistics.median(times["before"]) / gen_s,
+            }
+            if "before" in times
+            else {}
+        ),
         "rollouts_per_s": population / gen_s,
         "repeats": repeats,
         "load_avg_1min": _load_avg(),

@@ -17,7 +17,8 @@ On the CPU in float32 (no autocast, no gradient) the products go through oneDNN 
 (``torch.ops.mkldnn._reorder_linear_weight``, the blocked layout its kernels read, as inductor's CPU freezing
 does), the LeakyReLU **fused into the product** as a post-op and the second net's last layer **accumulated onto
 the first's** (a sum post-op): six kernel calls per step, each over the whole population (one block: on a
-loaded 2-core machine every parallel region costs a scheduling quantum, so fewer, larger ones win), no
+loaded 2-core machine every parallel region costs a scheduling quantum, so fewer, larger ones win), the skinny
+first and last products on one thread and only the square hidden ones on all (:mod:`core.parallel`), no
 separate activation pass, no copy of a sliced activation. Where oneDNN is missing or its self-check at packing
 fails, the same algebra runs through ``torch.mm`` (the portable path, also the GPU's and autocast's). What
 this buys is measured by ``softmpc bench nempc``, which times the unfused controller beside it in the same run
@@ -39,6 +40,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from core.parallel import intra_op_threads
 from core.state import ANGLES, N_INPUT, N_STATE, PRESSURES
 
 
@@ -214,14 +216,16 @@ class FusedPublicStep(nn.Module):
         z[:, N_INPUT : N_INPUT + N_STATE] = x
         linear = torch.ops.mkldnn._linear_pointwise
         act, slope = "leaky_relu", [self.negative_slope]
-        out: torch.Tensor | None = None
-        for k1, k2, k3 in pack:  # N = 1 or 2 nets (never a loop over members)
-            h = linear(z, k1, None, act, slope, "")  # (B, hp), activation fused
-            h = linear(h, k2, None, act, slope, "")  # (B, hp)
-            out = (
-                linear(h, k3, None, "none", [], "") if out is None else linear.binary(h, out, k3, None, "add")
-            )
-        assert out is not None
+        # the skinny first and last products (13 in, 8 out) on one thread, the square hidden ones on all of them
+        # (core.parallel): one parallel region per net and step instead of three
+        serial = 1 if torch.get_num_threads() > 1 else None
+        with intra_op_threads(serial):
+            h1 = [linear(z, k1, None, act, slope, "") for k1, _, _ in pack]  # (B, hp) each, activation fused
+        h2 = [linear(h, k2, None, act, slope, "") for h, (_, k2, _) in zip(h1, pack, strict=True)]  # (B, hp)
+        with intra_op_threads(serial):
+            out = linear(h2[0], pack[0][2], None, "none", [], "")  # (B, 8)
+            for h, (_, _, k3) in zip(h2[1:], pack[1:], strict=True):  # N = 1 or 2 nets, never members
+                out = linear.binary(h, out, k3, None, "add")
         return out
 
     def _weights(self, device_type: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

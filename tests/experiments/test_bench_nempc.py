@@ -42,8 +42,9 @@ def test_the_json_names_the_cpu_and_skips_emulated_bfloat16(
     assert list(r["runs"]) == ["float32"] and r["bfloat16_skipped"] == BF16_SKIPPED
     assert r["dtype"] == "float32" and r["precision"] == "float32"
     # the roofline: the GEMM at the model's hidden shape (P × 505 @ 505 × 505), the faster kernel per repeat
-    assert r["gemm_shape"] == [32, 505, 505]
-    assert "mm" in r["gemm_gflops_by_kernel"]
+    assert r["gemm_shape"] == [32, 505, 505] and r["gemm_shapes"] == [[32, 505, 505], [32, 512, 512]]
+    kernels = ["mm", "onednn"] if torch.backends.mkldnn.is_available() else ["mm"]
+    assert sorted(r["gemm_gflops_by_kernel"]) == sorted(f"{k} {n}" for k in kernels for n in (505, 512))
     assert r["gemm_gflops"] >= max(r["gemm_gflops_by_kernel"].values()) * (1 - 1e-9)
     lo, hi = r["roofline_ratio_range"]
     assert 0 < lo <= r["roofline_ratio"] <= hi
