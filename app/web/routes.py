@@ -180,16 +180,7 @@ def _detail_page(kind: str) -> Any:
         if not record_id.replace("-", "").replace("_", "").isalnum():
             raise HTTPException(404, "page not found")
         if logged_in(request) and not _record_exists(request, kind, record_id):
-            return _render(
-                request,
-                "not_found.html",
-                status_code=404,
-                page="not-found",
-                title=f"{label} {record_id} not found",
-                kind=kind,
-                label=label,
-                record_id=record_id,
-            )
+            return _not_found(request, kind, label, record_id)
         return _render(
             request,
             f"{kind}_detail.html",
@@ -202,6 +193,21 @@ def _detail_page(kind: str) -> Any:
         )
 
     return page
+
+
+def _not_found(request: Request, kind: str, label: str, record_id: str | int) -> Response:
+    """The page of a record that does not exist (404): says so, with a link to the kind's list."""
+    return _render(
+        request,
+        "not_found.html",
+        status_code=404,
+        page="not-found",
+        title=f"{label} {record_id} not found",
+        kind=kind,
+        label=label,
+        plural=label + ("es" if label.endswith("ch") else "s"),
+        record_id=record_id,
+    )
 
 
 def _record_exists(request: Request, kind: str, record_id: str) -> bool:
@@ -376,7 +382,8 @@ def _scale_page(
             return _render(request, template, items=items, **context)
         job = session.get(scale.Job, job_id) if 1 <= job_id <= 2**53 else None
         if job is None or job.kind != kind:
-            raise HTTPException(404, f"no {kind.replace('_', ' ')} job {job_id}")
+            plural, label = ("sweeps", "Sweep") if kind == "sweep" else ("batches", "Batch")
+            return _not_found(request, plural, label, job_id)
         if kind == "sweep":
             detail = scale.sweep_detail(session, settings, job)
             context.update(

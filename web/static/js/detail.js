@@ -3,7 +3,7 @@
 import { API, api, ApiError, items, jobIdOf, TERMINAL } from "./api.js";
 import { cancelJob, watchJob } from "./job.js";
 import { columns, histChart, lineChart } from "./plots.js";
-import { badge, clear, el, elapsed, etaOf, fmtDuration, fmtNum, fmtTime, kv, muted, recordName, setBadge, showError } from "./ui.js";
+import { badge, clear, displayName, el, elapsed, etaOf, fmtDuration, fmtNum, fmtTime, kv, modelKind, muted, naturalCompare, openViewer, recordLink, setBadge, showError, viewImage } from "./ui.js";
 
 const body = document.body;
 const kind = body.dataset.kind;
@@ -39,8 +39,7 @@ async function loadRecord() {
 }
 
 function renderRecord() {
-  const label = document.body.querySelector(".crumbs a")?.textContent?.replace(/s$/, "") || "";
-  const name = kind === "jobs" ? `Job ${record.id} (${record.kind})` : recordName(record, label);
+  const name = displayName(record, kind);
   document.getElementById("rec-title").textContent = name;
   document.getElementById("rec-name").textContent = name;
   document.title = `${name} · softmpc`;
@@ -105,7 +104,7 @@ function startWatching(jid) {
   panel.hidden = false;
   const link = document.getElementById("job-link");
   link.href = `/jobs/${jid}`;
-  link.textContent = `#${jid}`;
+  link.textContent = `job ${jid}`;
   const logEl = document.getElementById("log");
   const stream = document.getElementById("stream-state");
   let logLoaded = false;
@@ -126,13 +125,19 @@ function startWatching(jid) {
       const status = currentStatus();
       if (p.fraction < 1) reached = Math.max(reached, p.fraction);
       setBar(p.fraction, status);
-      const left = etaOf(job, p.fraction);
-      const eta = left != null && status === "running" ? ` · about ${fmtDuration(left)} left` : "";
-      const waiting = status === "queued" ? "Queued: waiting for a free worker…" : "Started: waiting for the first progress report…";
+      const left = etaOf(job, p.fraction, kind === "pipelines" ? p.eta_s : undefined);
+      const eta = left != null && status === "running" ? ` · about ${fmtDuration(left)} left` : kind === "pipelines" && status === "running" && p.fraction < 1 ? " · time left: estimated once a stage has finished" : "";
+      const waiting = status === "queued" ? `Queued: waiting for a free worker. ${QUEUED_NOTE[kind] || ""}`.trim() : "Started: waiting for the first progress report…";
       document.getElementById("progress-msg").textContent = TERMINAL.has(status) ? finishedText(status) : (p.message || waiting) + eta;
+      if (kind === "pipelines" && p.message && status !== "queued") pushRecent(p.message);
+      const stageNo = p.metrics?.pipeline_stage;
+      if (kind === "pipelines" && stageNo !== undefined && stageNo !== lastStage) {
+        lastStage = stageNo;
+        loadStages();
+      }
       if (p.metrics && Object.keys(p.metrics).length) {
-        metricsLog.push(p.metrics);
-        if (liveCurves) liveCurves(p.metrics);
+        metricsLog.push([p.metrics, p.message]);
+        if (liveCurves) liveCurves(p.metrics, p.message);
       }
     },
     onLog(line, level) {
@@ -143,6 +148,7 @@ function startWatching(jid) {
     },
     onStatus(status) {
       updateStatus();
+      if (kind === "experiments" && !plotted && !TERMINAL.has(status)) renderPlots();
       if (TERMINAL.has(status)) {
         document.getElementById("progress-msg").textContent = finishedText(status);
         setBar(job?.progress ?? reached, status);
@@ -171,6 +177,37 @@ function startWatching(jid) {
     },
   });
   renderPlots();
+}
+
+/** What a queued record's page promises (only what will be there). */
+const QUEUED_NOTE = {
+  experiments: "The live 3D view and the plots appear once the experiment runs.",
+  pipelines: "The stages are listed with their times once it runs.",
+  models: "The training curves appear once training runs.",
+  datasets: "The plots appear once the dataset is generated.",
+};
+
+/** The pipeline stage (index) the last progress event named. */
+let lastStage = null;
+/** The latest progress messages of a pipeline, newest last: {at: Date, message}. */
+const recent = [];
+const RECENT_MAX = 30;
+
+function pushRecent(message) {
+  if (recent.length && recent.at(-1).message === message) return;
+  recent.push({ at: new Date(), message });
+  recent.splice(0, Math.max(0, recent.length - RECENT_MAX));
+  renderRecent();
+}
+
+function renderRecent() {
+  const box = document.getElementById("recent-log");
+  if (!box) return;
+  const pad = (x) => String(x).padStart(2, "0");
+  const atEnd = box.scrollTop + box.clientHeight >= box.scrollHeight - 4;
+  clear(box, recent.map((r) => el("li", {}, el("time", { datetime: r.at.toISOString() }, `${pad(r.at.getHours())}:${pad(r.at.getMinutes())}:${pad(r.at.getSeconds())}`), " ", r.message)));
+  box.closest("section").hidden = !recent.length;
+  if (atEnd) box.scrollTop = box.scrollHeight;
 }
 
 /** The highest progress (0–1) seen below 1: a run stopped early reports "done" (1.0) as it stops, which is not
@@ -224,7 +261,7 @@ async function onCancel(ev) {
   } finally {
     setTimeout(() => {
       btn.disabled = false;
-      btn.textContent = "Cancel job";
+      btn.textContent = "Cancel";
     }, 3000);
   }
 }
@@ -257,10 +294,12 @@ function renderMetrics() {
   if (!entries.length && partial?.metrics) {
     // A run stopped early records no metrics; its result.json has them for the steps it did.
     entries = Object.entries(partial.metrics).filter(([, v]) => typeof v !== "object" || v === null);
-    note = el("p", { class: "muted small", id: "partial-note" }, `Over the ${fmtNum(partial.seconds, 3)} s recorded before the run was ${currentStatus()}${partial.planned ? ` (of ${fmtNum(partial.planned, 3)} s planned)` : ""}.`);
+    const st = currentStatus();
+    const at = partial.seconds != null ? `${st[0].toUpperCase()}${st.slice(1)} at ${fmtNum(partial.seconds, 3)} s${partial.planned ? ` of ${fmtNum(partial.planned, 3)} s` : ""}; metrics over the ${fmtNum(partial.seconds, 3)} s recorded before the run was ${st}.` : `Metrics over the steps recorded before the run was ${st}.`;
+    note = el("p", { class: "muted small", id: "partial-note" }, at);
   }
   if (!entries.length) {
-    clear(box, muted(TERMINAL.has(currentStatus() || "") ? "None." : "None yet."));
+    clear(box, muted(noMetricsText()));
     return;
   }
   if (kind === "experiments") realtimeFlag(Object.fromEntries(entries));
@@ -268,6 +307,24 @@ function renderMetrics() {
   const dl = el("dl", { class: "kv" });
   kv(dl, entries.map(([k, v]) => [k, metricText(k, v)]));
   clear(box, note, dl);
+}
+
+/** Why a record has no metrics, in words: still running, or what a stopped run kept instead. */
+function noMetricsText() {
+  const st = currentStatus() || "";
+  if (!TERMINAL.has(st)) return st === "queued" ? "None yet: the job is queued." : "None yet.";
+  if (st === "succeeded") return "This record has no metrics.";
+  if (kind === "pipelines") {
+    const kids = record?.children || {};
+    const n = (k) => (kids[k] || []).length;
+    const kept = [["datasets", n("datasets")], ["models", n("models")], ["experiments", n("experiments")]].filter(([, c]) => c > 0);
+    const stage = stagesData?.stages?.find((x) => ["cancelled", "failed"].includes(x.state));
+    const when = stage ? ` during “${stage.label || stage.key}”` : "";
+    return `No metrics: ${st}${when}, before the pipeline's results were written.${kept.length ? ` Kept: ${kept.map(([k, c]) => `${c} ${c === 1 ? k.slice(0, -1) : k}`).join(", ")} (under Stages).` : ""}`;
+  }
+  if (kind === "experiments") return `No metrics: ${st} before the first control step was recorded.`;
+  if (kind === "models") return `No metrics: ${st} before training finished (a model's metrics are computed at the end).`;
+  return `No metrics: ${st} before any were recorded.`;
 }
 
 /** {metrics, seconds, planned} of an experiment stopped early, from its result.json (null if none). */
@@ -400,7 +457,6 @@ function renderMeta() {
     clear(dls, el("div", { class: "downloads" }, el("a", { class: "button small", href: `${API}/jobs/${record.id}/log` }, "Log (text)")));
     return;
   }
-  const link = (href, text) => el("a", { href }, text);
   kv(dl, [
     ["ID", String(record.id)],
     ["Created", fmtTime(record.created_at)],
@@ -409,10 +465,11 @@ function renderMeta() {
     ["Seed", record.seed ?? "–"],
     ["Version", [record.software_version, record.code_revision].filter(Boolean).join(" · ") || "–"],
     ["Origin", record.origin || "–"],
-    record.pipeline_id != null ? ["Pipeline", link(`/pipelines/${record.pipeline_id}`, `#${record.pipeline_id}`)] : ["Pipeline", undefined],
-    record.dataset_id != null ? ["Dataset", link(`/datasets/${record.dataset_id}`, `#${record.dataset_id}`)] : ["Dataset", undefined],
-    record.model_id != null ? ["Model", link(`/models/${record.model_id}`, `#${record.model_id}`)] : ["Model", undefined],
-    record.base_model_id != null ? ["Base model", link(`/models/${record.base_model_id}`, `#${record.base_model_id}`)] : ["Base model", undefined],
+    kind === "models" ? ["Kind", modelKind(record.kind || record.params?.kind) || "–"] : ["Kind", undefined],
+    record.pipeline_id != null ? ["Pipeline", recordLink("pipelines", record.pipeline_id)] : ["Pipeline", undefined],
+    record.dataset_id != null ? ["Dataset", recordLink("datasets", record.dataset_id)] : ["Dataset", undefined],
+    record.model_id != null ? ["Model", recordLink("models", record.model_id)] : ["Model", undefined],
+    record.base_model_id != null ? ["Base model", recordLink("models", record.base_model_id)] : ["Base model", undefined],
   ]);
   renderDownloads();
 }
@@ -430,11 +487,100 @@ async function renderDownloads() {
     /* no artifact listing for this record */
   }
   const MAX = 60;
-  const shown = links.slice(0, MAX).map(([h, t]) => el("a", { class: "button small", href: h, download: "" }, t));
+  const shown = links.slice(0, MAX).map(([h, t]) => {
+    const a = el("a", { class: "button small", href: h, download: "" }, t);
+    const how = previewKind(t, h);
+    if (!how) return a;
+    const name = t.replace(/^Time series \((\w+)\)$/, "time series ($1)");
+    const preview = el("button", { class: "button small preview", type: "button", "data-preview": h, "aria-label": `Preview ${name}`, title: `Preview ${name} at full size` }, "Preview");
+    preview.addEventListener("click", () => (how === "image" ? viewImage(h, t) : viewSeries(h, t, how)));
+    return el("span", { class: "download-item" }, a, preview);
+  });
   if (links.length > MAX) shown.push(el("span", { class: "muted small" }, `and ${links.length - MAX} more (GET ${url}/artifacts)`));
   const group = el("div", { class: "downloads", role: "group", "aria-label": "Downloads" }, shown);
   // Many files (a pipeline's): folded away, so the page stays readable.
   clear(box, !links.length ? null : links.length > 8 ? el("details", { class: "files" }, el("summary", {}, `Files (${links.length})`), group) : group);
+}
+
+/** How an artifact can be previewed: "image", "csv" or "parquet" (a time series), else null. */
+function previewKind(name, href) {
+  if (/\.(png|svg|jpe?g)$/i.test(name)) return "image";
+  if (/\.csv$/i.test(name) || /format=csv$/.test(href)) return "csv";
+  if (/\.parquet$/i.test(name) || /format=parquet$/.test(href)) return "parquet";
+  return null;
+}
+
+/** Columns of a CSV text (a header row, then numbers; non-numbers become null). */
+export function csvColumns(text) {
+  const lines = text.split(/\r?\n/).filter((l) => l.trim());
+  if (!lines.length) return {};
+  const head = lines[0].split(",").map((h) => h.trim().replace(/^"|"$/g, ""));
+  const cols = Object.fromEntries(head.map((h) => [h, []]));
+  for (const line of lines.slice(1)) {
+    const cells = line.split(",");
+    head.forEach((h, i) => {
+      const v = Number(cells[i]);
+      cols[h].push(cells[i] === undefined || cells[i].trim() === "" || !Number.isFinite(v) ? null : v);
+    });
+  }
+  return cols;
+}
+
+/** A time series (CSV or Parquet artifact) in the overlay: its numeric columns against t (or the row), the
+ *  columns chosen with check boxes (the first four at first). */
+export async function viewSeries(href, title, how) {
+  openViewer(title, async (body) => {
+    body.append(muted(`Loading ${title}…`));
+    let cols;
+    let note = "";
+    try {
+      if (how === "parquet") {
+        const { parquetColumns } = await import("./parquet.js");
+        const info = await parquetColumns(href);
+        cols = info.cols;
+        if (info.stride > 1) note = `Every ${info.stride}th of ${info.rows} rows shown.`;
+      } else {
+        const resp = await fetch(href, { credentials: "same-origin" });
+        if (!resp.ok) throw new Error(`HTTP ${resp.status}`);
+        cols = csvColumns(await resp.text());
+      }
+    } catch (err) {
+      clear(body, muted(`Cannot read ${title}: ${err.message}`));
+      return;
+    }
+    const names = Object.keys(cols).filter((k) => cols[k].some((v) => v !== null && Number.isFinite(Number(v))));
+    const xName = names.includes("t") ? "t" : null;
+    const ys = names.filter((n) => n !== xName);
+    if (!ys.length) {
+      clear(body, muted(`${title} has no numeric columns to plot.`));
+      return;
+    }
+    const n = cols[ys[0]].length;
+    const x = xName ? cols[xName].map(Number) : Array.from({ length: n }, (_, i) => i);
+    const chosen = new Set(ys.slice(0, 4));
+    const plot = el("div", { class: "plots viewer-plot", id: "viewer-plot" });
+    const picks = el("fieldset", { class: "column-picks" }, el("legend", {}, "Columns"),
+      ys.map((c) => {
+        const box = el("input", { type: "checkbox", value: c, checked: chosen.has(c) });
+        box.addEventListener("change", () => {
+          if (box.checked) chosen.add(c);
+          else chosen.delete(c);
+          draw();
+        });
+        return el("label", { class: "column-pick" }, box, ` ${c}`);
+      }));
+    const draw = () => {
+      clear(plot);
+      const series = ys.filter((c) => chosen.has(c)).map((c) => ({ label: c, data: cols[c].map((v) => (v === null ? null : Number(v))) }));
+      if (!series.length) {
+        plot.append(muted("Choose a column."));
+        return;
+      }
+      lineChart(plot, { title, xlabel: xName ? "t (s)" : "row", ylabel: "", x, series, height: Math.max(320, Math.round(window.innerHeight * 0.55)) });
+    };
+    clear(body, plot, picks, note ? muted(note) : null, el("p", { class: "muted small" }, `${fmtNum(n)} rows, ${ys.length} columns.`));
+    draw();
+  });
 }
 
 function setupNotes() {
@@ -505,7 +651,9 @@ async function experimentPlots() {
   if (!(await hasArtifact("timeseries.parquet"))) {
     if (terminal) noData(currentStatus() === "succeeded" ? "This experiment recorded no time series." : `No time series: the experiment ${currentStatus()} before recording one.`);
     else {
-      clear(box, muted("The plots appear when the run has finished; the live view above shows it meanwhile."));
+      const queued = currentStatus() === "queued";
+      clear(box, muted(queued ? "Queued: the experiment waits for a free worker. The live 3D view and the plots appear once it runs." : "The plots appear when the run has finished; the live view above shows it meanwhile."));
+      box.dataset.state = queued ? "queued" : "running";
       document.getElementById("err-hist").closest(".grid-2").hidden = true;
     }
     return false;
@@ -633,6 +781,35 @@ async function drawDatasetRun(box, artifact) {
   return true;
 }
 
+/** The loss curves' series and their labels: the same live (from the job's progress) and finished (from the
+ *  recorded series). */
+const LOSSES = [
+  ["loss", "training loss"],
+  ["val_loss", "validation loss"],
+];
+const LOSS_TITLE = "Loss per epoch";
+
+/** The curriculum's stage changes as markers: [{x, label}] at the first epoch of every stage after the first
+ *  (x = epoch − 0.5, between the last epoch of one stage and the first of the next). `byEpoch`: Map(epoch →
+ *  {stage, horizon}). */
+export function stageMarkers(byEpoch) {
+  const out = [];
+  let prev = null;
+  for (const epoch of [...byEpoch.keys()].sort((a, b) => a - b)) {
+    const st = byEpoch.get(epoch);
+    if (st.stage === undefined || st.stage === null) continue;
+    if (prev !== null && st.stage !== prev) out.push({ x: epoch - 0.5, label: stageLabel(st) });
+    prev = st.stage;
+  }
+  return out;
+}
+
+function stageLabel(st) {
+  return `stage ${fmtNum(st.stage)}${st.horizon ? ` · rollout ${fmtNum(st.horizon)} steps` : ""}`;
+}
+
+const CURVE_NOTE = "Dashed lines: a new stage of the rollout curriculum (a longer rollout), where the loss may rise without diverging.";
+
 async function modelPlots() {
   const curves = document.getElementById("curves");
   let series = {};
@@ -641,62 +818,85 @@ async function modelPlots() {
   } catch {
     /* none yet */
   }
-  const names = Object.keys(series).filter((n) => /loss|mae|error/i.test(n));
+  const names = LOSSES.map(([n]) => n).filter((n) => series[n]?.length);
   if (names.length) {
     clear(curves);
     const xs = [...new Set(names.flatMap((n) => series[n].map((p) => p[0])))].sort((a, b) => a - b);
+    const byEpoch = new Map();
+    const stage = new Map(series.stage || []);
+    const horizon = new Map(series.horizon || []);
+    for (const e of xs) if (stage.has(e)) byEpoch.set(e, { stage: stage.get(e), horizon: horizon.get(e) });
+    const markers = stageMarkers(byEpoch);
     lineChart(curves, {
-      title: "Loss per epoch",
+      title: LOSS_TITLE,
       xlabel: "epoch",
       ylabel: "loss",
       log: true,
       x: xs,
-      series: names.map((n) => ({ label: n, data: alignTo(xs, series[n]) })),
+      series: LOSSES.filter(([n]) => names.includes(n)).map(([n, label]) => ({ label, data: alignTo(xs, series[n]) })),
+      markers,
     });
+    curves.dataset.state = "finished";
+    if (markers.length) curves.append(el("p", { class: "muted small" }, CURVE_NOTE));
   } else if (!TERMINAL.has(currentStatus() || "")) {
     // While training the series are not recorded yet (they are written at the end). The job's progress events
-    // carry {epoch, loss} (a batch's loss) and, after validation, val_loss; the service forwards at most a few
-    // per second, so each epoch keeps its latest value of each (the stream replays them from the start).
+    // carry {epoch, loss} (a batch's loss; after validation the epoch's mean), val_loss after validation, and
+    // stage and horizon in their message ("stage 2/2 n=6 epoch 1") and after validation in their metrics; the
+    // service forwards at most a few per second, so each epoch keeps its latest value of each.
     const live = { loss: new Map(), val_loss: new Map() };
+    const byEpoch = new Map();
     let chart = null;
-    liveCurves = (m) => {
-      if (m.epoch === undefined || (m.loss === undefined && m.val_loss === undefined)) return;
+    liveCurves = (m, message = "") => {
+      if (m.epoch === undefined) return;
+      const st = /^stage (\d+)\/\d+ n=(\d+) epoch/.exec(message || "");
+      if (m.stage !== undefined) byEpoch.set(m.epoch, { stage: m.stage, horizon: m.horizon });
+      else if (st && !byEpoch.has(m.epoch)) byEpoch.set(m.epoch, { stage: Number(st[1]), horizon: Number(st[2]) });
+      if (m.loss === undefined && m.val_loss === undefined) return;
       for (const n of ["loss", "val_loss"]) if (m[n] !== undefined) live[n].set(m.epoch, m[n]);
       const x = [...new Set([...live.loss.keys(), ...live.val_loss.keys()])].sort((a, b) => a - b);
-      const ys = ["loss", "val_loss"].map((n) => x.map((e) => live[n].get(e) ?? null));
+      const ys = LOSSES.map(([n]) => x.map((e) => live[n].get(e) ?? null));
+      const markers = stageMarkers(byEpoch);
       if (!chart) {
         clear(curves);
         chart = lineChart(curves, {
-          title: "Loss per epoch (live, from the job's progress)",
+          title: LOSS_TITLE,
           xlabel: "epoch",
           ylabel: "loss",
           log: true,
           x,
-          series: [
-            { label: "training loss (latest batch)", data: ys[0] },
-            { label: "validation loss", data: ys[1] },
-          ],
+          series: LOSSES.map(([, label], i) => ({ label, data: ys[i] })),
+          markers,
         });
-      } else chart.update(x, ys);
+        curves.dataset.state = "live";
+        curves.append(el("p", { class: "muted small" }, `Live, from the job's progress (the recorded curves replace it when training ends). ${CURVE_NOTE}`));
+      } else chart.update(x, ys, markers);
     };
-    for (const m of metricsLog) liveCurves(m);
+    for (const [m, message] of metricsLog) liveCurves(m, message);
   }
   const figs = document.getElementById("figures");
   if (TERMINAL.has(currentStatus() || "")) {
-    clear(figs, muted("This model's job wrote no evaluation figures. A reproduce pipeline's page shows the figures of its models and runs."));
+    clear(figs, muted(record?.pipeline_id != null ? "This model was made by a pipeline: its page shows the figures of its models and runs." : "This model's job wrote no evaluation figures."));
   }
   try {
     const list = artifactList(await api(`${url}/artifacts`));
     const images = list.filter((a) => /\.(png|svg|jpe?g)$/i.test(a.name));
-    if (images.length) {
-      clear(
-        figs,
-        images.map((a) => el("figure", {}, el("img", { src: a.url, alt: `Evaluation figure ${a.name}`, loading: "lazy" }), el("figcaption", {}, a.name))),
-      );
-    }
+    if (images.length) clear(figs, figureList(images, "Evaluation figure"));
   } catch {
     /* no artifacts yet */
   }
+}
+
+/** Figures at the card's full width in natural order (Figure 8 before 13), each enlarged on a click. */
+function figureList(images, what) {
+  return [...images]
+    .sort((a, b) => naturalCompare(a.name, b.name))
+    .map((a) => {
+      const caption = a.name.replace(/^(figures|evaluation)\//, "");
+      const img = el("img", { src: a.url, alt: `${what} ${caption}`, loading: "lazy", title: "Click to enlarge" });
+      const open = () => viewImage(a.url, caption);
+      const btn = el("button", { class: "figure-open", type: "button", "aria-label": `Enlarge ${caption}`, onclick: open }, img);
+      return el("figure", { "data-name": a.name }, btn, el("figcaption", {}, caption));
+    });
 }
 
 /** {name: [[step, value], ...]} from a metrics response ({series: {name: [...]}} or [{name, step, value}]). */
@@ -726,7 +926,74 @@ function alignTo(xs, pts) {
 
 // ------------------------------------------------------------------------------------------- pipelines
 
+/** The pipeline's stages.json (app/jobs/kinds/stages.py): {state, stages: [{key, label, state, started_at,
+ *  finished_at, fraction, message, wall_s, lo, hi}], recent}; null until it is readable. */
+let stagesData = null;
+let stagesBusy = false;
+
+async function loadStages() {
+  if (kind !== "pipelines" || stagesBusy) return;
+  const status = currentStatus();
+  if (status === "queued" || !status) return;
+  stagesBusy = true;
+  try {
+    const resp = await fetch(`${url}/artifacts/stages.json`, { credentials: "same-origin", cache: "no-store" });
+    if (resp.ok) {
+      stagesData = await resp.json();
+      renderStages();
+    }
+  } catch {
+    /* keep the last one */
+  } finally {
+    stagesBusy = false;
+  }
+}
+
+function clock(iso) {
+  if (!iso) return "–";
+  const full = fmtTime(iso);
+  return el("time", { datetime: iso, title: full }, full.slice(11));
+}
+
+const STAGE_STATES = { queued: "queued", running: "running", done: "done", failed: "failed", cancelled: "cancelled", skipped: "skipped" };
+
+function renderStages() {
+  const box = document.getElementById("stages");
+  if (!box || !stagesData?.stages?.length) return;
+  const rows = stagesData.stages.map((st) => {
+    const state = STAGE_STATES[st.state] || st.state;
+    const took = st.wall_s != null ? fmtDuration(st.wall_s) : st.state === "running" && st.started_at ? fmtDuration(elapsed({ started_at: st.started_at })) : "–";
+    const pct = st.state === "running" && st.hi > st.lo ? `${Math.round((st.fraction || 0) * 100)} %` : "";
+    const msg = st.state === "running" ? [pct, st.message].filter(Boolean).join(" · ") : "";
+    return el(
+      "tr",
+      { "data-stage": st.key, "data-state": state, class: state === "running" ? "current" : null },
+      el("td", {}, st.label || st.key),
+      el("td", {}, el("span", { class: "badge", dataset: { status: state === "done" ? "succeeded" : state } }, state)),
+      el("td", { class: "time" }, clock(st.started_at)),
+      el("td", { class: "time" }, clock(st.finished_at)),
+      el("td", { class: "num" }, took),
+      el("td", { class: "msg" }, msg),
+    );
+  });
+  const done = stagesData.stages.filter((x) => x.state === "done").length;
+  const head = el("p", { class: "muted small", id: "stages-summary" }, `${done} of ${stagesData.stages.length} stages done${stagesData.state && stagesData.state !== "running" ? ` · pipeline ${stagesData.state}` : ""}.`);
+  clear(box, head, el("div", { class: "table-wrap" }, el("table", { id: "stages-table" }, el("thead", {}, el("tr", {}, ["Stage", "State", "Started", "Finished", "Took", "Progress"].map((h) => el("th", { scope: "col" }, h)))), el("tbody", {}, rows))));
+  const stopped = stagesData.stages.find((x) => x.state === "cancelled" || x.state === "failed");
+  if (stopped) {
+    stoppedAt = Math.min(stopped.lo + (stopped.hi - stopped.lo) * (stopped.fraction || 0), 0.999);
+    const st = currentStatus();
+    if (st && TERMINAL.has(st)) setBar(job?.progress ?? 1, st);
+  }
+  if (TERMINAL.has(currentStatus() || "") && record) renderMetrics();
+  if (!recent.length && stagesData.recent?.length) {
+    for (const r of stagesData.recent) recent.push({ at: new Date(r.at), message: r.message });
+    renderRecent();
+  }
+}
+
 async function pipelineStages() {
+  await loadStages();
   const box = document.getElementById("children");
   const kids = await pipelineChildren();
   const rows = [];
@@ -735,9 +1002,9 @@ async function pipelineStages() {
       rows.push(
         el(
           "tr",
-          {},
+          { "data-record": `${k}:${r.id}` },
           el("td", {}, k.slice(0, -1)),
-          el("td", {}, el("a", { href: `/${k}/${r.id}` }, recordName(r, "#"))),
+          el("td", {}, el("a", { href: `/${k}/${r.id}` }, displayName(r, k))),
           el("td", {}, badge(r.status)),
           el("td", {}, fmtTime(r.finished_at || r.started_at || r.created_at)),
         ),
@@ -747,10 +1014,14 @@ async function pipelineStages() {
   const terminal = TERMINAL.has(currentStatus() || "");
   if (rows.length) {
     const wrap = el("div", { class: "table-wrap" });
-    wrap.append(el("table", {}, el("thead", {}, el("tr", {}, ["Stage", "Record", "Status", "Last change"].map((h) => el("th", { scope: "col" }, h)))), el("tbody", {}, rows)));
-    clear(box, wrap);
+    wrap.append(el("table", {}, el("thead", {}, el("tr", {}, ["Kind", "Record", "Status", "Finished"].map((h) => el("th", { scope: "col" }, h)))), el("tbody", {}, rows)));
+    clear(box, el("h3", {}, "Records made so far"), wrap);
   } else {
-    clear(box, muted(terminal ? "This pipeline kept its datasets, models and runs as its own artifacts (downloads below)." : "The current stage is shown in the progress message above."));
+    clear(box, muted(terminal ? "This pipeline made no records." : "Its datasets and models are listed here as soon as their stage has finished."));
+  }
+  if (!stagesData) {
+    const st = currentStatus();
+    clear(document.getElementById("stages"), muted(st === "queued" ? "Queued: the stages are listed with their times once the pipeline runs." : terminal ? "This pipeline kept no list of its stages (it ran before stages were recorded)." : "Starting: the stages are listed in a moment."));
   }
   const exps = (kids.experiments || []).filter((e) => e.status === "succeeded");
   const open = document.getElementById("open-compare");
@@ -778,7 +1049,7 @@ async function pipelineStages() {
         open.href = `/compare?pipeline=${id}`;
         open.hidden = false;
       } else {
-        clear(results, muted(currentStatus() === "succeeded" ? "This pipeline wrote no results." : `No results: the pipeline ${currentStatus()}.`));
+        clear(results, muted(currentStatus() === "succeeded" ? "This pipeline wrote no results." : `No results: the pipeline ${currentStatus()} before writing them.`));
       }
     } catch (err) {
       clear(results, muted(`No comparison: ${err.message}`));
@@ -786,7 +1057,7 @@ async function pipelineStages() {
     const figs = (loaded?.artifacts || []).filter((a) => /\.(png|svg)$/i.test(a.name));
     if (figs.length) {
       document.getElementById("pipeline-figures").hidden = false;
-      clear(document.getElementById("figures"), figs.map((a) => el("figure", {}, el("img", { src: a.url, alt: `Figure ${a.name}`, loading: "lazy" }), el("figcaption", {}, a.name.replace(/^figures\//, "")))));
+      clear(document.getElementById("figures"), figureList(figs, "Figure"));
     }
   }
   if (!terminal) setTimeout(pipelineStages, 3000);

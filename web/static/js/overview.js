@@ -1,7 +1,7 @@
 // Overview: record counts, running jobs with progress and ETA, the queue, recent results. Polls every 2 s.
 import { API, api, items, progressOf, total, TERMINAL } from "./api.js";
 import { cancelJob } from "./job.js";
-import { badge, clear, el, elapsed, etaOf, fmtDuration, fmtTime, muted, progressBar } from "./ui.js";
+import { badge, clear, displayName, el, elapsed, etaOf, fmtDuration, fmtTime, muted, progressBar } from "./ui.js";
 
 const POLL_MS = 2000;
 
@@ -9,7 +9,32 @@ export function init() {
   counts();
   jobs();
   setInterval(jobs, POLL_MS);
-  setInterval(counts, POLL_MS * 5);
+  // The counts follow records as they are made (a pipeline records its datasets and models stage by stage):
+  // every 4 s while something runs, every 10 s otherwise.
+  let tick = 0;
+  setInterval(() => {
+    tick += 1;
+    if (busy || tick % 5 === 0) counts();
+  }, POLL_MS * 2);
+}
+
+/** Whether a job ran or waited at the last poll. */
+let busy = false;
+/** "type:id" → the record's display name once fetched (each record is fetched once). */
+const names = new Map();
+
+function nameOf(job) {
+  if (!job.record_type || job.record_id == null) return displayName(job, "job");
+  const key = `${job.record_type}:${job.record_id}`;
+  if (names.has(key)) return names.get(key) || `${job.record_type} ${job.record_id}`;
+  names.set(key, null);
+  api(`${API}/${job.record_type}s/${job.record_id}`)
+    .then((rec) => {
+      names.set(key, displayName(rec, job.record_type));
+      for (const a of document.querySelectorAll(`a[data-record="${key}"]`)) a.textContent = names.get(key);
+    })
+    .catch(() => {});
+  return `${job.record_type} ${job.record_id}`;
 }
 
 async function counts() {
@@ -31,13 +56,18 @@ export function recordHref(job) {
 }
 
 function jobTitle(job) {
-  return job.record_type ? `${job.record_type} ${job.record_id ?? ""}`.trim() : `job ${job.id} (${job.kind})`;
+  return nameOf(job);
+}
+
+function jobLink(job) {
+  const key = job.record_type ? `${job.record_type}:${job.record_id}` : null;
+  return el("a", { href: recordHref(job), "data-record": key }, jobTitle(job));
 }
 
 function jobRow(job, { showCancel }) {
   const p = progressOf(job);
   const pct = Math.round(p.fraction * 100);
-  const left = job.status === "running" ? etaOf(job, p.fraction) : null;
+  const left = job.status === "running" ? etaOf(job, p.fraction, job.kind === "pipeline" ? p.eta_s : undefined) : null;
   const eta = left != null ? `ETA ${fmtDuration(left)}` : job.status === "queued" ? "waiting for a worker" : "";
   const cancel = showCancel
     ? el(
@@ -58,7 +88,7 @@ function jobRow(job, { showCancel }) {
   return el(
     "li",
     {},
-    el("div", {}, el("a", { href: recordHref(job) }, jobTitle(job)), " ", badge(job.status)),
+    el("div", {}, jobLink(job), " ", badge(job.status)),
     el(
       "div",
       {},
@@ -81,6 +111,7 @@ async function jobs() {
     ]);
     const rs = items(r);
     const qs = items(q);
+    busy = rs.length + qs.length > 0;
     clear(running, rs.length ? el("ul", { class: "jobs-list" }, rs.map((j) => jobRow(j, { showCancel: true }))) : muted("Nothing is running."));
     clear(queue, qs.length ? el("ul", { class: "jobs-list" }, qs.map((j) => jobRow(j, { showCancel: true }))) : muted("The queue is empty."));
     const done = items(all).filter((j) => TERMINAL.has(j.status));
@@ -96,7 +127,7 @@ function recentTable(jobs) {
     el(
       "tr",
       {},
-      el("td", {}, el("a", { href: recordHref(j) }, jobTitle(j))),
+      el("td", {}, jobLink(j)),
       el("td", {}, badge(j.status)),
       el("td", {}, fmtTime(j.finished_at || j.created_at)),
       el("td", { class: "num" }, fmtDuration(elapsed(j))),

@@ -1,5 +1,5 @@
 // Plots with the vendored uPlot (global `uPlot`, web/vendor/uplot). Line charts that can stream, and histograms.
-import { el } from "./ui.js";
+import { clear, el } from "./ui.js";
 
 // Okabe–Ito: distinguishable with colour-vision deficiencies.
 // (Okabe–Ito without its yellow and black, which are too faint on white or taken by the references, plus wine.)
@@ -24,15 +24,24 @@ function observe(chart, box) {
 
 /**
  * A line chart in a new `.plot` box appended to `parent`.
- * spec: {title, xlabel, ylabel, x: number[], series: [{label, data: number[], color?, dash?}], height?, log?}
- * Returns {chart, box, update(x, seriesData[])}.
+ * spec: {title, xlabel, ylabel, x: number[], series: [{label, data: number[], color?, dash?}], height?, log?,
+ * markers?: [{x, label}]} — markers are vertical dashed lines at x with their label (e.g. a training curriculum's
+ * stages), drawn on the chart and listed under it (`.plot-markers li[data-x]`).
+ * Returns {chart, box, update(x, seriesData[], markers?)}.
  */
 export function lineChart(parent, spec) {
   const box = el("div", { class: "plot", role: "figure", "aria-label": spec.title });
   const title = el("h3", {}, spec.title);
   const holder = el("div", {});
-  box.append(title, holder);
+  const marks = el("ul", { class: "plot-markers", "aria-label": "Marks on the x axis" });
+  box.append(title, holder, marks);
   parent.append(box);
+  let markers = spec.markers || [];
+  const listMarkers = () => {
+    clear(marks, markers.map((m) => el("li", { "data-x": String(m.x) }, `${m.label} (from ${spec.xlabel || "x"} ${Math.ceil(m.x)})`)));
+    marks.hidden = !markers.length;
+  };
+  listMarkers();
   const width = Math.max(280, Math.floor(holder.clientWidth || parent.clientWidth || 600));
   const opts = {
     width,
@@ -40,6 +49,7 @@ export function lineChart(parent, spec) {
     scales: { x: { time: false }, y: spec.log ? { distr: 3 } : {} },
     legend: { live: true },
     cursor: { drag: { x: true, y: false } },
+    hooks: { draw: [(u) => drawMarkers(u, markers)] },
     axes: [
       { label: spec.xlabel || "", labelSize: 18, size: 36 },
       { label: spec.ylabel || "", labelSize: 18, size: 56 },
@@ -62,10 +72,38 @@ export function lineChart(parent, spec) {
   return {
     chart,
     box,
-    update(x, seriesData) {
+    update(x, seriesData, newMarkers) {
+      if (newMarkers) {
+        markers = newMarkers;
+        listMarkers();
+      }
       chart.setData([x, ...seriesData]);
     },
   };
+}
+
+function drawMarkers(u, markers) {
+  if (!markers?.length) return;
+  const ctx = u.ctx;
+  const dpr = window.devicePixelRatio || 1;
+  const { left, top, width, height } = u.bbox;
+  ctx.save();
+  ctx.strokeStyle = "#444";
+  ctx.fillStyle = "#222";
+  ctx.lineWidth = dpr;
+  ctx.setLineDash([5 * dpr, 4 * dpr]);
+  ctx.font = `${11 * dpr}px system-ui, sans-serif`;
+  ctx.textBaseline = "top";
+  for (const m of markers) {
+    const px = u.valToPos(m.x, "x", true);
+    if (!Number.isFinite(px) || px < left || px > left + width) continue;
+    ctx.beginPath();
+    ctx.moveTo(px, top);
+    ctx.lineTo(px, top + height);
+    ctx.stroke();
+    ctx.fillText(m.label, px + 4 * dpr, top + 4 * dpr);
+  }
+  ctx.restore();
 }
 
 /** Bin edges and counts; `normalise`: counts as frequencies (sum 1). */
