@@ -16,6 +16,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, ValidationError, field_validator
 
 from core.physics.params import JointParams
+from core.plants.rig.drift import DriftConfig
 
 P_ATM = 101.325  # kPa absolute
 
@@ -207,6 +208,9 @@ class RigConfig(BaseModel):
         default_factory=dict, max_length=16, description="nominal JointParams overrides (validated as such)"
     )
     dt_sim: float = Field(1e-3, ge=1e-4, le=2e-3)
+    drift: DriftConfig | None = Field(
+        None, description="How the robot changes during a run (core/plants/rig/drift.py); None: it does not"
+    )
 
     @field_validator("overrides")
     @classmethod
@@ -243,6 +247,9 @@ class RigParams:
             "config": self.config.model_dump(),
             "joint": self.joint.model_dump(),
             "values": {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.values.items()},
+            **(
+                {"drift_starts": self.config.drift.resolved_starts()} if self.config.drift is not None else {}
+            ),
         }
 
 

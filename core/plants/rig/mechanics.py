@@ -17,6 +17,7 @@ import numpy as np
 from core.physics.model import _IDX, JointKernel
 from core.physics.params import JointParams
 from core.plants.rig.config import RigParams
+from core.plants.rig.drift import drift_state
 
 
 class MechanicsLayer:
@@ -55,16 +56,20 @@ class MechanicsLayer:
         self._rest_t = math.nan
         self._rest = self.q0
         self.stiff_coef = self.k * self.gamma / self.width**2
+        self.drift_state = drift_state(rp.config.drift)  # None: nothing drifts (this code path is unchanged)
 
     def rest(self, t: float) -> np.ndarray:
         """The plastic rest configuration q_rest(t) (2,) rad, drifting slowly."""
-        if self.drift == 0.0:
+        ds = self.drift_state
+        if self.drift == 0.0 and ds is None:
             return self.q0
         if t != self._rest_t:  # the four RK4 stages of a step share t
             self._rest_t = t
             self._rest = self.q0 + self.drift * np.array(
                 [math.sin(self.drift_w * t), math.sin(self.drift_w * t + 2.0)]
             )
+            if ds is not None:
+                self._rest = self._rest + ds.at(t).rest_delta
         return self._rest
 
     def pressure_torque(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -82,17 +87,22 @@ class MechanicsLayer:
         """(q̈ (B, 2), ż (B, 2), τ̇_maxwell (B, 2, 2))."""
         s = (q * q).sum(-1)
         f = self.kernel.functions(s)
-        mf = self.m * f[:, _IDX["Bm"] : _IDX["Gs"] + 1]  # Bm, Bs, Gm, Gs (contiguous)
+        ds = self.drift_state.at(t) if self.drift_state is not None else None
+        m = self.m if ds is None else self.m + ds.mass_add  # a payload (drift)
+        mf = m * f[:, _IDX["Bm"] : _IDX["Gs"] + 1]  # Bm, Bs, Gm, Gs (contiguous)
         b, bs, g, gs = mf[:, 0], mf[:, 1], mf[:, 2], mf[:, 3]
         qq = (q * qd).sum(-1)
         vv = (qd * qd).sum(-1)
         cqd = (2 * bs * qq)[:, None] * qd + (gs * qq * qq + (g - bs) * vv)[:, None] * q
-        k_eff = self.k + self.kp * 0.5 * (p[:, 0::2] + p[:, 1::2]) if self.kp else self.k
+        k = self.k if ds is None else self.k * ds.k_scale  # a stiffness ramp (drift)
+        k_eff = k + self.kp * 0.5 * (p[:, 0::2] + p[:, 1::2]) if self.kp else k
         tau = self.pressure_torque(p, q) - k_eff * (q - self.rest(t)) - self.d * qd - cqd
-        tau = tau - self.kernel._gravity(q, f)
+        grav = self.kernel._gravity(q, f)
+        tau = tau - (grav if ds is None else grav * (m / self.m))
         if self.gamma:
             x = np.maximum(np.abs(q) - self.onset, 0.0)
-            tau = tau - np.sign(q) * self.stiff_coef * x * x * x
+            coef = self.stiff_coef if ds is None else self.stiff_coef * ds.k_scale
+            tau = tau - np.sign(q) * coef * x * x * x
         if self.tau_c:
             tau = tau - self.tau_c * np.tanh(qd / self.eps_v)
         if self.hyst:

@@ -52,7 +52,7 @@ class RigSim:
     def derivative(self, x: np.ndarray, u: np.ndarray, t: float) -> np.ndarray:
         p, qd, q = x[:, 0:4], x[:, 4:6], x[:, 6:8]
         z, tm, ps = x[:, 8:10], x[:, 10:14].reshape(-1, 2, 2), x[:, 14]
-        dp, dps = self.valves.derivative(p, ps, u, q, qd)
+        dp, dps = self.valves.derivative(p, ps, u, q, qd, t)
         qdd, dz, dtm = self.mech.derivative(p, qd, q, z, tm, t)
         return np.concatenate([dp, qdd, qd, dz, dtm.reshape(-1, 4), dps[:, None]], -1)
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from core.plants.rig.config import P_ATM, RigParams
+from core.plants.rig.drift import drift_state
 
 #: Bellows length change sign per chamber on its axis: p1 (+y) and p3 (−x) lengthen with +u / +v.
 SIGMA = np.array([1.0, -1.0, 1.0, -1.0])
@@ -39,14 +40,24 @@ class ValveLayer:
         self.lam_sigma = self.lam * SIGMA
         self.a_fill = float(rp["alpha_fill"])
         self.a_vent = float(rp["alpha_vent"])
+        self.drift_state = drift_state(rp.config.drift)  # a leak, supply sag (None: nothing drifts)
 
     def derivative(
-        self, p: np.ndarray, ps: np.ndarray, u: np.ndarray, q: np.ndarray, qd: np.ndarray
+        self,
+        p: np.ndarray,
+        ps: np.ndarray,
+        u: np.ndarray,
+        q: np.ndarray,
+        qd: np.ndarray,
+        t: float = 0.0,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """(ṗ (B, 4), ṗ_supply (B,)) for pressures p (B, 4), supply ps (B,), command u (B, 4), q, q̇ (B, 2)."""
+        """(ṗ (B, 4), ṗ_supply (B,)) for pressures p (B, 4), supply ps (B,), command u (B, 4), q, q̇ (B, 2) at plant
+        time t (s; only a drift reads it)."""
+        ds = self.drift_state.at(t) if self.drift_state is not None else None
         e = u - p
         if not self.on:
-            return np.where(e > 0, self.a_fill, self.a_vent) * e, np.zeros_like(ps)
+            dp0 = np.where(e > 0, self.a_fill, self.a_vent) * e
+            return (dp0 if ds is None else dp0 - ds.leak * p), np.zeros_like(ps)
         big_p = p + P_ATM
         big_ps = ps[:, None] + P_ATM
         xv = np.clip(e / self.band, -1.0, 1.0)
@@ -57,5 +68,9 @@ class ValveLayer:
         qq = np.repeat(q, 2, axis=1)  # [u, u, v, v]
         vdot = np.repeat(qd, 2, axis=1) * self.lam_sigma
         dp = (f_in - f_out - big_p * vdot) / (1.0 + self.lam_sigma * qq)
-        dps = (self.ps0 - ps) / self.tau_s - self.sag * f_in.sum(-1)
+        ps0 = self.ps0
+        if ds is not None:  # a leaking chamber, a sagging supply
+            dp = dp - ds.leak * p
+            ps0 = ps0 * ds.supply_scale
+        dps = (ps0 - ps) / self.tau_s - self.sag * f_in.sum(-1)
         return dp, dps
