@@ -184,3 +184,77 @@ def register(cli: typer.Typer) -> None:
             typer.echo(f"pytorch_mppi / ours (MPPI, knots = horizon): {r['pytorch_mppi_over_ours']:.3g}")
         elif r["reference_error"]:
             typer.echo(r["reference_error"])
+
+    @bench.command("loop")
+    def bench_loop_cmd(
+        planner: str = typer.Option("nempc", help="nempc | mppi | cem | ps."),
+        rollouts: int = typer.Option(1500, help="Sequences rolled out per step."),
+        horizon: int = typer.Option(5, help="Horizon (model steps of 0.02 s)."),
+        rate_hz: float = typer.Option(100.0, "--rate-hz", help="Actuation rate (Hz): 100 = the paper's."),
+        model: str = typer.Option("combined", help="surrogate | combined (the paper's networks)."),
+        seconds: float = typer.Option(10.0, help="Wall seconds to run the loop (≤ 600)."),
+        threads: int | None = typer.Option(None, help="torch CPU threads (default: torch's)."),
+        device: str = typer.Option("cpu", help="cpu | cuda."),
+        dlmpc_dir: Path = typer.Option(DEFAULT_DLMPC, help="The paper's networks."),
+        max_plan_age_s: float | None = typer.Option(
+            None, help="Stale-plan bound (s; default: the horizon, at least five periods)."
+        ),
+        as_json: bool = typer.Option(False, "--json", help="Print one JSON line."),
+    ) -> None:
+        """The asynchronous loop's actuation timing: jitter, deadline misses, plan age and latency (wall clock,
+        at the plant's boundary) with the planner thread running the given planner over the paper's networks
+        against the analytical plant in wall-clock time."""
+        import torch
+
+        from core.control.planners import with_budget
+        from core.experiments.bench import bench_model
+        from core.experiments.bench_loop import bench_async_loop
+
+        if planner not in KNOWN:
+            fail(f"--planner: {planner!r} is not one of {', '.join(KNOWN)}")
+        if model not in ("surrogate", "combined"):
+            fail(f"--model: {model!r} is not surrogate or combined")
+        if not 0 < seconds <= 600:
+            fail("--seconds: must be in (0, 600]")
+        if not 1 <= rate_hz <= 1000:
+            fail("--rate-hz: must be in 1..1000")
+        if not 1 <= horizon <= 200:
+            fail("--horizon: must be in 1..200")
+        if max_plan_age_s is not None and not 0 < max_plan_age_s <= 60:
+            fail("--max-plan-age-s: must be in (0, 60]")
+        if threads is not None:
+            if threads < 1:
+                fail("--threads: must be ≥ 1")
+            torch.set_num_threads(threads)
+        try:
+            net = bench_model(model, torch.device(device), dlmpc_dir)  # type: ignore[arg-type]
+            spec = with_budget(
+                {"planner": planner, "horizon": horizon, "control_dt": 1.0 / rate_hz}, rollouts
+            )
+            r = bench_async_loop(net, spec, seconds=seconds, device=device, max_plan_age_s=max_plan_age_s)
+        except (ValueError, FileNotFoundError) as exc:
+            fail(str(exc).splitlines()[0])
+        except RuntimeError as exc:  # e.g. no first plan fresh enough within the warm-up
+            typer.echo(f"error: {str(exc).splitlines()[0]}", err=True)
+            raise typer.Exit(1) from None
+        if as_json:
+            typer.echo(json.dumps(r))
+            return
+        typer.echo(f"{r['planner']}  rollouts {rollouts}  horizon {horizon}  {rate_hz:g} Hz  model {model}  "
+                   f"threads {r['threads']}  cpu {r['cpu']} ({r['cpus']})  torch {r['torch']}")  # fmt: skip
+        stop = r["safety_stop"]
+        typer.echo(f"ticks {r['control_ticks']:.0f}  sent {r['rows']}  skipped {r['ticks_skipped']:.0f}  "
+                   f"deadline misses {r['deadline_misses']:.0f}"
+                   + (f"  SAFETY STOP: {stop.get('reason')}" if stop else ""))  # fmt: skip
+        for key, label in (
+            ("jitter", "jitter (tick → send)"),
+            ("plan_age", "plan age"),
+            ("latency", "latency"),
+        ):
+            med, p99, mx = (r.get(f"{key}_{s}_ms") for s in ("median", "p99", "max"))
+            if med is not None:
+                typer.echo(f"{label:22s} median {med:8.3f} ms  p99 {p99:8.3f} ms  max {mx:8.3f} ms")
+        if r["plan_age_p99_periods"] is not None:
+            typer.echo(f"plan age p99 = {r['plan_age_p99_periods']:.2f} control periods (bar: ≤ 3)")
+        typer.echo(f"planner: {r['generations_per_s']:.1f} generations/s, median {r['generation_median_ms']:.2f} ms"
+                   f"  mean error {r['mean_error']:.4f} rad")  # fmt: skip

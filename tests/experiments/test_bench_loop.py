@@ -30,3 +30,33 @@ def test_the_loop_bench_accounts_for_every_tick_and_reports_the_timing_figures()
 def test_the_loop_bench_refuses_an_unbounded_duration() -> None:
     with pytest.raises(ValueError, match="seconds"):
         bench_async_loop(RelaxModel(), {"planner": "nempc", "population": 16}, seconds=1e9)
+
+
+def test_bench_loop_on_the_command_line_prints_its_figures_and_refuses_bad_options() -> None:
+    import json
+
+    from typer.testing import CliRunner
+
+    from app.cli.main import cli
+
+    runner = CliRunner()
+    for args, field in (
+        (["--seconds", "0"], "--seconds"),
+        (["--planner", "lqr"], "--planner"),
+        (["--rate-hz", "0"], "--rate-hz"),
+        (["--model", "analytical"], "--model"),
+        (["--max-plan-age-s", "-1"], "--max-plan-age-s"),
+    ):
+        res = runner.invoke(cli, ["bench", "loop", *args])
+        assert res.exit_code == 2 and field in res.output, res.output
+    res = runner.invoke(
+        cli, ["bench", "loop", "--seconds", "1", "--rollouts", "32", "--rate-hz", "20", "--json"]
+    )
+    assert res.exit_code in (0, 1), res.output
+    if (
+        res.exit_code == 0
+    ):  # 1: a machine so loaded that no plan was fresh within the warm-up (said in one line)
+        out = json.loads(res.output.strip().splitlines()[-1])
+        assert out["control_dt_s"] == 0.05 and out["rows"] + out["ticks_skipped"] == out["control_ticks"]
+    else:
+        assert res.output.count("\n") <= 1 and "error:" in res.output
