@@ -333,6 +333,9 @@ def register(cli: typer.Typer) -> None:
                     )
                 except ValidationError as exc:
                     fail(f"--rig: {_first_error(exc)}")
+                except RuntimeError as exc:  # e.g. a real-time run whose planner never published a fresh plan
+                    typer.echo(f"error: {str(exc).splitlines()[0]}", err=True)
+                    raise typer.Exit(1) from None
             rec.set(preset=preset)
             rec.set_metrics(pipeline_metrics(result))
         ex = result["experiments"]
@@ -420,6 +423,9 @@ def register(cli: typer.Typer) -> None:
                                               engine=label, progress=cb, **options)  # fmt: skip
                 except ValidationError as exc:
                     fail(f"--rig: {_first_error(exc)}")
+                except RuntimeError as exc:  # e.g. a real-time run whose planner never published a fresh plan
+                    typer.echo(f"error: {str(exc).splitlines()[0]}", err=True)
+                    raise typer.Exit(1) from None
             rec.set(preset=preset)
             rec.set_metrics(
                 {"combinations": result["n"], "wall_s": result["wall_s"],
