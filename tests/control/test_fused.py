@@ -260,3 +260,43 @@ def test_the_packed_path_falls_back_cleanly_and_survives_a_copy(monkeypatch: pyt
         assert packed.step(x, u).dtype == torch.float32
     xg = x.clone().requires_grad_(True)
     assert packed.delta(xg, u).requires_grad
+
+
+class ThreadSpy:
+    """A toy one-step model (dt 0.02 s) recording torch's intra-op threads at each step."""
+
+    dt = 0.02
+
+    def __init__(self) -> None:
+        self.threads: list[int] = []
+
+    def step(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        self.threads.append(torch.get_num_threads())
+        return torch.cat([u, x[:, 4:] + 0.001 * (u[:, :4] - 200)], -1)
+
+
+def test_a_step_runs_its_bookkeeping_serially_and_the_model_on_every_thread() -> None:
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        x0, goal = default_x0(), np.zeros(8)
+        goal[6:] = (0.2, -0.1)
+        cfg = NEMPCConfig(population=64, horizon=3, seed=1)
+        spy, plain_spy = ThreadSpy(), ThreadSpy()
+        fast, plain = NEMPC(spy, cfg), NEMPC(plain_spy, cfg)
+        plain.serial_bookkeeping = False  # type: ignore[attr-defined]
+        seen: list[int] = []
+        cost = fast._cost
+
+        def counted(*args: torch.Tensor) -> torch.Tensor:
+            seen.append(torch.get_num_threads())
+            return cost(*args)
+
+        fast._cost = counted  # type: ignore[method-assign,assignment]
+        for _ in range(3):
+            np.testing.assert_allclose(fast.step(x0, goal), plain.step(x0, goal), rtol=1e-6)
+        assert spy.threads == [2] * 9 and plain_spy.threads == [2] * 9  # the model: every thread
+        assert seen == [1] * 3  # the cost (like the genetic operators): one thread
+        assert torch.get_num_threads() == 2  # and the caller's setting is back after each step
+    finally:
+        torch.set_num_threads(before)
