@@ -16,10 +16,12 @@ H + 1 is zero-padded to a multiple of 64 (505 + 1 → H' = 512).
 On the CPU in float32 (no autocast, no gradient) the products go through oneDNN with **weights packed once**
 (``torch.ops.mkldnn._reorder_linear_weight``, the blocked layout its kernels read, as inductor's CPU freezing
 does), the LeakyReLU **fused into the product** as a post-op and the second net's last layer **accumulated onto
-the first's** (a sum post-op): six kernel calls per step, each over the whole population (one block: on a
-loaded 2-core machine every parallel region costs a scheduling quantum, so fewer, larger ones win), the skinny
-first and last products on one thread and only the square hidden ones on all (:mod:`core.parallel`), no
-separate activation pass, no copy of a sliced activation. Where oneDNN is missing or its self-check at packing
+the first's**: six kernel calls per step, each over the whole population (one block), no separate activation
+pass, no copy of a sliced activation. With two nets and two or more threads the nets run **side by side**, each
+on its own thread (half the threads each; the second on one worker thread per process), joined once per step;
+otherwise the skinny first and last products run on one thread and only the square hidden one on all
+(:mod:`core.parallel`). Both because on a loaded 2-core machine every parallel region costs a scheduling
+quantum when the other thread is descheduled: fewer synchronisations win. Where oneDNN is missing or its self-check at packing
 fails, the same algebra runs through ``torch.mm`` (the portable path, also the GPU's and autocast's). What
 this buys is measured by ``softmpc bench nempc``, which times the unfused controller beside it in the same run
 (docs/control.md).
@@ -33,7 +35,10 @@ controller then calls as it is.
 
 from __future__ import annotations
 
+import os
+import threading
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Literal
 
 import torch
@@ -206,7 +211,8 @@ class FusedPublicStep(nn.Module):
     def _delta_packed(
         self, pack: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]], x: torch.Tensor, u: torch.Tensor
     ) -> torch.Tensor:
-        """Δx (B, 8) through oneDNN: per net act(z K1) → act(· K2) → · K3, the nets' outputs summed in place."""
+        """Δx (B, 8) through oneDNN: per net act(z K1) → act(· K2) → · K3 (:func:`_net_chain`), the nets'
+        outputs summed (N_sim's + N_err's). Two nets on two or more threads run side by side, one per thread."""
         n = x.shape[0]
         z = self._z
         if z is None or z.shape[0] != n:
@@ -214,18 +220,23 @@ class FusedPublicStep(nn.Module):
             z[:, -1] = 1.0
         z[:, :N_INPUT] = u
         z[:, N_INPUT : N_INPUT + N_STATE] = x
-        linear = torch.ops.mkldnn._linear_pointwise
-        act, slope = "leaky_relu", [self.negative_slope]
-        # the skinny first and last products (13 in, 8 out) on one thread, the square hidden ones on all of them
-        # (core.parallel): one parallel region per net and step instead of three
-        serial = 1 if torch.get_num_threads() > 1 else None
-        with intra_op_threads(serial):
-            h1 = [linear(z, k1, None, act, slope, "") for k1, _, _ in pack]  # (B, hp) each, activation fused
-        h2 = [linear(h, k2, None, act, slope, "") for h, (_, k2, _) in zip(h1, pack, strict=True)]  # (B, hp)
-        with intra_op_threads(serial):
-            out = linear(h2[0], pack[0][2], None, "none", [], "")  # (B, 8)
-            for h, (_, _, k3) in zip(h2[1:], pack[1:], strict=True):  # N = 1 or 2 nets, never members
-                out = linear.binary(h, out, k3, None, "add")
+        threads = torch.get_num_threads()
+        if len(pack) == 2 and threads >= 2:
+            # the two nets side by side, one per thread (half the threads each), joined once per step: on a
+            # loaded machine one join costs what one barrier does, where the chains' six products cost six
+            per_net = threads // 2
+            with intra_op_threads(per_net):
+                second = _net_worker().submit(
+                    _in_worker, per_net, _net_chain, pack[1], z, self.negative_slope
+                )
+                try:
+                    out = _net_chain(pack[0], z, self.negative_slope)
+                finally:
+                    other = second.result()
+            return out.add_(other)  # Δ_sim + Δ_err
+        out = _net_chain(pack[0], z, self.negative_slope)
+        for p in pack[1:]:  # N = 1 or 2 nets (never a loop over members)
+            out = out.add_(_net_chain(p, z, self.negative_slope))
         return out
 
     def _weights(self, device_type: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -266,6 +277,43 @@ class FusedPublicStep(nn.Module):
             nxt[..., PRESSURES].clamp_(g.pressure_min, g.pressure_max)
             nxt[..., ANGLES].clamp_(-g.angle_limit, g.angle_limit)
         return nxt
+
+
+def _net_chain(
+    pack: tuple[torch.Tensor, torch.Tensor, torch.Tensor], z: torch.Tensor, slope: float
+) -> torch.Tensor:
+    """One net's Δx (B, 8) through oneDNN from z = [u, x, 1] (B, 13): act(z K1) → act(· K2) → · K3, the activation
+    fused into each product. With more than one thread, the skinny first and last products (13 in, 8 out) run
+    on one and only the square hidden product on all (:mod:`core.parallel`): one parallel region, not three."""
+    linear = torch.ops.mkldnn._linear_pointwise
+    k1, k2, k3 = pack
+    serial = 1 if torch.get_num_threads() > 1 else None
+    with intra_op_threads(serial):
+        h = linear(z, k1, None, "leaky_relu", [slope], "")  # (B, hp)
+    h = linear(h, k2, None, "leaky_relu", [slope], "")  # (B, hp)
+    with intra_op_threads(serial):
+        return linear(h, k3, None, "none", [], "")  # (B, 8)
+
+
+_WORKER: tuple[int, ThreadPoolExecutor] | None = None
+_WORKER_LOCK = threading.Lock()
+
+
+def _net_worker() -> ThreadPoolExecutor:
+    """The one thread (per process, made on first use) that runs the second net's chain beside the caller's. A
+    forked child makes its own (the parent's thread does not exist there)."""
+    global _WORKER
+    with _WORKER_LOCK:
+        if _WORKER is None or _WORKER[0] != os.getpid():
+            _WORKER = (os.getpid(), ThreadPoolExecutor(1, thread_name_prefix="fused-net"))
+        return _WORKER[1]
+
+
+def _in_worker(threads: int, fn: Any, *args: Any) -> Any:
+    """``fn(*args)`` with the worker thread's own intra-op threads set to ``threads`` (kept between calls)."""
+    if torch.get_num_threads() != threads:
+        torch.set_num_threads(threads)
+    return fn(*args)
 
 
 def _first_layer(net: Any) -> torch.Tensor:

@@ -300,3 +300,43 @@ def test_a_step_runs_its_bookkeeping_serially_and_the_model_on_every_thread() ->
         assert torch.get_num_threads() == 2  # and the caller's setting is back after each step
     finally:
         torch.set_num_threads(before)
+
+
+def test_two_nets_side_by_side_equal_one_after_the_other(monkeypatch: pytest.MonkeyPatch) -> None:
+    """On two threads the packed path runs N_sim and N_err side by side (the second on the worker thread); on one
+    thread one after the other: the same Δx within float rounding, and the caller's thread count kept."""
+    from core.learning import fused as fused_mod
+
+    sim, err = _random_public(8, hidden=64), _random_public(9, hidden=64)
+    fused = FusedPublicStep([sim, err], dt=0.02)
+    x, u = _batch(300, 2)
+    before = torch.get_num_threads()
+    seen: list[str] = []
+    chain = fused_mod._net_chain
+
+    def spy(*args: object) -> torch.Tensor:
+        import threading
+
+        seen.append(threading.current_thread().name)
+        return chain(*args)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(fused_mod, "_net_chain", spy)
+    try:
+        torch.set_num_threads(2)
+        fused.step(x, u)  # packs the weights (and checks them once)
+        seen.clear()
+        side = fused.step(x, u)
+        assert torch.get_num_threads() == 2
+        assert len(seen) == 2 and sum(n.startswith("fused-net") for n in seen) == 1
+        torch.set_num_threads(1)
+        seen.clear()
+        serial = fused.step(x, u)
+        assert len(seen) == 2 and not any(n.startswith("fused-net") for n in seen)
+    finally:
+        torch.set_num_threads(before)
+    torch.testing.assert_close(side, serial, rtol=1e-5, atol=1e-4)
+    assert isinstance(fused._pack, list) == ONEDNN
+    # a forked child does not inherit the worker thread: it makes its own
+    worker = fused_mod._net_worker()
+    monkeypatch.setattr(fused_mod.os, "getpid", lambda: -1)
+    assert fused_mod._net_worker() is not worker
