@@ -12,6 +12,7 @@ from __future__ import annotations
 import re
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -244,7 +245,7 @@ def test_one_display_name_per_record_and_no_class_names_on_any_page(service: Ser
 
 
 def test_the_pipeline_lists_its_stages_with_states_and_times_as_they_happen(
-    service: Service, browser: Any, pipeline: dict[str, Any]
+    service: Service, browser: Any, pipeline: dict[str, Any], shots: Path
 ) -> None:
     """Item 8: no list of stages while it ran, "t = 1.5 s" with no total, every stage stamped at the end,
     overview counts stuck at 0, a two-line log, a first ETA twice the real time."""
@@ -294,6 +295,7 @@ def test_the_pipeline_lists_its_stages_with_states_and_times_as_they_happen(
         pg.locator("#recent-log li", has_text=re.compile(r"t = [0-9.]+ s of [0-9.]+ s")).first.wait_for(
             timeout=PIPELINE_S * 1000
         )
+        pg.screenshot(path=str(shots / "pipeline-stages-running.png"), full_page=True)
         pg.locator('#rec-status[data-status="succeeded"]').wait_for(timeout=PIPELINE_S * 1000)
         assert running, "the pipeline finished before its records could be seen while it ran"
         pg.locator("#stages-summary", has_text="pipeline done").wait_for()
@@ -313,7 +315,7 @@ def test_the_pipeline_lists_its_stages_with_states_and_times_as_they_happen(
 
 
 def test_pipeline_models_have_curves_metrics_dataset_and_training_time(
-    service: Service, page: Watched, pipeline: dict[str, Any]
+    service: Service, page: Watched, pipeline: dict[str, Any], shots: Path
 ) -> None:
     """Item 3: a model made by "Reproduce the paper" had no training curves, metrics or parameters; the loss
     curve marks the curriculum's stages."""
@@ -345,6 +347,7 @@ def test_pipeline_models_have_curves_metrics_dataset_and_training_time(
     meta.locator("a", has_text=f"dataset {comb['dataset_id']}").wait_for()
     assert "combined" in meta.inner_text()
     assert f"model {sur['id']}" in meta.inner_text()
+    pg.screenshot(path=str(shots / "pipeline-model.png"), full_page=True)
     assert page.problems(allow=frozenset({404})) == []
 
 
@@ -397,7 +400,7 @@ def test_live_loss_curves_mark_the_stages_with_the_finished_labels(
 
 
 def test_pipeline_figures_are_full_width_in_natural_order_and_enlarge(
-    service: Service, page: Watched, pipeline: dict[str, Any]
+    service: Service, page: Watched, pipeline: dict[str, Any], shots: Path
 ) -> None:
     """Item 11: figures at half size with no enlarge, Figure 8 sorted after 13."""
     _finished(service, pipeline)
@@ -423,13 +426,14 @@ def test_pipeline_figures_are_full_width_in_natural_order_and_enlarge(
     shown = big.bounding_box()
     natural = big.evaluate("i => i.naturalWidth")
     assert shown is not None and shown["width"] >= min(natural, 0.9 * 1366) - 2
+    pg.screenshot(path=str(shots / "figure-viewer.png"))
     pg.keyboard.press("Escape")
     viewer.wait_for(state="detached")
     assert page.problems() == []
 
 
 def test_a_time_series_artifact_opens_in_a_plot_view(
-    service: Service, page: Watched, pipeline: dict[str, Any]
+    service: Service, page: Watched, pipeline: dict[str, Any], shots: Path
 ) -> None:
     """Artifacts: a time series (CSV or Parquet) opens at full size in a plot view with its columns."""
     rec = _finished(service, pipeline)
@@ -451,6 +455,7 @@ def test_a_time_series_artifact_opens_in_a_plot_view(
         name = unchecked.get_attribute("value")
         unchecked.check()
         viewer.locator(".u-legend .u-series .u-label", has_text=name).first.wait_for()
+        pg.screenshot(path=str(shots / f"series-viewer-{label.rsplit('(', 1)[1][:-1]}.png"))
         viewer.locator("#viewer-close").click()
         pg.locator("dialog#viewer[open]").wait_for(state="detached")
     assert page.problems() == []

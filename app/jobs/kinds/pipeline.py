@@ -219,13 +219,18 @@ class PipelineChildren:
     def stage_ended(self, stage: Any) -> None:
         started, finished = _parse_time(stage.started_at), _parse_time(stage.finished_at)
         role = _model_of_stage(stage.key)
-        if stage.group == "data":
-            for name in ("analytical", "rig", "eval_analytical", "eval_rig"):
-                self.times.setdefault(f"dataset:{name}", (started, finished))
-            self.record(datasets=True)
-        elif role is not None:
-            self.times[f"model:{role}"] = (started, finished)
-            self.record(datasets=True, models=True)
+        try:
+            if stage.group == "data":
+                for name in ("analytical", "rig", "eval_analytical", "eval_rig"):
+                    self.times.setdefault(f"dataset:{name}", (started, finished))
+                self.record(datasets=True)
+            elif role is not None:
+                self.times[f"model:{role}"] = (started, finished)
+                self.record(datasets=True, models=True)
+        except JobCancelled:
+            raise
+        except Exception as exc:  # a busy database must not fail the pipeline: the end records what is left
+            self.ctx.log.warning("recording after %r deferred to the end: %s", stage.key, exc)
 
     # ----------------------------------------------------------------------------------- records
 
@@ -256,15 +261,20 @@ class PipelineChildren:
         from app.db.base import utcnow
         from app.jobs import store
 
-        with self.ctx.db.write() as s:
-            if not store.fenced(s, self.ctx.job_id, self.ctx.attempt, heartbeat_at=utcnow()):
-                raise JobCancelled("this attempt no longer owns the job")
-            if datasets:
-                self._datasets(s)
-            if models:
-                self._models(s)
-            if results is not None:
-                self._experiments(s, results)
+        before = {k: dict(v) for k, v in self.ids.items()}
+        try:
+            with self.ctx.db.write() as s:
+                if not store.fenced(s, self.ctx.job_id, self.ctx.attempt, heartbeat_at=utcnow()):
+                    raise JobCancelled("this attempt no longer owns the job")
+                if datasets:
+                    self._datasets(s)
+                if models:
+                    self._models(s)
+                if results is not None:
+                    self._experiments(s, results)
+        except BaseException:
+            self.ids = before  # rolled back: those records do not exist
+            raise
 
     def _datasets(self, s: Any) -> None:
         from app.db.models import Dataset

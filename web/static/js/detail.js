@@ -33,7 +33,10 @@ async function loadRecord() {
     return;
   }
   renderRecord();
-  const jid = kind === "jobs" ? record.id : jobIdOf(record);
+  // A pipeline's dataset, model or experiment carries the pipeline's job: its progress is the pipeline's, shown
+  // on the pipeline's page (linked under Record), not here.
+  const child = kind !== "jobs" && kind !== "pipelines" && record.pipeline_id != null;
+  const jid = kind === "jobs" ? record.id : child ? null : jobIdOf(record);
   if (jid != null && !watcher) startWatching(jid);
   else if (jid == null) renderPlots();
 }
@@ -193,8 +196,15 @@ let lastStage = null;
 const recent = [];
 const RECENT_MAX = 30;
 
+/** Messages of one kind ("rig_combined: t = 1.5 s of 12 s", "stage 1/2 n=3 epoch 2"): the same words with
+ *  other numbers. */
+const messageKind = (m) => m.replace(/[0-9.]+/g, "#");
+
 function pushRecent(message) {
   if (recent.length && recent.at(-1).message === message) return;
+  // A stage's running count updates its own line; a new kind of message (a new stage) gets a new line.
+  const same = recent.slice(-3).findIndex((r) => messageKind(r.message) === messageKind(message));
+  if (same >= 0) recent.splice(recent.length - Math.min(3, recent.length) + same, 1);
   recent.push({ at: new Date(), message });
   recent.splice(0, Math.max(0, recent.length - RECENT_MAX));
   renderRecent();
