@@ -79,9 +79,13 @@ def _columns_from_file(path: Path) -> dict[str, np.ndarray]:
     with path.open(newline="") as f:
         reader = csv.reader(f)
         header = next(reader)
-        rows = [[float(v) if v not in ("", "nan") else np.nan for v in row] for row in reader if row]
-    data = np.array(rows, dtype=float).reshape(-1, len(header))
-    return {name: data[:, i] for i, name in enumerate(header)}
+        text = {"planner"}  # the runner's text columns (the planner kind per row): not drawn
+        keep = [i for i, name in enumerate(header) if name not in text]
+        rows = [
+            [float(row[i]) if row[i] not in ("", "nan") else np.nan for i in keep] for row in reader if row
+        ]
+    data = np.array(rows, dtype=float).reshape(-1, len(keep))
+    return {header[i]: data[:, j] for j, i in enumerate(keep)}
 
 
 def _stack(cols: dict[str, np.ndarray], names: Iterable[str]) -> np.ndarray | None:

@@ -11,7 +11,8 @@ Node names (stable; tests and the browser read them):
   horizon's end, with ``/plan/points`` marking each predicted step; ``/plan/ahead``: the plan's last predicted
   step continued at its angular velocity for ``lookahead_s`` (a thin fading line: at the paper's horizon of
   5 × 0.02 s the plan itself spans millimetres, the look-ahead shows where it is heading); ``/plan/elites``: a
-  few elites' paths, thinner.
+  few of the planner's sampled paths (the next-best by cost: NEMPC's elites, MPPI's / predictive sampling's
+  best samples, CEM's elites), thinner, in the colour of the planner that drew them (:data:`ELITE_COLORS`).
 - ``/trail/measured``: the last tip positions.
 
 ``JointScene(target, root="/x")`` prefixes every name with ``/x`` (a scene that must not collide with another
@@ -41,6 +42,19 @@ TRUE_COLOR = (250, 150, 30)
 PLAN_COLOR = (230, 40, 200)
 PLAN_FADED = (250, 200, 245)
 ELITE_COLOR = (170, 90, 200)
+#: The sampled paths' colour per planner (``planner`` key of the spec), and its name in the legend.
+ELITE_COLORS: dict[str, tuple[int, int, int]] = {
+    "nempc": ELITE_COLOR,
+    "mppi": (150, 95, 40),
+    "cem": (60, 60, 60),
+    "ps": (215, 45, 45),
+}
+PLANNER_NAMES: dict[str, str] = {
+    "nempc": "NEMPC",
+    "mppi": "MPPI",
+    "cem": "CEM",
+    "ps": "predictive sampling",
+}
 TRAIL_COLOR = (250, 220, 40)
 #: The colours of the scene in words, for the panel's legend: (colour, what it shows).
 LEGEND: tuple[tuple[tuple[int, int, int], str], ...] = (
@@ -48,7 +62,10 @@ LEGEND: tuple[tuple[tuple[int, int, int], str], ...] = (
     (REFERENCE_COLOR, "reference pose (ghost)"),
     (TRUE_COLOR, "true pose (where it differs from the measured one)"),
     (PLAN_COLOR, "plan: predicted tip path (fading to the horizon), then its direction"),
-    (ELITE_COLOR, "elite plans (thinner)"),
+    *(
+        (ELITE_COLORS[k], f"elite plans of {PLANNER_NAMES[k]}: its next-best sampled paths (thinner)")
+        for k in ELITE_COLORS
+    ),
     (TRAIL_COLOR, "tip trail"),
     ((40, 90, 255), "bellows: 8 kPa (blue) … 400 kPa (red)"),
 )
@@ -231,6 +248,8 @@ class JointScene:
             f"{r}/plan/elites", seg0, colors=ELITE_COLOR, thickness=g.elite_thickness, visible=False
         )
         self.trail = scene.add_line_segments(f"{r}/trail/measured", seg0, colors=TRAIL_COLOR, thickness=0.004)
+        #: The colour the sampled paths are drawn in now (that of the planner of the last frame with elites).
+        self.elite_color: tuple[int, int, int] = ELITE_COLOR
         self._frames_shown = 0
 
     # ----- geometry helpers -------------------------------------------------------------------------------
@@ -291,9 +310,11 @@ class JointScene:
         x_true: Sequence[float] | np.ndarray | None = None,
         plan: Sequence[Sequence[float]] | np.ndarray | None = None,
         elites: Sequence[Any] | None = None,
+        planner: str | None = None,
     ) -> None:
         """Show a state ``x`` (8,) = [p1..p4 kPa, du, dv rad/s, u, v rad], with optional reference (state,
-        (u, v) pair or trajectory), true state (8,), predicted plan (T, 2) of (u, v) and elite plans."""
+        (u, v) pair or trajectory), true state (8,), predicted plan (T, 2) of (u, v) and elite plans (k, T, 2),
+        drawn in the colour of ``planner`` (the spec's ``planner`` key; None: NEMPC's)."""
         xm = np.asarray(x, dtype=float)
         pos, rot, tip, tip_q = self._pose(xm[6:8])
         self._trail.append(tip)
@@ -344,6 +365,10 @@ class JointScene:
                 self.plan.visible = self.plan_points.visible = self.ahead.visible = False
             if elite_paths:
                 self.elites.points = np.concatenate([_polyline_segments(p) for p in elite_paths])
+                color = ELITE_COLORS.get(planner or "nempc", ELITE_COLOR)
+                if color != self.elite_color:
+                    self.elites.colors = np.asarray(color, dtype=np.uint8)
+                    self.elite_color = color
                 self.elites.visible = True
             else:
                 self.elites.visible = False
@@ -351,11 +376,14 @@ class JointScene:
         self._frames_shown += 1
 
     def show_frame(self, frame: dict[str, Any]) -> None:
-        """Show a streamed frame ``{"x_meas", "x_true", "ref", "plan", "elites"?...}`` (see docs/live-view.md)."""
+        """Show a streamed frame ``{"x_meas", "x_true", "ref", "plan", "elites"?, "metrics": {"planner"?...}}``
+        (see docs/live-view.md)."""
+        planner = (frame.get("metrics") or {}).get("planner")
         self.show(
             frame["x_meas"],
             ref=frame.get("ref"),
             x_true=frame.get("x_true"),
             plan=frame.get("plan"),
             elites=frame.get("elites"),
+            planner=planner if isinstance(planner, str) else None,
         )

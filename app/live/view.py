@@ -33,9 +33,10 @@ import numpy as np
 import viser
 import viser.uplot
 
+from app.live.planner_panel import PlannerFolder
 from app.live.receiver import FrameReceiver, LiveStream
 from app.live.replay import ApiCatalog, ArtifactCatalog, Catalog, ReplayEntry, Timeseries
-from app.live.scene import LEGEND, JointGeometry, JointScene
+from app.live.scene import LEGEND, PLANNER_NAMES, JointGeometry, JointScene
 from core.state import P_MAX
 
 log = logging.getLogger(__name__)
@@ -79,21 +80,31 @@ def _tracking_error(frame: dict[str, Any]) -> float:
         return math.nan
 
 
-def _legend_markdown() -> str:
-    """The scene's colours in words (a coloured square per entry; markdown carries no colours of its own)."""
-    squares = {
-        "joint": "🟦",
-        "reference": "🟩",
-        "true": "🟧",
-        "plan:": "🟪",
-        "elite": "🟣",
-        "tip": "🟨",
-        "bellows": "🔵→🔴",
-    }
+#: A coloured mark per legend entry (markdown carries no colours of its own); the planners' sampled paths by name.
+LEGEND_MARKS = {
+    "joint": "🟦",
+    "reference": "🟩",
+    "true": "🟧",
+    "plan:": "🟪",
+    "elite plans of NEMPC": "🟣",
+    "elite plans of MPPI": "🟤",
+    "elite plans of CEM": "⚫",
+    "elite plans of predictive": "🔴",
+    "tip": "🟨",
+    "bellows": "🔵→🔴",
+}
+
+
+def _legend_markdown(planner: str | None = None) -> str:
+    """The scene's colours in words; the sampled paths of ``planner`` (the one the followed run uses) marked as
+    drawn now."""
     lines = []
+    now = f"elite plans of {PLANNER_NAMES.get(planner or '', '?')}:"
     for _, text in LEGEND:
-        mark = next((m for k, m in squares.items() if text.startswith(k)), "■")
-        lines.append(f"{mark} {text}")
+        mark = next((m for k, m in LEGEND_MARKS.items() if text.startswith(k)), "■")
+        lines.append(
+            f"{mark} **{text}** ← drawn now" if planner and text.startswith(now) else f"{mark} {text}"
+        )
     return "  \n".join(lines)
 
 
@@ -138,6 +149,9 @@ class _Panel:
         )
         self.stop_md = gui.add_markdown("")
         self.estop_button = gui.add_button("E-stop", color="red", icon=viser.Icon.ALERT_OCTAGON)
+        # the followed run's planner, its main parameters, pause and pace (app/live/planner_panel.py)
+        self.planner = PlannerFolder(gui, self.view.experiment_control)
+        self.legend_planner: str | None = None
         with gui.add_folder("Legend", expand_by_default=False):
             self.legend_md = gui.add_markdown(_legend_markdown())
         with gui.add_folder("Pressures (kPa)", expand_by_default=False):
@@ -285,6 +299,8 @@ class _Panel:
             self._tick_replay(dt)
         else:
             self._tick_live(now)
+        if self.replay is not None or self.current_stream() is None:
+            self.planner.follow(None, False)
 
     def _tick_live(self, now: float) -> None:
         stream = self.current_stream()
@@ -299,6 +315,7 @@ class _Panel:
             return
         state = stream.state()
         self.stop_button.disabled = state != "running"
+        self.planner.follow(stream.experiment_id, not stream.ended)  # a paused run goes stale, not ended
         key = (stream.experiment_id, stream.version)
         if key != self.shown and stream.frame is not None:
             if self.shown[0] != stream.experiment_id:
@@ -362,6 +379,15 @@ class _Panel:
         metrics = dict(frame.get("metrics") or {})
         err = _tracking_error(frame)
         parts = [f"tracking error **{err:.3f} rad**"]
+        planner = metrics.get("planner")
+        if isinstance(planner, str):  # which planner and settings version produced this frame
+            parts.insert(0, f"planner **{PLANNER_NAMES.get(planner, planner)}**")
+            if isinstance(metrics.get("settings_version"), int):
+                parts.insert(1, f"settings **v{metrics['settings_version']}**")
+            if planner != self.legend_planner:
+                self.legend_planner = planner
+                _set_text(self.legend_md, _legend_markdown(planner))
+        self.planner.on_frame(metrics)
         if "step_time_ms" in metrics:
             parts.append(f"step time **{float(metrics['step_time_ms']):.1f} ms**")
         # real time (docs/realtime.md): plan age, latency and deadline misses, named as an operator reads them
@@ -370,7 +396,8 @@ class _Panel:
                 parts.append(f"{label} **{float(metrics[key]):.0f} ms**")
         if isinstance(metrics.get("deadline_misses"), int | float):
             parts.append(f"deadline misses **{float(metrics['deadline_misses']):.0f}**")
-        shown = ("step_time_ms", "tracking_error", "step", "plan_age_ms", "latency_ms", "deadline_misses")
+        shown = ("step_time_ms", "tracking_error", "step", "plan_age_ms", "latency_ms", "deadline_misses",
+                 "settings_version")  # fmt: skip
         for k, v in metrics.items():
             if k not in shown and isinstance(v, int | float):
                 parts.append(f"{k} {float(v):.3g}")
@@ -605,6 +632,29 @@ class LiveView:
             names = ", ".join(str(c.get("name") or c.get("job_id")) for c in cancelled)
             parts.append(f"Cancelled {len(cancelled)} simulated experiment(s): {names}.")
         return " ".join(parts)
+
+    def experiment_control(
+        self, experiment_id: str, body: dict[str, Any] | None
+    ) -> tuple[int, dict[str, Any]]:
+        """One request to a running experiment's control channel through the REST API: ``GET
+        /api/v1/experiments/{id}/control`` (``body`` None) or ``POST`` of ``body``. Returns (status, JSON body);
+        status 0 where the service's address is unknown."""
+        if not self.api_base:
+            return 0, {"detail": "the service's API address is unknown"}
+        import httpx
+
+        headers = {"Authorization": f"Bearer {self.api_token}"} if self.api_token else {}
+        url = f"{self.api_base}/api/v1/experiments/{experiment_id}/control"
+        r = (
+            httpx.get(url, headers=headers, timeout=10.0)
+            if body is None
+            else httpx.post(url, json=body, headers=headers, timeout=30.0)  # the worker answers within 15 s
+        )
+        try:
+            data = r.json()
+        except ValueError:
+            data = {"detail": r.text[:200]}
+        return r.status_code, data if isinstance(data, dict) else {"detail": str(data)}
 
     def cancel_job(self, job_id: str) -> str:
         """Ask the service to cancel ``job_id`` (through the REST API unless ``cancel`` was given)."""

@@ -512,6 +512,8 @@ def run_closed_loop(
                 **extra,
             },
         }
+        # which settings produced this frame (RunControl's version and the planner kind)
+        fr["metrics"]["settings_version"], _, fr["metrics"]["planner"] = _versions(controller)
         # The next-best members' predicted (u, v) paths, only for frames (one small host copy then); the
         # asynchronous planner gathers them on its own thread and passes them in.
         if elites is None and planning == "sync":
