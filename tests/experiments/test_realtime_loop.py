@@ -88,7 +88,9 @@ def test_sync_on_a_wall_clock_plant_skips_ticks_and_never_bursts() -> None:
     # 1.5 s: at least 3 steps even when a loaded machine stretches each 50 ms step several times over
     res = run_closed_loop(plant, ctrl, REF, duration_s=1.5, control_dt=0.02, mode="realtime", planning="sync")
     n = len(res.t)
-    assert 3 <= n <= 1.5 / 0.05 + 1  # each step takes at least its compute: at most one per 50 ms
+    # each step takes at least its compute: at most one per 50 ms of wall time (a loaded machine's plant may step
+    # slower than the wall clock, so the run may take longer than its 1.5 s of plant time)
+    assert 3 <= n <= res.meta["wall_s"] / 0.05 + 1
     assert res.deadline_miss.all() and res.metrics["deadline_misses"] == n
     assert res.metrics["ticks_skipped"] >= 2 * (n - 1)  # a 50 ms step skips at least 2 of the 20 ms ticks
     assert n + res.metrics["ticks_skipped"] == res.metrics["control_ticks"]
