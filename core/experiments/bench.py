@@ -7,8 +7,9 @@ overhead) shows as the ratio above 1.
 The GEMM rate is an honest limit for this model on this machine: the product at the model's own hidden-layer
 shape, (P × H) @ (H × H) (P the population, H the widest layer's width: 1500 × 505 @ 505 × 505 for the paper's
 nets), and at the aligned width H' the fused path pads it to (H + 1 up to a multiple of 64: 512), in the run's
-dtype and threads, through both kernels torch offers on the CPU (``torch.mm`` → MKL, and oneDNN with the weight
-packed once); the fastest of these (GFLOP/s of each product's own FLOP) is taken. It is timed in every repeat right after
+dtype and threads, through the kernels torch offers on the CPU (``torch.mm`` → MKL; oneDNN with the weight
+packed once; and two oneDNN products side by side on half the threads each, as the fused path runs its two
+nets); the fastest of these (GFLOP/s of each product's own FLOP) is taken. It is timed in every repeat right after
 the generations (interleaved, so both see the same load), and the ratio is the median of the per-repeat ratios.
 Every FLOP of the model is charged at that rate, the skinny first and last layers too (which run slower in
 practice), so the limit is strict. The square 2048³ GEMM of earlier versions is kept as
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import statistics
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Literal
 
@@ -70,9 +72,10 @@ def hidden_shape(model: Any) -> tuple[int, int] | None:
 class ShapeGemm:
     """The GEMM (rows × k) @ (k × n) in ``dtype`` on ``device``, through each kernel available there.
 
-    ``time()`` → {kernel: seconds per product} over ``calls`` back-to-back products each (kernels: ``mm``, and
-    ``onednn`` — the weight packed once, no bias, no post-op — on a CPU with oneDNN). Operands are drawn from a
-    generator seeded with 0.
+    ``time()`` → {kernel: seconds per product} over ``calls`` back-to-back calls each (kernels: ``mm``; on a CPU
+    with oneDNN ``onednn`` — the weight packed once, no bias, no post-op — and, on two or more threads,
+    ``onednn_pair``: two such products side by side on two Python threads with half the threads each, the way
+    the fused path runs its two nets). Operands are drawn from a generator seeded with 0.
     """
 
     def __init__(
@@ -85,6 +88,8 @@ class ShapeGemm:
         self.b = w.t().contiguous()
         self.out = torch.empty(rows, n, device=device, dtype=dtype)
         self.kernels: dict[str, Any] = {"mm": lambda: torch.mm(self.a, self.b, out=self.out)}
+        #: products per kernel call (1, or 2 for the side-by-side pair)
+        self._per_call: dict[str, int] = {}
         if device.type == "cpu" and torch.backends.mkldnn.is_available():
             try:
                 packed = torch.ops.mkldnn._reorder_linear_weight(w, rows)
@@ -95,6 +100,28 @@ class ShapeGemm:
 
                 onednn()
                 self.kernels["onednn"] = onednn
+                threads = torch.get_num_threads()
+                if threads >= 2:  # two products side by side, half the threads each (as the fused path runs)
+                    pool = ThreadPoolExecutor(1, thread_name_prefix="gemm-pair")
+                    half = threads // 2
+
+                    def in_pool() -> None:
+                        if torch.get_num_threads() != half:
+                            torch.set_num_threads(half)
+                        onednn()
+
+                    def onednn_pair() -> None:
+                        torch.set_num_threads(half)
+                        try:
+                            other = pool.submit(in_pool)
+                            onednn()
+                            other.result()
+                        finally:
+                            torch.set_num_threads(threads)
+
+                    onednn_pair()
+                    self.kernels["onednn_pair"] = onednn_pair
+                    self._per_call["onednn_pair"] = 2
             except (RuntimeError, AttributeError, NotImplementedError):
                 pass
         for fn in self.kernels.values():
@@ -112,7 +139,7 @@ class ShapeGemm:
             for _ in range(self.calls):
                 fn()
             _sync(self.device)
-            out[name] = (time.perf_counter() - t0) / self.calls
+            out[name] = (time.perf_counter() - t0) / (self.calls * self._per_call.get(name, 1))
         return out
 
 

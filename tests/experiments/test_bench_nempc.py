@@ -81,8 +81,20 @@ def test_bfloat16_runs_where_native_and_when_forced(
 def test_the_gemm_is_timed_at_the_model_shape(dlmpc_dir: Path) -> None:
     assert hidden_shape(load_dlmpc(dlmpc_dir, with_error=True)) == (505, 505)
     assert hidden_shape(object()) is None
-    g = ShapeGemm(24, 505, 505, torch.device("cpu"), torch.float32, calls=1)
-    assert g.flop == 2 * 24 * 505 * 505
-    t = g.time()
-    assert set(t) == set(g.kernels) and all(v > 0 for v in t.values())
-    assert ("onednn" in t) == torch.backends.mkldnn.is_available()
+    onednn = torch.backends.mkldnn.is_available()
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        g = ShapeGemm(24, 505, 505, torch.device("cpu"), torch.float32, calls=1)
+        assert g.flop == 2 * 24 * 505 * 505
+        t = g.time()
+        assert set(t) == set(g.kernels) and all(v > 0 for v in t.values())
+        assert ("onednn" in t) == onednn and "onednn_pair" not in t  # one thread: no pair
+        # two threads: also two products side by side, one thread each, the way the fused path runs its nets
+        torch.set_num_threads(2)
+        pair = ShapeGemm(24, 505, 505, torch.device("cpu"), torch.float32, calls=1)
+        assert ("onednn_pair" in pair.kernels) == onednn
+        assert all(v > 0 for v in pair.time().values())
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
