@@ -224,6 +224,38 @@ def register(cli: typer.Typer) -> None:
             rec.set_metrics(res.metrics)
         typer.echo(json.dumps(res.metrics))
 
+    def _reproduce_adapt(preset: str, out: Path, seed: int, device: str, rig: str | None, threads: int | None,
+                         surrogate: Path | None, combined: Path | None, drift: str | None,
+                         refit: str | None) -> None:  # fmt: skip
+        """``reproduce --adapt`` (core/experiments/adapt.py): validate, run, print the goals' figures."""
+        from core.experiments.adapt import adapt as run_adapt
+        from core.experiments.presets import PRESETS
+        from core.learning.refit import RefitConfig
+        from core.plants.rig.drift import DriftConfig
+
+        if preset not in PRESETS:
+            fail(f"--preset: {preset!r} is not one of {', '.join(PRESETS)}")
+        rig_over = parse_json("--rig", rig, None)
+        typed: dict[str, Any] = {}
+        for flag, text, cls in (("--drift", drift, DriftConfig), ("--refit", refit, RefitConfig)):
+            body = parse_json(flag, text, None)
+            if body is not None:
+                try:
+                    typed[flag[2:]] = cls.model_validate(body)
+                except ValidationError as exc:
+                    fail(f"{flag}: {_first_error(exc)}")
+        with _progress_bar(f"reproduce --adapt {preset}") as cb:
+            try:
+                r = run_adapt(preset, out, seed, device, rig_over, cb, surrogate_bundle=surrogate,
+                              combined_bundle=combined, threads=threads, **typed)  # fmt: skip
+            except ValidationError as exc:
+                fail(f"--rig: {_first_error(exc)}")
+            except ValueError as exc:
+                fail(str(exc))
+        keys = ("after_drift", "adaptive_vs_offline", "adaptive_vs_frozen_reduction", "swaps", "accepted",
+                "candidates")  # fmt: skip
+        typer.echo(json.dumps({"out": str(out), **{k: r[k] for k in keys}}, indent=2, default=str))
+
     @cli.command("reproduce")
     def reproduce_cmd(
         preset: str = typer.Option("smoke", help="smoke (≤ 60 s, meaningless numbers) | quick | paper."),
@@ -270,6 +302,19 @@ def register(cli: typer.Typer) -> None:
             "simulated", help="simulated | realtime (plants stepping on the wall clock)."
         ),
         planning: str = typer.Option("sync", help="realtime: sync | async (docs/realtime.md)."),
+        adapt: bool = typer.Option(
+            False,
+            "--adapt",
+            help="Instead: the combined model frozen / refit online / retrained offline on a "
+            "drifting rig (adapt.json, adapt.md; docs/learning.md).",
+        ),
+        drift: str | None = typer.Option(
+            None, help="--adapt: the drift, DriftConfig JSON (default: the documented)."
+        ),
+        refit: str | None = typer.Option(None, help="--adapt: the online refit, RefitConfig JSON."),
+        combined: Path | None = typer.Option(
+            None, help="--adapt: reuse this pre-drift N_sim + N_err bundle."
+        ),
     ) -> None:
         """Data → N_sim → N_err → closed-loop experiments → results.json, table2.md, figures (Table 2).
 
@@ -281,6 +326,9 @@ def register(cli: typer.Typer) -> None:
 
         if error_history is not None and not 1 <= error_history <= 10:
             fail("--error-history: must be in 1..10")
+        if adapt:
+            _reproduce_adapt(preset, out, seed, device, rig, threads, surrogate, combined, drift, refit)
+            return
         if seeds is not None or instances is not None:
             _reproduce_fanout(preset, out, seed, device, rig, threads, figures, hybrid, only, data_dir, seeds,
                               instances, executor, error_history)  # fmt: skip
@@ -494,7 +542,10 @@ def register(cli: typer.Typer) -> None:
                     )
                 elif isinstance(v, list):
                     sep = " – " if k.endswith("_range") else " × "
-                    v = sep.join(f"{b:.4g}" if isinstance(b, float) else str(b) for b in v)
+                    parts = [" × ".join(map(str, b)) if isinstance(b, list) else b for b in v]  # shapes
+                    v = (", " if any(isinstance(b, list) for b in v) else sep).join(
+                        f"{b:.4g}" if isinstance(b, float) else str(b) for b in parts
+                    )
                 typer.echo(f"{k:28s} {v:.4g}" if isinstance(v, float) else f"{k:28s} {v}")
 
         runs = list(r["runs"].items())

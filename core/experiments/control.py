@@ -62,6 +62,8 @@ class RunControl:
         self._running.set()
         self.realtime_factor: float | None = None
         self._bound = False
+        #: Called by the runner once per logged row: ``fn(t, x_meas, u, truth)`` (an online refit's buffer).
+        self.row_sinks: list[Any] = []
 
     # ------------------------------------------------------------------ asked from any thread
     @property
@@ -121,6 +123,19 @@ class RunControl:
                 )
             )
             return version
+
+    def record_event(
+        self, kind: str, *, step: int | None = None, t: float | None = None, **info: Any
+    ) -> None:
+        """Record an event that changes nothing by itself (e.g. a refit's gate decision) at row ``step`` / run time
+        ``t`` (s) into ``meta["events"]``, with the versions in effect then."""
+        with self._lock:
+            self.events.append({"step": step, "t": t, "kind": kind, "settings_version": self.settings_version,
+                                "model_version": self.model_version, **info})  # fmt: skip
+
+    def add_row_sink(self, fn: Any) -> None:
+        """Have ``fn(t, x_meas, u, truth)`` called on the loop's thread after each logged row (keep it O(1))."""
+        self.row_sinks.append(fn)
 
     def pause(self) -> None:
         """Hold a simulated run between two steps until :meth:`resume` (a stop still ends it)."""

@@ -569,6 +569,7 @@ def reproduce(
     planners: tuple[str, ...] = ("nempc",),
     mode: str = "simulated",
     planning: str = "sync",
+    planner_budgets: tuple[int, ...] | None = None,
 ) -> dict[str, Any]:
     """Run the pipeline (module docstring) and return the content of ``out/results.json``.
 
@@ -581,6 +582,9 @@ def reproduce(
     planners: also run Table 2's experiments with these planners (``nempc``, ``mppi``, ``cem``, ``ps``) at the
     preset's rollout budget; mode / planning: every experiment in ``simulated`` time (the paper's numbers) or in
     ``realtime`` against plants stepping on the wall clock, ``sync`` or ``async`` (docs/realtime.md).
+    With several planners, ``figures/planner_compute.png`` and ``planner_compute.json`` (quality against compute,
+    :mod:`core.experiments.planner_figures`) at the preset's budget; ``planner_budgets``: also at these rollout
+    budgets, with the combined model on the rig (4 planners × budgets more experiments).
     """
     if mode not in ("simulated", "realtime"):
         raise ValueError(f"mode: {mode!r} is not simulated or realtime")
@@ -622,6 +626,17 @@ def reproduce(
             from core.experiments.figures import write_figures
 
             write_figures(results, r.out / "figures")
+        if len(planners) > 1:  # quality against compute per planner (issue 15)
+            from core.experiments import planner_figures as pf
+
+            points = pf.points_from_experiments(ran, p, seed)
+            for budget in sorted(set(planner_budgets or ()) - {p.population}):
+                _stage(progress, 0.99, f"planners at {budget} rollouts per step")
+                points += pf.sweep({"combined": models.combined}, r.spec_rig, p, seed, device, [budget],
+                                   planners, out=r.out, context=context)  # fmt: skip
+            pf.write_planner_figure(points, r.out / "figures", json_dir=r.out,
+                                    meta={"preset": p.name, "seed": seed, "rig": r.spec_rig,
+                                          "machine": pf.machine()}, png=figures)  # fmt: skip
         _stage(progress, 1.0, f"done in {time.perf_counter() - t_all:.0f} s")
         return result
     finally:

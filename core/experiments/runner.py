@@ -46,6 +46,7 @@ import numpy as np
 
 from core.experiments.control import RunControl
 from core.experiments.metrics import compute_metrics
+from core.experiments.model_error import latest_model_errors, model_errors
 from core.experiments.references import Reference
 from core.hardware.realtime import Measurement, RealtimePlant, WallClockPlant, is_realtime
 from core.hardware.safety import SafetyEvent, SafetyStop
@@ -139,6 +140,9 @@ class ExperimentResult:
             cols["model_version"] = self.model_version.astype(float)
         if self.planner is not None:
             cols["planner"] = self.planner.astype(str)
+        cols["model_error_1"], cols["model_error_h"] = model_errors(
+            self.plan, self.x_meas, self.meta.get("model_every")
+        )
         return cols
 
     def write_csv(self, path: str | Path) -> Path:
@@ -228,9 +232,10 @@ class TimedPlan:
 
 
 class _Log:
-    """The rows of one run (one per control step / actuation tick)."""
+    """The rows of one run (one per control step / actuation tick); ``sinks`` get each row (t, x_meas, u, truth)."""
 
-    def __init__(self) -> None:
+    def __init__(self, sinks: list[Any] | None = None) -> None:
+        self.sinks = list(sinks or [])
         self.t: list[float] = []
         self.ref: list[np.ndarray] = []
         self.xm: list[np.ndarray] = []
@@ -284,6 +289,8 @@ class _Log:
         self.ver.append(versions)
         q_now = (truth if truth is not None else x_meas)[ANGLES]
         self.err_sum += float(np.linalg.norm(ref - q_now))
+        for sink in self.sinks:
+            sink(t, x_meas, u, truth)
 
     def __len__(self) -> int:
         return len(self.t)
@@ -477,7 +484,7 @@ def run_closed_loop(
     sample = runner_plant.reset(x0, seed=seed)
     t_start = runner_plant.t
     controller.reset(sample.x)
-    log_rows = _Log()
+    log_rows = _Log(control.row_sinks if control is not None else None)
     tracker = ProgressTracker(n_max, progress)
     report_every = max(1, n_max // 100)
     mailbox = _Mailbox(on_frame) if on_frame is not None else None
@@ -509,6 +516,7 @@ def run_closed_loop(
                 "mean_error": log_rows.err_sum / len(log_rows),
                 "step_time_ms": compute * 1e3,
                 "step": k,
+                **latest_model_errors(log_rows.plan, log_rows.xm, round(model_dt / control_dt)),
                 **extra,
             },
         }
@@ -612,6 +620,7 @@ def run_closed_loop(
         "planning": planning if mode == "realtime" else "sync",
         "clock": {"simulated": "plant", "stepped": "plant, paced to the wall clock", "wall": "wall"}[loop],
         "control_dt": control_dt,
+        "model_every": round(model_dt / control_dt),
         "duration_s": duration,
         "preview": preview,
         "plant_seed": seed,
@@ -976,6 +985,9 @@ def _events(control: RunControl | None, result: ExperimentResult) -> list[dict[s
         return []
     out = []
     for ev in control.events:
+        if ev["kind"] not in ("settings", "model"):  # recorded with its own step and time (record_event)
+            out.append(ev)
+            continue
         col = result.settings_version if ev["kind"] == "settings" else result.model_version
         key = "settings_version" if ev["kind"] == "settings" else "model_version"
         rows = np.flatnonzero(col >= ev[key]) if col is not None else np.array([], dtype=int)

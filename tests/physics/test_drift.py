@@ -145,4 +145,5 @@ def test_the_drift_is_part_of_the_experiment_spec() -> None:
     dumped = spec.model_dump(mode="json")
     assert dumped["plant"]["drift"]["payload"] == {"start_s": 5.0, "duration_s": 0.0, "mass_kg": 1.0}
     plant = spec.plant.build()  # type: ignore[union-attr]
-    assert plant.describe()["config"]["drift"]["payload"]["mass_kg"] == 1.0
+    desc: dict = plant.describe()
+    assert desc["config"]["drift"]["payload"]["mass_kg"] == 1.0

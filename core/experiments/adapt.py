@@ -1,0 +1,358 @@
+"""``softmpc reproduce --adapt``: the combined model on a drifting rig, frozen, adapting online, and retrained offline.
+
+Three closed-loop experiments on the same drifting rig (:data:`DEFAULT_DRIFT` unless given), reference and seeds:
+
+- ``frozen``: N_sim + N_err as trained offline on the rig before the drift (the paper's frozen model);
+- ``adaptive``: the same model, refit online while it runs (:mod:`core.learning.refit`: a rolling window of the
+  measured steps plus a replay of the original data, a worker process, the validation gate, hot swaps);
+- ``offline``: N_sim + an N_err trained offline (the preset's schedule, from scratch) on data of the drifted rig
+  (:meth:`~core.plants.rig.drift.DriftConfig.settled`: every drift at full magnitude) — what a lab would do after
+  noticing the drift, and the bar the online refit is measured against.
+
+Reported (``adapt.json``, ``adapt.md``): Table 2's figures of the three over the whole run, the mean tracking error
+after the drift (t ≥ the drift's end) and during it, every refit candidate with its gate decision, the swap times,
+and for each swap the next second's mean tracking error of the adaptive run beside the frozen run's.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from core.data.format import Dataset, Run
+from core.experiments.presets import get_preset
+from core.experiments.references import RandomStepsSpec
+from core.learning.config import Stage
+from core.learning.refit import RefitConfig
+from core.plants.registry import PlantContext
+from core.plants.rig.drift import DriftConfig
+from core.progress import ProgressCallback, ProgressEvent, sub_callback
+from core.state import DT_MODEL
+from core.version import code_revision
+
+#: The documented drift profile (docs/learning.md): from 8 s to 16 s the bellows stiffen by 40 %, the rest
+#: configuration creeps by (+0.15, −0.10) rad, chamber 2 starts to leak (0.3 /s) and a 0.4 kg payload is added.
+DEFAULT_DRIFT = DriftConfig(
+    stiffness={"start_s": 8.0, "duration_s": 8.0, "scale": 1.4},
+    rest_offset={"start_s": 8.0, "duration_s": 8.0, "delta": (0.15, -0.10)},
+    leak={"start_s": 8.0, "duration_s": 8.0, "chamber": 2, "rate": 0.3},
+    payload={"start_s": 12.0, "duration_s": 0.0, "mass_kg": 0.4},
+)
+#: The online refit of the documented runs.
+DEFAULT_REFIT = RefitConfig(
+    window_s=24.0, holdout_s=6.0, min_data_s=12.0, every_s=6.0, latency_s=4.0, replay_ratio=0.5,
+    original_bound=3.0, lr=2e-3, windows_per_epoch=3072,
+    stages=(Stage(horizon=5, epochs=3), Stage(horizon=10, epochs=3), Stage(horizon=20, epochs=3)),
+)  # fmt: skip
+#: Reference of the three runs: 16 random steps held 4 s (64 s), targets in ±0.8 rad.
+DEFAULT_STEPS = {"n": 16, "hold_s": 4.0, "bound": 0.8}
+ROLES = ("frozen", "adaptive", "offline")
+
+
+def _stage(progress: ProgressCallback | None, frac: float, msg: str) -> None:
+    if progress is not None:
+        progress(ProgressEvent(frac, msg))
+
+
+def _views(runs: list[Run]) -> list[Run]:
+    return [r.at_rate(DT_MODEL) if r.dt < DT_MODEL * 0.99 else r for r in runs]
+
+
+def _dataset(path: Path, spec: dict[str, Any], runs: int, seconds: float, seed: int,
+             progress: ProgressCallback | None) -> Dataset:  # fmt: skip
+    """The dataset saved at ``path``, or a new one of ``spec`` saved there."""
+    from core.data.format import load_dataset, save_dataset
+    from core.experiments.reproduce import make_dataset
+
+    if (path / "metadata.json").exists():
+        return load_dataset(path)
+    ds = make_dataset(spec, runs, seconds, seed, progress)
+    save_dataset(ds, path)
+    return ds
+
+
+def _error_model(path: Path, data: Dataset, base: Any, preset: str, seed: int, device: str,
+                 progress: ProgressCallback | None) -> Any:  # fmt: skip
+    """The combined model saved at ``path``, or N_err trained on ``data`` over ``base`` and saved there."""
+    from core.learning.bundle import load_bundle, save_bundle
+    from core.learning.train import train_error
+
+    if (path / "metadata.json").exists():
+        return load_bundle(path, device=device)
+    tr = train_error(data, base, preset=preset, seed=seed, device=device, progress=progress)
+    save_bundle(tr.model, path, {**tr.metadata, "metrics": tr.metrics})
+    return tr.model.to(device).eval()
+
+
+def after_drift_errors(res: Any, drift: DriftConfig) -> dict[str, float]:
+    """Mean tracking error (rad, true angles) during the drift and after it (t ≥ its end), and before it."""
+    err = np.linalg.norm(res.ref - res.q, axis=1)
+    starts = drift.resolved_starts()
+    t0, t1 = (min(starts.values()) if starts else 0.0), drift.end_s()
+    out = {}
+    for key, sel in (("before_drift", res.t < t0), ("during_drift", (res.t >= t0) & (res.t < t1)),
+                     ("after_drift", res.t >= t1)):  # fmt: skip
+        out[f"mean_error_{key}"] = float(err[sel].mean()) if sel.any() else float("nan")
+    return out
+
+
+def adapt(
+    preset: str = "quick",
+    out: str | Path = "out/adapt",
+    seed: int = 0,
+    device: str = "cpu",
+    rig: dict[str, Any] | None = None,
+    progress: ProgressCallback | None = None,
+    *,
+    drift: DriftConfig | dict[str, Any] | None = None,
+    refit: RefitConfig | dict[str, Any] | None = None,
+    steps: dict[str, Any] | None = None,
+    surrogate_bundle: str | Path | None = None,
+    combined_bundle: str | Path | None = None,
+    threads: int | None = 1,
+    context: PlantContext | None = None,
+) -> dict[str, Any]:
+    """Run the three experiments (module docstring) and return the content of ``out/adapt.json``.
+
+    rig: RigConfig overrides of the robot (its ``drift`` is replaced by ``drift``); surrogate_bundle /
+    combined_bundle: reuse this N_sim / this pre-drift combined model (its training data is regenerated with the
+    same seed when not under ``out/datasets``); steps: RandomStepsSpec fields of the reference."""
+    import torch
+
+    from core.experiments.reproduce import _experiment, rig_spec
+    from core.learning.bundle import load_bundle, save_bundle
+    from core.learning.data import split_runs
+    from core.learning.refit import OnlineAdapter, RefitWorker, first_original_error
+
+    p = get_preset(preset)
+    d = (
+        drift
+        if isinstance(drift, DriftConfig)
+        else (DriftConfig.model_validate(drift) if drift else DEFAULT_DRIFT)
+    )
+    rc = (
+        refit
+        if isinstance(refit, RefitConfig)
+        else RefitConfig.model_validate(refit)
+        if refit
+        else DEFAULT_REFIT
+    )
+    spec0 = rig_spec({**(rig or {}), "drift": None})
+    if spec0["plant"] != "rig":
+        raise ValueError("rig: the adaptation experiment drifts the virtual rig (plant = rig)")
+    spec_drifting = {**spec0, "drift": d.model_dump(mode="json")}
+    spec_settled = {**spec0, "drift": d.settled().model_dump(mode="json")}
+    out = Path(out)
+    (out / "timeseries").mkdir(parents=True, exist_ok=True)
+    old_threads = torch.get_num_threads()
+    if threads is not None and device == "cpu":
+        torch.set_num_threads(threads)
+    t_all = time.perf_counter()
+    wall: dict[str, float] = {}
+    try:
+        # 1. N_sim, the pre-drift N_err (with its data: the replay and the gate's original validation set)
+        t0 = time.perf_counter()
+        if surrogate_bundle is not None:
+            sim = load_bundle(Path(surrogate_bundle), device=device)
+        else:
+            from core.learning.train import train_surrogate
+
+            _stage(progress, 0.0, "datasets: analytical")
+            n_a, d_a = p.datasets["analytical"]
+            ds_a = _dataset(out / "datasets" / "analytical", {"plant": "analytical"}, n_a, d_a, seed, None)
+            _stage(progress, 0.05, "training N_sim")
+            tr = train_surrogate(ds_a, preset=preset, seed=seed, device=device,
+                                 progress=sub_callback(progress, 0.05, 0.2))  # fmt: skip
+            save_bundle(tr.model, out / "models" / "surrogate", {**tr.metadata, "metrics": tr.metrics})
+            sim = tr.model
+        n_r, d_r = p.datasets["rig"]
+        _stage(progress, 0.2, "datasets: the rig before the drift")
+        ds_r = _dataset(
+            out / "datasets" / "rig", spec0, n_r, d_r, seed + 1, sub_callback(progress, 0.2, 0.25)
+        )
+        _stage(progress, 0.25, "N_err before the drift")
+        comb_path = Path(combined_bundle) if combined_bundle is not None else out / "models" / "combined"
+        frozen = _error_model(comb_path, ds_r, sim, preset, seed, device, sub_callback(progress, 0.25, 0.35))
+        _stage(progress, 0.35, "datasets: the drifted rig")
+        ds_d = _dataset(out / "datasets" / "rig_drifted", spec_settled, n_r, d_r, seed + 2,
+                        sub_callback(progress, 0.35, 0.4))  # fmt: skip
+        _stage(progress, 0.4, "N_err on the drifted rig (offline)")
+        offline = _error_model(out / "models" / "combined_drifted", ds_d, sim, preset, seed, device,
+                               sub_callback(progress, 0.4, 0.55))  # fmt: skip
+        wall["models_s"] = time.perf_counter() - t0
+
+        # the original training / validation split, as train_error made it
+        runs = list(ds_r.runs)
+        sp = split_runs(runs, p.error.val_fraction, mode=p.error.split, seed=seed)
+        orig_train, orig_val = _views(sp.train), _views(sp.val)
+        first = first_original_error(frozen, orig_val)
+
+        # 2. the three runs on the drifting rig
+        ref = RandomStepsSpec(**{**DEFAULT_STEPS, **(steps or {}), "seed": seed})
+        results: dict[str, Any] = {}
+        metrics: dict[str, Any] = {}
+        adapter_log: list[dict[str, Any]] = []
+        pids: dict[str, int] = {}
+        spans = {"frozen": (0.55, 0.68), "adaptive": (0.68, 0.87), "offline": (0.87, 0.99)}
+        for role in ROLES:
+            t1 = time.perf_counter()
+            _stage(progress, spans[role][0], f"experiment {role}")
+            model = {"frozen": frozen, "adaptive": frozen, "offline": offline}[role]
+            bundle = comb_path if role != "offline" else out / "models" / "combined_drifted"
+            kw: dict[str, Any] = {}
+            worker = adapter = None
+            if role == "adaptive":
+                from core.experiments.control import RunControl
+
+                control = RunControl()
+                worker = RefitWorker(orig_train, orig_val, rc, base_config=p.error, first_original=first)
+                adapter = OnlineAdapter(control, model, worker, rc, p.control_dt)
+                control.add_row_sink(adapter.on_row)
+                kw["control"] = control
+            try:
+                res = _run(role, spec_drifting, model, ref, p, seed, device, bundle, context,
+                           sub_callback(progress, *spans[role]), _experiment, **kw)  # fmt: skip
+            finally:
+                if worker is not None:
+                    worker.close()
+            if adapter is not None:
+                adapter_log = adapter.history
+                pids = {"control": __import__("os").getpid(), **{f"refit_{h['number']}": h["pid"]
+                                                                 for h in adapter_log}}  # fmt: skip
+                for h in adapter_log:
+                    if h.get("model_version"):
+                        save_bundle(adapter.candidates[h["number"] - 1],
+                                    out / "models" / f"refit_{h['number']}",
+                                    {"kind": "combined", "parent": str(comb_path), "refit": h})  # fmt: skip
+                wall["adaptive_waited_s"] = adapter.waited_s
+            res.write_csv(out / "timeseries" / f"adapt_{role}.csv")
+            from core.data.mcap import save_plan
+
+            save_plan(res.plan, out / "timeseries", f"adapt_{role}.plan.npy")
+            (out / "timeseries" / f"adapt_{role}.events.json").write_text(
+                json.dumps(res.meta.get("events", []), default=str)
+            )
+            results[role] = res
+            metrics[role] = {**res.metrics, **after_drift_errors(res, d), "wall_s": time.perf_counter() - t1}
+            wall[f"{role}_s"] = metrics[role]["wall_s"]
+        summary = _summary(results, metrics, adapter_log, d, rc)
+        result = {
+            "preset": preset, "seed": seed, "device": device, "rig": spec0, "drift": d.model_dump(mode="json"),
+            "drift_starts": d.resolved_starts(), "drift_end_s": d.end_s(), "refit": rc.model_dump(mode="json"),
+            "reference": ref.model_dump(mode="json"), "experiments": metrics, "refits": adapter_log,
+            "first_model_original_error": first, "pids": pids, **summary,
+            "wall": {**wall, "total_s": time.perf_counter() - t_all}, "code_revision": code_revision(),
+        }  # fmt: skip
+        (out / "adapt.json").write_text(json.dumps(result, indent=2, default=_json_default))
+        (out / "adapt.md").write_text(adapt_markdown(result))
+        _stage(progress, 1.0, f"done in {time.perf_counter() - t_all:.0f} s")
+        return result
+    finally:
+        torch.set_num_threads(old_threads)
+
+
+def _run(role: str, spec: dict[str, Any], model: Any, ref: RandomStepsSpec, p: Any, seed: int, device: str,
+         bundle: Path, context: PlantContext | None, progress: ProgressCallback | None, experiment: Any,
+         control: Any = None) -> Any:  # fmt: skip
+    from core.experiments.run import run_experiment
+    from core.experiments.spec import ExperimentSpec
+
+    if control is None:
+        return experiment(f"adapt_{role}", spec, model, ref, p, seed, device, progress=progress,
+                          model_ref={"kind": "bundle", "path": str(bundle)}, context=context)  # fmt: skip
+    es = ExperimentSpec.model_validate({"plant": spec, "model": {"kind": "bundle", "path": str(bundle)},
+                                        "planner": p.planner_for(seed).model_dump(), "reference": ref.model_dump(),
+                                        "seed": seed})  # fmt: skip
+    return run_experiment(es, model=model, device=device, progress=progress, name=f"adapt_{role}",
+                          context=context, control=control)  # fmt: skip
+
+
+def _summary(results: dict[str, Any], metrics: dict[str, Any], log: list[dict[str, Any]], d: DriftConfig,
+             rc: RefitConfig) -> dict[str, Any]:  # fmt: skip
+    """The goals' figures: after-drift ratios, swap times, each swap's next second against the frozen run."""
+    after = {r: metrics[r]["mean_error_after_drift"] for r in ROLES}
+    ad, fr = results["adaptive"], results["frozen"]
+    err_a = np.linalg.norm(ad.ref - ad.q, axis=1)
+    err_f = np.linalg.norm(fr.ref - fr.q, axis=1)
+    swaps = []
+    for ev in ad.meta.get("events", []):
+        if ev.get("kind") != "model" or ev.get("step") is None:
+            continue
+        ts = float(ev["t"])
+        sel_a = (ad.t >= ts) & (ad.t < ts + 1.0)
+        sel_f = (fr.t >= ts) & (fr.t < ts + 1.0)
+        a, f = float(err_a[sel_a].mean()), float(err_f[sel_f].mean())
+        swaps.append({"t": ts, "step": ev["step"], "candidate": ev.get("candidate"), "model_version":
+                      ev.get("model_version"), "next_second_adaptive": a, "next_second_frozen": f,
+                      "next_second_ratio": a / f if f > 0 else float("nan")})  # fmt: skip
+    return {
+        "after_drift": after,
+        "adaptive_vs_offline": after["adaptive"] / after["offline"] if after["offline"] > 0 else float("nan"),
+        "adaptive_vs_frozen_reduction": 1.0 - after["adaptive"] / after["frozen"] if after["frozen"] > 0 else
+        float("nan"),
+        "swaps": swaps,
+        "worst_next_second_ratio": max((s["next_second_ratio"] for s in swaps), default=float("nan")),
+        "candidates": len(log),
+        "accepted": sum(1 for h in log if h["decision"]["accepted"]),
+    }  # fmt: skip
+
+
+def _json_default(o: object) -> object:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    return str(o)
+
+
+def adapt_markdown(r: dict[str, Any]) -> str:
+    """Table 2 for the three models, the goals and the refits, in Markdown."""
+    ex = r["experiments"]
+    lines = [
+        f"# Adaptation on a drifting rig (preset {r['preset']}, seed {r['seed']}, rig "
+        f"`{json.dumps({k: v for k, v in r['rig'].items() if v not in (None, {}, True) and k != 'dt_sim'})}`)",
+        "",
+        f"Drift: `{json.dumps({k: v for k, v in r['drift'].items() if v not in (None, 0, 0.0)})}`; "
+        f"starts {r['drift_starts']}, full from t = {r['drift_end_s']:g} s.",
+        "",
+        "| model | ITAE | mean error | median error | std | mean error before / during / after the drift | "
+        "step time ms |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    labels = {"frozen": "N_sim + N_err, frozen", "adaptive": "N_sim + N_err, refit online",
+              "offline": "N_sim + N_err retrained offline on the drifted rig"}  # fmt: skip
+    for role in ROLES:
+        m = ex[role]
+        lines.append(
+            f"| {labels[role]} | {m['itae']:.4f} | {m['mean_error']:.4f} | {m['median_error']:.4f} | "
+            f"{m['std_error']:.4f} | {m['mean_error_before_drift']:.4f} / {m['mean_error_during_drift']:.4f} / "
+            f"**{m['mean_error_after_drift']:.4f}** | {m.get('step_time_ms_median', float('nan')):.2f} |"
+        )
+    lines += [
+        "",
+        f"After the drift: adaptive / offline = **{r['adaptive_vs_offline']:.2f}** (goal ≤ 1.2); adaptive vs "
+        f"frozen: **{100 * r['adaptive_vs_frozen_reduction']:.0f} %** lower (goal ≥ 30 %).",
+        f"Refit candidates: {r['candidates']}, accepted: {r['accepted']}; worst next-second tracking after a swap, "
+        f"adaptive / frozen: {r['worst_next_second_ratio']:.2f}.",
+        "",
+        "| candidate | requested at (s) | answered at (s) | recent 2 s error: candidate / current (rad) | "
+        "original-set error (bound) | decision | swap at (s) | next second adaptive / frozen (rad) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    swaps = {s["candidate"]: s for s in r["swaps"]}
+    for h in r["refits"]:
+        dd = h["decision"]
+        sw = swaps.get(h["number"])
+        at = "" if sw is None else f"{sw['t']:.2f}"
+        nxt = "" if sw is None else f"{sw['next_second_adaptive']:.4f} / {sw['next_second_frozen']:.4f}"
+        verdict = "accepted" if dd["accepted"] else "rejected"
+        lines.append(
+            f"| {h['number']} | {h['t_request']:.1f} | {h['t_answer']:.1f} | {dd['candidate_recent']:.4f} / "
+            f"{dd['current_recent']:.4f} | {dd['candidate_original']:.4f} ({dd['original_bound']:.4f}) | "
+            f"{verdict} | {at} | {nxt} |"
+        )
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,395 @@
+"""Online refit of N_err while the robot runs, with a validation gate (beyond the paper; issue #17).
+
+The pieces, in the order the data flows:
+
+- :class:`RollingBuffer`: the measured steps of the running session (one row per control step: time s, measured
+  state (8,), command (4,) kPa) streamed in by the runner (``RunControl.add_row_sink``); it keeps the newest
+  ``RefitConfig.window_s`` and hands a snapshot out as a 50 Hz :class:`~core.data.format.Run`. Appending is all
+  the control loop does.
+- :func:`refit_error`: a candidate N_err, **warm-started** from the current one (its weights and normalisation),
+  trained by the same rollout loss and loop as Algorithm 2 (:func:`core.learning.train.fit`) on the recent
+  window (all but its newest ``holdout_s``) plus a replay of the original training runs (``replay_ratio`` × the
+  recent data's length, drawn with the request's seed), N_sim frozen.
+- :func:`gate`: the **validation gate**. The open-loop 2 s angle MAE (:func:`core.learning.evaluate.
+  rollout_angle_mae`, measured states) of the candidate and the current model on the held-out newest
+  ``holdout_s`` of data, and on the original validation runs. Accepted only if the candidate beats the current
+  model on the recent data by ``margin`` (relative) **and** its error on the original validation set is at most
+  ``original_bound`` × the *first* model's (so a chain of swaps cannot walk away from the robot it was trained on).
+- :class:`RefitWorker`: refit and gate in **another process** (``multiprocessing`` with ``spawn``; one worker,
+  one thread): the control process only snapshots the buffer, sends it, and swaps an accepted model in.
+- :class:`OnlineAdapter`: the schedule. Every ``every_s`` of plant time (once ``min_data_s`` is buffered) it
+  sends a request; when the answer comes it records the candidate and the gate decision as an event
+  (``RunControl.record_event("refit", ...)``) and, if accepted, hot-swaps it (``RunControl.swap_model``: between
+  two controller steps, warm start kept). ``latency_s`` = L (simulated runs): the answer takes effect exactly L s
+  of plant time after its request (plant time stands still while the worker is slower: a reproducible run);
+  None (real time): whenever it arrives, and the loop never waits.
+
+Units: s, rad, kPa; the model step is 0.02 s (:data:`core.state.DT_MODEL`).
+"""
+
+from __future__ import annotations
+
+import copy
+import multiprocessing as mp
+import os
+import threading
+import time
+from collections import deque
+from concurrent.futures import Future, ProcessPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field, StrictInt
+
+from core.data.format import Run
+from core.learning.config import Stage, TrainConfig
+from core.state import DT_MODEL
+
+#: The gate's horizon: the paper's open-loop 2 s angle error.
+GATE_HORIZON_S = 2.0
+
+
+class RefitConfig(BaseModel):
+    """How and when N_err is refit online, and the gate (module docstring). Units: s."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    window_s: float = Field(30.0, gt=0, le=3600, description="Recent data kept for a refit (s)")
+    holdout_s: float = Field(8.0, ge=2.5, le=600, description="Newest data held out for the gate (s)")
+    min_data_s: float = Field(16.0, gt=0, le=3600, description="Data buffered before the first refit (s)")
+    every_s: float = Field(8.0, gt=0, le=3600, description="Plant time between two refit requests (s)")
+    latency_s: float | None = Field(
+        4.0, ge=0, le=600, description="Simulated runs: plant time from request to swap (s); None: on arrival"
+    )
+    replay_ratio: float = Field(1.0, ge=0, le=10, description="Replayed original data per recent data")
+    stages: tuple[Stage, ...] = Field(
+        (Stage(horizon=5, epochs=3), Stage(horizon=20, epochs=3)), min_length=1, max_length=4
+    )
+    lr: float = Field(1e-3, gt=0, le=1)
+    batch_size: StrictInt = Field(128, ge=1, le=4096)
+    windows_per_epoch: StrictInt = Field(2048, ge=16, le=100_000)
+    patience: StrictInt = Field(
+        2, ge=1, le=100, description="Epochs without a better validation loss per stage"
+    )
+    margin: float = Field(0.05, ge=0, lt=1, description="Required relative gain on the recent held-out data")
+    original_bound: float = Field(
+        1.5, ge=1, le=100, description="Largest error on the original validation set, × the first model's"
+    )
+    seed: StrictInt = Field(0, ge=0, le=2**31 - 1, description="Seed of the replay draws and the training")
+
+    def train_config(self, base: TrainConfig | None = None) -> TrainConfig:
+        """The TrainConfig of one refit (the base model's training config with this schedule)."""
+        from core.learning.config import ERROR_PRESETS
+
+        cfg = base if base is not None else ERROR_PRESETS["quick"]
+        return cfg.model_copy(
+            update={"stages": self.stages, "lr": self.lr, "lr_decay": 1.0, "batch_size": self.batch_size,
+                    "windows_per_epoch": self.windows_per_epoch, "window_stride": 1,
+                    "patience": getattr(self, "patience", 2),
+                    "val_windows": 64, "zero_init_output": False, "augment": None, "final_eval": False}
+        )  # fmt: skip
+
+
+# ---------------------------------------------------------------------------------------------------- the data
+class RollingBuffer:
+    """The newest ``window_s`` of measured control steps (thread-safe; appending is O(1)).
+
+    ``control_dt`` (s) must divide the model step 0.02 s; a snapshot is decimated to 0.02 s."""
+
+    def __init__(self, window_s: float, control_dt: float) -> None:
+        ratio = DT_MODEL / control_dt
+        if abs(ratio - round(ratio)) > 1e-6 or ratio < 1:
+            raise ValueError(f"control_dt: {control_dt} s does not divide the model step {DT_MODEL} s")
+        self.control_dt = float(control_dt)
+        self._rows: deque[tuple[float, np.ndarray, np.ndarray]] = deque(
+            maxlen=round(window_s / control_dt) + 1
+        )
+        self._lock = threading.Lock()
+        self.total = 0
+
+    def append(self, t: float, x_meas: np.ndarray, u: np.ndarray) -> None:
+        """One control step: plant time t (s), the measured state x (8,) then, the command u (4,) kPa held after."""
+        row = (float(t), np.array(x_meas, dtype=float), np.array(u, dtype=float))
+        with self._lock:
+            self._rows.append(row)
+            self.total += 1
+
+    @property
+    def seconds(self) -> float:
+        """Length of the buffered data (s)."""
+        with self._lock:
+            return len(self._rows) * self.control_dt
+
+    def snapshot(self, name: str = "recent") -> Run:
+        """The buffered steps as one 50 Hz run (t from the session's clock)."""
+        with self._lock:
+            rows = list(self._rows)
+        if len(rows) < 2:
+            raise ValueError("buffer: fewer than two steps recorded")
+        t = np.array([r[0] for r in rows])
+        run = Run(t, np.stack([r[2] for r in rows]), np.stack([r[1] for r in rows]), None, name)
+        return run.at_rate(DT_MODEL) if self.control_dt < DT_MODEL * 0.99 else run
+
+
+def split_recent(run: Run, holdout_s: float) -> tuple[Run, Run]:
+    """(training part, held-out newest ``holdout_s``) of a recent run."""
+    n_hold = round(holdout_s / DT_MODEL)
+    if len(run.t) <= n_hold + 10:
+        raise ValueError(
+            f"recent: {len(run.t) * DT_MODEL:.1f} s of data, need more than holdout_s = {holdout_s} s"
+        )
+    cut = len(run.t) - n_hold
+    part = lambda lo, hi, nm: Run(run.t[lo:hi], run.u[lo:hi], run.x[lo:hi], None, nm)  # noqa: E731
+    return part(0, cut, f"{run.name}[train]"), part(cut, len(run.t), f"{run.name}[holdout]")
+
+
+def replay_runs(original: list[Run], seconds: float, seed: int, chunk_s: float = 5.0) -> list[Run]:
+    """``seconds`` of the original (50 Hz) runs in chunks of ``chunk_s``, drawn with ``seed``."""
+    if seconds <= 0 or not original:
+        return []
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x2E9A7]))
+    n = max(2, round(chunk_s / DT_MODEL))
+    out: list[Run] = []
+    for i in range(max(1, round(seconds / chunk_s))):
+        r = original[int(rng.integers(len(original)))]
+        if len(r.t) <= n:
+            lo, hi = 0, len(r.t)
+        else:
+            lo = int(rng.integers(0, len(r.t) - n))
+            hi = lo + n
+        xt = None if r.x_true is None else r.x_true[lo:hi]
+        out.append(Run(r.t[lo:hi], r.u[lo:hi], r.x[lo:hi], xt, f"replay_{i}"))
+    return out
+
+
+# ------------------------------------------------------------------------------------------- refit and the gate
+def refit_error(
+    current: Any,
+    train_runs: list[Run],
+    cfg: RefitConfig,
+    *,
+    seed: int,
+    base_config: TrainConfig | None = None,
+) -> tuple[Any, dict[str, Any]]:
+    """A candidate: ``current`` (a StepModel with an N_err) copied and its N_err trained further on ``train_runs``
+    (50 Hz, measured states). Returns (candidate in eval mode, training info: epochs, seconds, loss)."""
+    from core.learning.data import WindowSet, split_runs
+    from core.learning.networks import StepModel
+    from core.learning.train import fit
+
+    if not isinstance(current, StepModel) or current.err is None:
+        raise ValueError("model: online refit needs a learned model with an error network (N_err)")
+    tc = cfg.train_config(base_config)
+    model = copy.deepcopy(current).cpu()
+    model.freeze_base = True
+    if model.sim is not None:
+        for p in model.sim.parameters():
+            p.requires_grad_(False)
+    err = model.err
+    assert err is not None
+    for p in err.parameters():
+        p.requires_grad_(True)
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    sp = split_runs(train_runs, 0.15, mode="blocks", seed=seed, blocks_per_run=4)
+    t0 = time.perf_counter()
+    history, speed = fit(model, list(err.parameters()), WindowSet(sp.train), WindowSet(sp.val), tc, rng,
+                         torch.device("cpu"), None)  # fmt: skip
+    model.eval()
+    info = {"epochs": len(history), "train_seconds": time.perf_counter() - t0,
+            "val_loss": history[-1].get("best_val_loss", history[-1]["val_loss"]) if history else None,
+            "sample_steps": speed["train_sample_steps"]}  # fmt: skip
+    return model, info
+
+
+@dataclass
+class GateDecision:
+    """The gate's verdict on one candidate: errors are open-loop 2 s angle MAE (rad) on measured states."""
+
+    accepted: bool
+    reason: str
+    candidate_recent: float
+    current_recent: float
+    candidate_original: float
+    current_original: float
+    original_bound: float
+    margin: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+def gate(
+    candidate: Any, current: Any, holdout: list[Run], original_val: list[Run], cfg: RefitConfig,
+    first_original: float | None = None,
+) -> GateDecision:  # fmt: skip
+    """The validation gate (module docstring). ``first_original``: the first model's error on ``original_val``
+    (default: the current model's)."""
+    from core.learning.evaluate import rollout_angle_mae
+
+    def err(m: Any, runs: list[Run]) -> float:
+        return rollout_angle_mae(m, runs, GATE_HORIZON_S, truth=False, stride=10) if runs else float("nan")
+
+    c_rec, k_rec = err(candidate, holdout), err(current, holdout)
+    c_org, k_org = err(candidate, original_val), err(current, original_val)
+    ref = k_org if first_original is None else first_original
+    bound = cfg.original_bound * ref if np.isfinite(ref) else float("inf")
+    better = c_rec <= (1.0 - cfg.margin) * k_rec
+    kept = not np.isfinite(c_org) or c_org <= bound
+    if better and kept:
+        reason = "accepted"
+    elif not better:
+        reason = f"recent error {c_rec:.4f} is not {100 * cfg.margin:.0f} % below the current {k_rec:.4f}"
+    else:
+        reason = f"original-set error {c_org:.4f} exceeds the bound {bound:.4f}"
+    return GateDecision(better and kept, reason, c_rec, k_rec, c_org, k_org, bound, cfg.margin)
+
+
+@dataclass
+class RefitRequest:
+    """What the worker gets: the current model, the recent 50 Hz run, the plant time and a request number."""
+
+    number: int
+    t_request: float
+    model: Any
+    recent: Run
+    seed: int
+
+
+@dataclass
+class RefitAnswer:
+    """What the worker sends back: the candidate, the gate's decision, and where and how long it ran."""
+
+    number: int
+    t_request: float
+    candidate: Any
+    decision: GateDecision
+    info: dict[str, Any] = field(default_factory=dict)
+    pid: int = 0
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_init(original_train: list[Run], original_val: list[Run], cfg: RefitConfig,
+                 base_config: TrainConfig | None, first_original: float | None) -> None:  # fmt: skip
+    torch.set_num_threads(1)
+    _WORKER.update(train=original_train, val=original_val, cfg=cfg, base_config=base_config,
+                   first_original=first_original)  # fmt: skip
+
+
+def run_refit(req: RefitRequest) -> RefitAnswer:
+    """One refit and its gate (in the worker process; callable in-process for tests)."""
+    cfg: RefitConfig = _WORKER["cfg"]
+    t0 = time.perf_counter()
+    train_part, holdout = split_recent(req.recent, cfg.holdout_s)
+    recent_s = len(train_part.t) * DT_MODEL
+    replay = replay_runs(_WORKER["train"], cfg.replay_ratio * recent_s, req.seed)
+    cand, info = refit_error(
+        req.model, [train_part, *replay], cfg, seed=req.seed, base_config=_WORKER["base_config"]
+    )
+    dec = gate(cand, req.model, [holdout], _WORKER["val"], cfg, _WORKER["first_original"])
+    info.update(recent_s=recent_s, replay_s=sum(len(r.t) for r in replay) * DT_MODEL,
+                holdout_s=len(holdout.t) * DT_MODEL, seconds=time.perf_counter() - t0)  # fmt: skip
+    return RefitAnswer(req.number, req.t_request, cand, dec, info, os.getpid())
+
+
+class RefitWorker:
+    """Refits and gates in one separate process (``spawn``), never in the caller's (the control process).
+
+    original_train / original_val: the original N_err's training and validation runs (50 Hz views) for the replay
+    and the gate; first_original: the first model's error on original_val (None: measured by the gate each time
+    against the current model)."""
+
+    def __init__(self, original_train: list[Run], original_val: list[Run], cfg: RefitConfig, *,
+                 base_config: TrainConfig | None = None, first_original: float | None = None) -> None:  # fmt: skip
+        self.cfg = cfg
+        self._pool = ProcessPoolExecutor(
+            max_workers=1, mp_context=mp.get_context("spawn"), initializer=_worker_init,
+            initargs=(original_train, original_val, cfg, base_config, first_original),
+        )  # fmt: skip
+
+    def submit(self, req: RefitRequest) -> Future[RefitAnswer]:
+        return self._pool.submit(run_refit, req)
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+def first_original_error(model: Any, original_val: list[Run]) -> float:
+    """The first model's open-loop 2 s angle MAE (rad, measured states) on the original validation runs."""
+    from core.learning.evaluate import rollout_angle_mae
+
+    return rollout_angle_mae(model, original_val, GATE_HORIZON_S, truth=False, stride=10)
+
+
+# -------------------------------------------------------------------------------------------------- the schedule
+class OnlineAdapter:
+    """Feeds the buffer from the runner's rows, asks the worker for refits, records and swaps (module docstring).
+
+    control: the run's :class:`~core.experiments.control.RunControl`; model: the model the run starts with."""
+
+    def __init__(
+        self, control: Any, model: Any, worker: RefitWorker, cfg: RefitConfig, control_dt: float
+    ) -> None:
+        self.control, self.model, self.worker, self.cfg = control, model, worker, cfg
+        self.buffer = RollingBuffer(cfg.window_s, control_dt)
+        self._pending: tuple[RefitRequest, Future[RefitAnswer]] | None = None
+        self._t0: float | None = None
+        self._next_t = cfg.min_data_s
+        self._n = 0
+        #: One dict per answered request: number, request and answer plant time, decision, info, pid, swap version.
+        self.history: list[dict[str, Any]] = []
+        self.candidates: list[Any] = []
+        self.waited_s = 0.0
+
+    def on_row(self, t: float, x_meas: np.ndarray, u: np.ndarray, truth: np.ndarray | None = None) -> None:
+        """The runner's row sink: buffer the step, collect a due answer, send a due request."""
+        if self._t0 is None:
+            self._t0 = float(t)
+        rel = float(t) - self._t0
+        self.buffer.append(t, x_meas, u)
+        if self._pending is not None:
+            req, fut = self._pending
+            due = self.cfg.latency_s is not None and rel >= req.t_request + self.cfg.latency_s - 1e-9
+            if due and not fut.done():
+                w0 = time.perf_counter()
+                fut.result()  # simulated time: the plant waits for the worker (reproducible)
+                self.waited_s += time.perf_counter() - w0
+            if fut.done() and (self.cfg.latency_s is None or due):
+                self._pending = None
+                self._take(fut.result(), rel)
+        if (
+            self._pending is None
+            and rel >= self._next_t - 1e-9
+            and self.buffer.seconds >= self.cfg.min_data_s
+        ):
+            self._n += 1
+            req = RefitRequest(self._n, rel, self.model, self.buffer.snapshot(f"recent_{self._n}"),
+                               self.cfg.seed + self._n)  # fmt: skip
+            self._pending = (req, self.worker.submit(req))
+            self._next_t = rel + self.cfg.every_s
+
+    def _take(self, ans: RefitAnswer, rel: float) -> None:
+        rec: dict[str, Any] = {"number": ans.number, "t_request": ans.t_request, "t_answer": rel,
+                               "decision": ans.decision.to_dict(), "info": ans.info, "pid": ans.pid}  # fmt: skip
+        self.control.record_event("refit", candidate=ans.number, accepted=ans.decision.accepted,
+                                  reason=ans.decision.reason, t_request=ans.t_request,
+                                  recent_error=ans.decision.candidate_recent,
+                                  current_recent_error=ans.decision.current_recent,
+                                  original_error=ans.decision.candidate_original, pid=ans.pid)  # fmt: skip
+        self.candidates.append(ans.candidate)
+        if ans.decision.accepted:
+            rec["model_version"] = self.control.swap_model(
+                ans.candidate, label=f"refit {ans.number}", source="refit", candidate=ans.number,
+                t_request=ans.t_request,
+            )  # fmt: skip
+            self.model = ans.candidate
+        self.history.append(rec)
+
+    def close(self) -> None:
+        if self._pending is not None:
+            self._pending[1].cancel()
+        self._pending = None

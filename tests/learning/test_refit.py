@@ -1,0 +1,167 @@
+"""Online refit of N_err (core/learning/refit.py): the gate rejects a worse candidate and accepts a refit one, the
+refit runs in another process, a refit candidate is hot-swapped during a real-time run without losing a tick, and
+the adapter records every candidate, decision and swap at the step it took effect."""
+
+from __future__ import annotations
+
+import copy
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from core.control import NEMPC, NEMPCConfig
+from core.experiments.control import RunControl
+from core.experiments.references import StepReference
+from core.experiments.runner import run_closed_loop
+from core.learning import refit as rf
+from core.learning.config import PaperNetConfig, Stage
+from core.learning.data import WindowSet, standin_runs
+from core.learning.networks import PaperNet, StepModel, last_layer, set_normalisation
+from core.learning.train import normalisation_stats
+from tests.experiments.conftest import RelaxModel, RelaxPlant
+
+CFG = rf.RefitConfig(window_s=8.0, holdout_s=3.0, min_data_s=5.0, every_s=2.0, latency_s=1.0, replay_ratio=0.5,
+                     stages=(Stage(horizon=5, epochs=12),), windows_per_epoch=512, lr=5e-3, patience=12, margin=0.05,
+                     original_bound=100.0, seed=1)  # fmt: skip
+ROBOT_GAIN, MODEL_GAIN = 0.004, 0.003  # the robot has drifted away from the model's base
+FIRST = 0.02  # rad: the first model's error on the original validation set (this base is exact there)
+
+
+def _model(original: list) -> StepModel:
+    """analytical-style base (RelaxModel at the old gain) + a near-zero N_err normalised on the original runs."""
+    torch.manual_seed(0)
+    err = PaperNet(PaperNetConfig(x_hidden=16, u_hidden=16, out_hidden=32))
+    set_normalisation(err, normalisation_stats(WindowSet(original)))
+    with (
+        torch.no_grad()
+    ):  # small, not zero: a trained N_err is never exactly zero (and gradients reach every layer)
+        last_layer(err).weight.mul_(0.05)
+        last_layer(err).bias.zero_()
+    return StepModel(analytical=RelaxModel(gain=MODEL_GAIN), err=err, freeze_base=True).eval()
+
+
+@pytest.fixture(scope="module")
+def data() -> dict:
+    original = standin_runs(RelaxModel(gain=MODEL_GAIN), 2, 12.0, seed=1, hold_s=(0.2, 0.8))
+    recent = standin_runs(RelaxModel(gain=ROBOT_GAIN), 1, 10.0, seed=2, hold_s=(0.2, 0.8))[0]
+    recent.x_true = None
+    return {"original": original, "recent": recent, "model": _model(original)}
+
+
+def _answer(data: dict) -> rf.RefitAnswer:
+    rf._worker_init(data["original"], data["original"], CFG, None, FIRST)
+    return rf.run_refit(rf.RefitRequest(1, 10.0, data["model"], data["recent"], seed=3))
+
+
+def test_the_gate_rejects_a_deliberately_worse_candidate(data: dict) -> None:
+    cur = data["model"]
+    worse = copy.deepcopy(cur)
+    with torch.no_grad():
+        last_layer(worse.err).bias[4:8] = 1.0  # a wrong drift of the angles and their rates at every step
+    _, hold = rf.split_recent(data["recent"], CFG.holdout_s)
+    dec = rf.gate(worse, cur, [hold], data["original"], CFG)
+    assert not dec.accepted and dec.candidate_recent > dec.current_recent
+    assert "not 5 % below" in dec.reason
+    same = rf.gate(copy.deepcopy(cur), cur, [hold], data["original"], CFG)
+    assert not same.accepted  # no gain is not the required 5 % gain
+
+
+def test_a_refit_candidate_passes_the_gate_and_the_original_bound_can_stop_it(data: dict) -> None:
+    ans = _answer(data)
+    dec = ans.decision
+    assert dec.accepted, dec.reason
+    assert dec.candidate_recent < 0.95 * dec.current_recent
+    assert ans.info["recent_s"] == pytest.approx(7.0, abs=0.05) and ans.info["replay_s"] > 0
+    # the same candidate against a bound of 1.01 × a first model that was perfect on the original set
+    tight = CFG.model_copy(update={"original_bound": 1.01})
+    _, hold = rf.split_recent(data["recent"], CFG.holdout_s)
+    stopped = rf.gate(ans.candidate, data["model"], [hold], data["original"], tight, first_original=1e-6)
+    assert not stopped.accepted and "original-set error" in stopped.reason
+    # warm start: the candidate's N_sim-side base is the same object kind, its N_err moved, normalisation kept
+    assert torch.equal(ans.candidate.err.state_mean, data["model"].err.state_mean)
+    assert not torch.equal(last_layer(ans.candidate.err).weight, last_layer(data["model"].err).weight)
+
+
+def test_the_refit_runs_in_another_process(data: dict) -> None:
+    worker = rf.RefitWorker(data["original"], data["original"], CFG, first_original=FIRST)
+    try:
+        ans = worker.submit(rf.RefitRequest(1, 10.0, data["model"], data["recent"], seed=3)).result(
+            timeout=600
+        )
+    finally:
+        worker.close()
+    assert ans.pid != os.getpid() and ans.pid > 0
+    assert ans.decision.accepted == _answer(data).decision.accepted  # the same seed, the same verdict
+
+
+PLANNER = NEMPCConfig(population=48, horizon=4, dt=0.02, control_dt=0.02, seed=3)
+REF = StepReference([[0.3, -0.2], [-0.2, 0.4], [0.1, 0.3], [-0.3, -0.1], [0.2, 0.2]], hold_s=2.0)
+
+
+def test_a_real_refit_candidate_swapped_during_an_asynchronous_real_time_run_loses_no_tick(
+    data: dict,
+) -> None:
+    cand = _answer(data).candidate
+    control = RunControl()
+    model = data["model"]
+    ctrl = control.wrap(NEMPC(model, PLANNER), model=model)
+    import threading
+
+    timer = threading.Timer(0.3, lambda: control.swap_model(cand, label="refit 1", source="refit"))
+    timer.start()
+    try:
+        res = run_closed_loop(
+            RelaxPlant(gain=ROBOT_GAIN), ctrl, REF, duration_s=0.8, control_dt=0.02, mode="realtime",
+            planning="async", max_plan_age_s=5.0, control=control,
+        )  # fmt: skip
+    finally:
+        timer.cancel()
+    assert "safety_stop" not in res.meta
+    assert len(res.t) + res.metrics["ticks_skipped"] == res.metrics["control_ticks"]
+    mv = res.model_version
+    assert mv is not None and mv[0] == 0 and mv[-1] == 1 and np.all(np.diff(mv) >= 0)
+    (ev,) = res.meta["events"]
+    assert ev["source"] == "refit" and ev["step"] == int(np.flatnonzero(mv == 1)[0])
+
+
+def test_the_adapter_refits_in_a_worker_records_every_decision_and_swaps_at_the_set_latency(
+    data: dict,
+) -> None:
+    control = RunControl()
+    model = data["model"]
+    cfg = CFG.model_copy(update={"margin": 0.0})  # the gate's margin is tested above; here: any gain swaps
+    worker = rf.RefitWorker(data["original"], data["original"], cfg, first_original=FIRST)
+    adapter = rf.OnlineAdapter(control, model, worker, cfg, 0.02)
+    control.add_row_sink(adapter.on_row)
+    ctrl = control.wrap(NEMPC(model, PLANNER), model=model)
+    try:
+        res = run_closed_loop(RelaxPlant(gain=ROBOT_GAIN), ctrl, REF, duration_s=9.0, control_dt=0.02,
+                              control=control)  # fmt: skip
+    finally:
+        worker.close()
+    assert len(res.t) == 450  # simulated time: every step ran, the loop waited for the worker where it had to
+    refits = [e for e in res.meta["events"] if e["kind"] == "refit"]
+    swaps = [e for e in res.meta["events"] if e["kind"] == "model"]
+    assert len(refits) == len(adapter.history) >= 2  # requests at 5 s and 7 s of plant time (+1 s latency)
+    assert all(e["pid"] != os.getpid() for e in refits)
+    assert [h["t_request"] for h in adapter.history][:2] == pytest.approx([5.0, 7.0], abs=0.021)
+    assert len(swaps) == sum(e["accepted"] for e in refits) >= 1, [e["reason"] for e in refits]
+    for h, e in zip([h for h in adapter.history if h["decision"]["accepted"]], swaps, strict=True):
+        # answered at t_request + latency (the row logged then); the swap is the next row's plan
+        assert h["t_answer"] == pytest.approx(h["t_request"] + CFG.latency_s, abs=0.021)
+        assert e["t"] == pytest.approx(h["t_answer"] + 0.02, abs=1e-6)
+        assert res.model_version is not None and res.model_version[e["step"] - 1] == e["model_version"] - 1
+
+
+def test_a_refit_needs_an_error_network_and_enough_data(data: dict) -> None:
+    with pytest.raises(ValueError, match="error network"):
+        rf.refit_error(RelaxModel(), [data["recent"]], CFG, seed=0)
+    short = rf.RollingBuffer(10.0, 0.02)
+    for k in range(100):
+        short.append(0.02 * k, np.zeros(8), np.zeros(4))
+    with pytest.raises(ValueError, match="holdout_s"):
+        rf.split_recent(short.snapshot(), CFG.holdout_s)
+    with pytest.raises(ValueError, match="control_dt"):
+        rf.RollingBuffer(10.0, 0.03)
