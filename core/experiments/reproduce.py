@@ -569,6 +569,7 @@ def reproduce(
     planners: tuple[str, ...] = ("nempc",),
     mode: str = "simulated",
     planning: str = "sync",
+    adapt: dict[str, Any] | None = None,
     planner_budgets: tuple[int, ...] | None = None,
 ) -> dict[str, Any]:
     """Run the pipeline (module docstring) and return the content of ``out/results.json``.
@@ -585,7 +586,14 @@ def reproduce(
     With several planners, ``figures/planner_compute.png`` and ``planner_compute.json`` (quality against compute,
     :mod:`core.experiments.planner_figures`) at the preset's budget; ``planner_budgets``: also at these rollout
     budgets, with the combined model on the rig (4 planners × budgets more experiments).
+    adapt: instead, the adaptation experiment on a drifting rig (:func:`core.experiments.adapt.adapt`; its keyword
+    arguments: ``drift``, ``refit``, ``steps``, ``combined_bundle``); returns ``out/adapt.json``'s content.
     """
+    if adapt is not None:  # the combined model frozen / refit online / retrained offline on a drifting rig
+        from core.experiments.adapt import adapt as run_adapt
+
+        return run_adapt(preset, out, seed, device, rig, progress, surrogate_bundle=surrogate_bundle,
+                         threads=threads, context=context, **adapt)  # fmt: skip
     if mode not in ("simulated", "realtime"):
         raise ValueError(f"mode: {mode!r} is not simulated or realtime")
     loop = {"mode": mode, "planning": planning} if mode == "realtime" else None
