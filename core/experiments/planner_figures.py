@@ -232,6 +232,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--models", default="combined", help="surrogate and/or combined, comma-separated")
     ap.add_argument("--steps", type=int, default=None, help="step targets (default: the preset's)")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    ap.add_argument("--preset", default=None, help="without results.json yet: the preset the models are of")
+    ap.add_argument("--seed", type=int, default=0, help="with --preset: the seed of the references")
+    ap.add_argument(
+        "--rig", default=None, help='with --preset: RigConfig overrides JSON, e.g. {"instance_seed": 3}'
+    )
     args = ap.parse_args(argv)
 
     def fail(msg: str) -> int:
@@ -239,8 +244,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
 
     results_path = args.src / "results.json"
-    if not results_path.is_file():
-        return fail(f"--from: {results_path} not found (run softmpc reproduce first)")
+    if not results_path.is_file() and args.preset is None:
+        return fail(f"--from: {results_path} not found (run softmpc reproduce first, or give --preset)")
     try:
         budgets = _int_list("--budgets", args.budgets)
     except SystemExit as exc:
@@ -262,7 +267,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     from core.learning.loader import BundleModelRef, load_model
 
     torch.set_num_threads(max(1, args.threads))
-    result = json.loads(results_path.read_text())
+    if args.preset is not None:  # the models of a reproduce still running (its results.json not written yet)
+        from core.experiments.reproduce import rig_spec
+
+        try:
+            p = get_preset(args.preset)
+            rig = rig_spec(json.loads(args.rig) if args.rig else None)
+        except ValueError as exc:
+            return fail(f"--preset/--rig: {str(exc).splitlines()[0]}")
+        result: dict[str, Any] = {"preset": p.name, "seed": args.seed, "rig": rig, "experiments": {}}
+    else:
+        result = json.loads(results_path.read_text())
     p, seed = get_preset(result["preset"]), int(result["seed"])
     models = {
         k: load_model(BundleModelRef(path=str(args.src / "models" / MODEL_DIRS[k]))).eval()
