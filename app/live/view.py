@@ -33,6 +33,7 @@ import numpy as np
 import viser
 import viser.uplot
 
+from app.live.monitor import ModelMonitor
 from app.live.planner_panel import PlannerFolder
 from app.live.receiver import FrameReceiver, LiveStream
 from app.live.replay import ApiCatalog, ArtifactCatalog, Catalog, ReplayEntry, Timeseries
@@ -176,6 +177,7 @@ class _Panel:
         with gui.add_folder("Angles vs reference (rad)", expand_by_default=False):
             self.plot_u = gui.add_uplot((t0, nan2, nan2), series_u, title="θ (u)", scales=scales, aspect=2.0)
             self.plot_v = gui.add_uplot((t0, nan2, nan2), series_v, title="φ (v)", scales=scales, aspect=2.0)
+        self.monitor = ModelMonitor(gui)  # predicted vs measured over the last second (app/live/monitor.py)
         with gui.add_folder("Replay", expand_by_default=False):
             self.replay_md = gui.add_markdown("Select a finished experiment to replay it.")
             self.slider = gui.add_slider(
@@ -371,6 +373,7 @@ class _Panel:
 
     def _draw(self, frame: dict[str, Any]) -> None:
         self.scene.show_frame(frame)
+        self.monitor.on_frame(frame)
         self.view._drawn()
         x = np.asarray(frame["x_meas"], dtype=float)
         for bar, p in zip(self.pressure_bars, x[:4], strict=True):

@@ -16,11 +16,14 @@ PREFIX/plan            softmpc.Plan                the best member's predicted a
                                                    (``plan.npy``), always ``u_end``, ``v_end`` and ``cost``
 PREFIX/timing          softmpc.Timing              step_time_ms, deadline_miss, and where recorded state_seq,
                                                    latency_s, plan_age_s, send_lag_s
-PREFIX/metrics         softmpc.Metrics             tracking_error rad (|ref − q|), running mean_error rad, cost
+PREFIX/metrics         softmpc.Metrics             tracking_error rad (|ref − q|), running mean_error rad, cost, and
+                                                   where recorded model_error_1 / model_error_h rad (the applied
+                                                   plan's one-step and horizon-end error) and model_version
 PREFIX/metrics/summary softmpc.Summary             one message at the last step: the run's summary metrics
 PREFIX/tf              foxglove.FrameTransforms    ``base`` → ``tip`` (measured) and ``tip_true`` (PCC kinematics)
 PREFIX/scene           foxglove.SceneUpdate        the joint's centre line and the predicted tip path, in ``base``
-PREFIX/events          softmpc.Event               only where a run recorded events (model swaps ...)
+PREFIX/events          softmpc.Event               only where a run recorded events: model swaps (kind ``model``),
+                                                   refit gate decisions (``refit``), planner changes ...
 PREFIX/extra           softmpc.Extra               only where the time series has columns not listed above
 =====================  ==========================  ===================================================================
 
@@ -31,7 +34,8 @@ known, is in the file's ``softmpc`` metadata record. Each experiment's ``result.
 Sources (:func:`load_experiments`): an experiment's artifact directory (``timeseries.parquet`` or
 ``timeseries.csv`` with the columns of :meth:`core.experiments.runner.ExperimentResult.columns`, ``result.json``
 and optionally ``plan.npy`` (N, T+1, 2) rad), a ``softmpc reproduce`` output folder (``results.json`` +
-``timeseries/<name>.csv`` and optionally ``timeseries/<name>.plan.npy``: all its experiments) or a fanned-out reproduce folder (``seed-S_instance-I/`` folders:
+``timeseries/<name>.csv`` and optionally ``timeseries/<name>.plan.npy`` and ``<name>.events.json``: all its
+experiments; a ``reproduce --adapt`` folder with ``adapt.json`` alike) or a fanned-out reproduce folder (``seed-S_instance-I/`` folders:
 topics ``/seed-S_instance-I/<name>/...``).
 """
 
@@ -56,6 +60,8 @@ PLAN_FILE = "plan.npy"
 TIMESERIES_FILES = ("timeseries.parquet", "timeseries.csv")
 #: Columns that go to /timing besides step_time_ms and deadline_miss (where a run records them).
 TIMING_PATTERN = re.compile(r"(plan_age|latency|send_lag|state_seq|jitter|ticks_skipped)", re.IGNORECASE)
+#: Columns that go to /metrics where a run records them: the closed-loop model errors (rad) and the model version.
+MODEL_COLUMNS = ("model_error_1", "model_error_h", "model_version")
 #: Columns read as events (a nonzero value at a step is one /events message), e.g. a model swap.
 EVENT_PATTERN = re.compile(r"^(event.*|.*swap.*)$", re.IGNORECASE)
 #: Joint length (m) for the kinematics shown in /tf and /scene (the kinematics module's default).
@@ -180,14 +186,15 @@ def load_experiment_dir(path: str | Path, name: str | None = None) -> RecordedEx
 def load_reproduce_dir(path: str | Path, prefix: str = "") -> list[RecordedExperiment]:
     """Every experiment of a ``softmpc reproduce`` output folder (``results.json`` + ``timeseries/*.csv``)."""
     path = Path(path)
-    results, _text = _load_json(path / "results.json")
+    name = "results.json" if (path / "results.json").is_file() else "adapt.json"
+    results, _text = _load_json(path / name)
     ran: dict[str, Any] = results["experiments"] if isinstance(results.get("experiments"), dict) else {}
     files = {p.stem: p for p in sorted((path / "timeseries").glob("*.csv"))}
     order = [n for n in ran if n in files] + [n for n in files if n not in ran]
-    dt = _plan_dt(results.get("controller"))
+    dt = _plan_dt(results.get("controller")) or (0.02 if name == "adapt.json" else None)
     out = []
     for n in order:
-        metrics = dict(ran.get(n) or {})
+        metrics = dict(ran.get(n) or ran.get(n.removeprefix("adapt_")) or {})
         meta = {
             "name": n,
             "preset": results.get("preset"),
@@ -195,6 +202,11 @@ def load_reproduce_dir(path: str | Path, prefix: str = "") -> list[RecordedExper
             "rig": results.get("rig"),
         }
         cols = _read_table(files[n])
+        ev_file = (
+            path / "timeseries" / f"{n}.events.json"
+        )  # model swaps and refit decisions (reproduce --adapt)
+        if ev_file.is_file():
+            meta["events"] = json.loads(ev_file.read_text())
         out.append(
             RecordedExperiment(
                 name=f"{prefix}{n}",
@@ -216,7 +228,9 @@ def load_experiments(path: str | Path) -> list[RecordedExperiment]:
         raise ExportError(f"{path}: not a directory")
     if any((path / f).is_file() for f in TIMESERIES_FILES):
         return [load_experiment_dir(path)]
-    if (path / "results.json").is_file() and (path / "timeseries").is_dir():
+    if ((path / "results.json").is_file() or (path / "adapt.json").is_file()) and (
+        path / "timeseries"
+    ).is_dir():
         found = load_reproduce_dir(path)
     else:
         found = []
@@ -333,7 +347,16 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         ("timestamp", "t"),
     ),
     "softmpc.Metrics": _obj(
-        {"timestamp": TIME, "t": NUM, "tracking_error": VAL, "mean_error": VAL, "cost": VAL},
+        {
+            "timestamp": TIME,
+            "t": NUM,
+            "tracking_error": VAL,
+            "mean_error": VAL,
+            "cost": VAL,
+            "model_error_1": VAL,
+            "model_error_h": VAL,
+            "model_version": VAL,
+        },
         ("timestamp", "t", "tracking_error", "mean_error"),
     ),
     "softmpc.Summary": _obj(
@@ -487,6 +510,9 @@ def _experiment_messages(
     cost = _col(cols, "cost", n)
     step_ms = _col(cols, "step_time_ms", n)
     miss = _col(cols, "deadline_miss", n)
+    # the model's error in closed loop and the model version (a hot swap raises it): on /metrics
+    model_cols = [c for c in MODEL_COLUMNS if c in cols]
+    used |= set(model_cols)
     timing_cols = [c for c in cols if c not in used and TIMING_PATTERN.search(c)]
     event_cols = [c for c in cols if c not in used and EVENT_PATTERN.match(c)]
     used |= set(timing_cols) | set(event_cols)
@@ -543,7 +569,8 @@ def _experiment_messages(
             timing[c] = _finite(float(cols[c][k]))
         yield f"{prefix}/timing", ns_k, timing
         yield f"{prefix}/metrics", ns_k, {"timestamp": st, "t": tk, "tracking_error": _finite(float(err[k])),
-                                          "mean_error": float(mean_err[k]), "cost": _finite(cost[k])}  # fmt: skip
+                                          "mean_error": float(mean_err[k]), "cost": _finite(cost[k]),
+                                          **{c: _finite(float(cols[c][k])) for c in model_cols}}  # fmt: skip
         transforms = [_transform(st, base, child, tip_m[k], quat_m[k])]
         if tip_t is not None and quat_t is not None:
             transforms.append(_transform(st, base, child_true, tip_t[k], quat_t[k]))

@@ -517,6 +517,7 @@ def run_closed_loop(
                 "step_time_ms": compute * 1e3,
                 "step": k,
                 **latest_model_errors(log_rows.plan, log_rows.xm, round(model_dt / control_dt)),
+                "model_version": _versions(controller)[1],
                 **extra,
             },
         }
