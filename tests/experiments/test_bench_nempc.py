@@ -54,6 +54,7 @@ def test_the_json_names_the_cpu_and_skips_emulated_bfloat16(
     assert text.exit_code == 0, text.output
     assert text.stdout.strip().splitlines()[-1] == BF16_SKIPPED
     assert "avx512_bf16=False" in text.stdout and "gemm_shape                   32 × 505 × 505" in text.stdout
+    assert "gemm_shapes                  32 × 505 × 505, 32 × 512 × 512" in text.stdout
 
 
 def test_bfloat16_runs_where_native_and_when_forced(
