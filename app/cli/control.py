@@ -236,6 +236,10 @@ def register(cli: typer.Typer) -> None:
         if preset not in PRESETS:
             fail(f"--preset: {preset!r} is not one of {', '.join(PRESETS)}")
         rig_over = parse_json("--rig", rig, None)
+        if rig_over is not None and not isinstance(rig_over, dict):
+            fail("--rig: must be a JSON object")
+        if (rig_over or {}).get("plant", "rig") != "rig":
+            fail("--rig: the adaptation experiment drifts the virtual rig (plant = rig)")
         typed: dict[str, Any] = {}
         for flag, text, cls in (("--drift", drift, DriftConfig), ("--refit", refit, RefitConfig)):
             body = parse_json(flag, text, None)

@@ -34,22 +34,22 @@ from core.progress import ProgressCallback, ProgressEvent, sub_callback
 from core.state import DT_MODEL
 from core.version import code_revision
 
-#: The documented drift profile (docs/learning.md): from 8 s to 16 s the bellows stiffen by 40 %, the rest
-#: configuration creeps by (+0.15, −0.10) rad, chamber 2 starts to leak (0.3 /s) and a 0.4 kg payload is added.
+#: The documented drift profile (docs/learning.md): from 6 s to 12 s the bellows stiffen by 40 %, the rest
+#: configuration creeps by (+0.15, −0.10) rad and chamber 2 starts to leak (0.3 /s); at 9 s a 0.4 kg payload.
 DEFAULT_DRIFT = DriftConfig(
-    stiffness={"start_s": 8.0, "duration_s": 8.0, "scale": 1.4},
-    rest_offset={"start_s": 8.0, "duration_s": 8.0, "delta": (0.15, -0.10)},
-    leak={"start_s": 8.0, "duration_s": 8.0, "chamber": 2, "rate": 0.3},
-    payload={"start_s": 12.0, "duration_s": 0.0, "mass_kg": 0.4},
+    stiffness={"start_s": 6.0, "duration_s": 6.0, "scale": 1.4},
+    rest_offset={"start_s": 6.0, "duration_s": 6.0, "delta": (0.15, -0.10)},
+    leak={"start_s": 6.0, "duration_s": 6.0, "chamber": 2, "rate": 0.3},
+    payload={"start_s": 9.0, "duration_s": 0.0, "mass_kg": 0.4},
 )
 #: The online refit of the documented runs.
 DEFAULT_REFIT = RefitConfig(
-    window_s=24.0, holdout_s=6.0, min_data_s=12.0, every_s=6.0, latency_s=4.0, replay_ratio=0.5,
+    window_s=20.0, holdout_s=5.0, min_data_s=10.0, every_s=5.0, latency_s=3.0, replay_ratio=0.5,
     original_bound=3.0, lr=2e-3, windows_per_epoch=3072,
     stages=(Stage(horizon=5, epochs=3), Stage(horizon=10, epochs=3), Stage(horizon=20, epochs=3)),
 )  # fmt: skip
-#: Reference of the three runs: 16 random steps held 4 s (64 s), targets in ±0.8 rad.
-DEFAULT_STEPS = {"n": 16, "hold_s": 4.0, "bound": 0.8}
+#: Reference of the three runs: 10 random steps held 4 s (40 s), targets in ±0.8 rad.
+DEFAULT_STEPS = {"n": 10, "hold_s": 4.0, "bound": 0.8}
 ROLES = ("frozen", "adaptive", "offline")
 
 
@@ -115,18 +115,21 @@ def adapt(
     combined_bundle: str | Path | None = None,
     threads: int | None = 1,
     context: PlantContext | None = None,
+    parallel: bool = True,
 ) -> dict[str, Any]:
     """Run the three experiments (module docstring) and return the content of ``out/adapt.json``.
 
     rig: RigConfig overrides of the robot (its ``drift`` is replaced by ``drift``); surrogate_bundle /
     combined_bundle: reuse this N_sim / this pre-drift combined model (its training data is regenerated with the
-    same seed when not under ``out/datasets``); steps: RandomStepsSpec fields of the reference."""
+    same seed when not under ``out/datasets``); steps: RandomStepsSpec fields of the reference; parallel: run the
+    frozen and the offline experiment in two spawned processes beside the adaptive one (the same results: each
+    run is seeded and simulated)."""
     import torch
 
-    from core.experiments.reproduce import _experiment, rig_spec
+    from core.experiments.reproduce import rig_spec
     from core.learning.bundle import load_bundle, save_bundle
     from core.learning.data import split_runs
-    from core.learning.refit import OnlineAdapter, RefitWorker, first_original_error
+    from core.learning.refit import first_original_error
 
     p = get_preset(preset)
     d = (
@@ -141,9 +144,9 @@ def adapt(
         if refit
         else DEFAULT_REFIT
     )
-    spec0 = rig_spec({**(rig or {}), "drift": None})
-    if spec0["plant"] != "rig":
+    if (rig or {}).get("plant", "rig") != "rig":
         raise ValueError("rig: the adaptation experiment drifts the virtual rig (plant = rig)")
+    spec0 = rig_spec({**(rig or {}), "drift": None})
     spec_drifting = {**spec0, "drift": d.model_dump(mode="json")}
     spec_settled = {**spec0, "drift": d.settled().model_dump(mode="json")}
     out = Path(out)
@@ -198,47 +201,41 @@ def adapt(
         adapter_log: list[dict[str, Any]] = []
         pids: dict[str, int] = {}
         spans = {"frozen": (0.55, 0.68), "adaptive": (0.68, 0.87), "offline": (0.87, 0.99)}
-        for role in ROLES:
-            t1 = time.perf_counter()
-            _stage(progress, spans[role][0], f"experiment {role}")
-            model = {"frozen": frozen, "adaptive": frozen, "offline": offline}[role]
-            bundle = comb_path if role != "offline" else out / "models" / "combined_drifted"
-            kw: dict[str, Any] = {}
-            worker = adapter = None
-            if role == "adaptive":
-                from core.experiments.control import RunControl
+        bundles = {"frozen": comb_path, "adaptive": comb_path, "offline": out / "models" / "combined_drifted"}
+        pool = None
+        futures: dict[str, Any] = {}
+        if parallel:  # the frozen and the offline run in two more processes while the adaptive one runs here
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
 
-                control = RunControl()
-                worker = RefitWorker(orig_train, orig_val, rc, base_config=p.error, first_original=first)
-                adapter = OnlineAdapter(control, model, worker, rc, p.control_dt)
-                control.add_row_sink(adapter.on_row)
-                kw["control"] = control
-            try:
-                res = _run(role, spec_drifting, model, ref, p, seed, device, bundle, context,
-                           sub_callback(progress, *spans[role]), _experiment, **kw)  # fmt: skip
-            finally:
-                if worker is not None:
-                    worker.close()
-            if adapter is not None:
-                adapter_log = adapter.history
-                pids = {"control": __import__("os").getpid(), **{f"refit_{h['number']}": h["pid"]
-                                                                 for h in adapter_log}}  # fmt: skip
-                for h in adapter_log:
-                    if h.get("model_version"):
-                        save_bundle(adapter.candidates[h["number"] - 1],
-                                    out / "models" / f"refit_{h['number']}",
-                                    {"kind": "combined", "parent": str(comb_path), "refit": h})  # fmt: skip
-                wall["adaptive_waited_s"] = adapter.waited_s
-            res.write_csv(out / "timeseries" / f"adapt_{role}.csv")
-            from core.data.mcap import save_plan
+            pool = ProcessPoolExecutor(max_workers=2, mp_context=mp.get_context("spawn"))
+            for role in ("frozen", "offline"):
+                futures[role] = pool.submit(_role_process, role, spec_drifting, str(bundles[role]),
+                                            ref.model_dump(mode="json"), preset, seed, device)  # fmt: skip
+        try:
+            for role in ("adaptive", "frozen", "offline") if parallel else ROLES:
+                t1 = time.perf_counter()
+                _stage(progress, spans[role][0], f"experiment {role}")
+                if role in futures:
+                    res, wall_role = futures[role].result()
+                else:
+                    res = _one(role, spec_drifting, frozen if role != "offline" else offline, ref, p, seed,
+                               device, bundles[role], context, sub_callback(progress, *spans[role]), orig_train,
+                               orig_val, rc, first, out, comb_path, wall, adapter_log, pids)  # fmt: skip
+                    wall_role = time.perf_counter() - t1
+                res.write_csv(out / "timeseries" / f"adapt_{role}.csv")
+                from core.data.mcap import save_plan
 
-            save_plan(res.plan, out / "timeseries", f"adapt_{role}.plan.npy")
-            (out / "timeseries" / f"adapt_{role}.events.json").write_text(
-                json.dumps(res.meta.get("events", []), default=str)
-            )
-            results[role] = res
-            metrics[role] = {**res.metrics, **after_drift_errors(res, d), "wall_s": time.perf_counter() - t1}
-            wall[f"{role}_s"] = metrics[role]["wall_s"]
+                save_plan(res.plan, out / "timeseries", f"adapt_{role}.plan.npy")
+                (out / "timeseries" / f"adapt_{role}.events.json").write_text(
+                    json.dumps(res.meta.get("events", []), default=str)
+                )
+                results[role] = res
+                metrics[role] = {**res.metrics, **after_drift_errors(res, d), "wall_s": wall_role}
+                wall[f"{role}_s"] = wall_role
+        finally:
+            if pool is not None:
+                pool.shutdown(wait=True, cancel_futures=True)
         summary = _summary(results, metrics, adapter_log, d, rc)
         result = {
             "preset": preset, "seed": seed, "device": device, "rig": spec0, "drift": d.model_dump(mode="json"),
@@ -253,6 +250,55 @@ def adapt(
         return result
     finally:
         torch.set_num_threads(old_threads)
+
+
+def _one(role: str, spec: dict[str, Any], model: Any, ref: RandomStepsSpec, p: Any, seed: int, device: str,
+         bundle: Path, context: PlantContext | None, progress: ProgressCallback | None, orig_train: list[Run],
+         orig_val: list[Run], rc: RefitConfig, first: float, out: Path, comb_path: Path, wall: dict[str, float],
+         adapter_log: list[dict[str, Any]], pids: dict[str, int]) -> Any:  # fmt: skip
+    """One of the three runs in this process (the adaptive one with its refit worker and adapter)."""
+    import os
+
+    from core.experiments.reproduce import _experiment
+    from core.learning.bundle import save_bundle
+    from core.learning.refit import OnlineAdapter, RefitWorker
+
+    if role != "adaptive":
+        return _run(role, spec, model, ref, p, seed, device, bundle, context, progress, _experiment)
+    from core.experiments.control import RunControl
+
+    control = RunControl()
+    worker = RefitWorker(orig_train, orig_val, rc, base_config=p.error, first_original=first)
+    adapter = OnlineAdapter(control, model, worker, rc, p.control_dt)
+    control.add_row_sink(adapter.on_row)
+    try:
+        res = _run(role, spec, model, ref, p, seed, device, bundle, context, progress, _experiment, control)
+    finally:
+        worker.close()
+    adapter_log.extend(adapter.history)
+    pids.update({"control": os.getpid(), **{f"refit_{h['number']}": h["pid"] for h in adapter.history}})
+    for h in adapter.history:
+        if h.get("model_version"):
+            save_bundle(adapter.candidates[h["number"] - 1], out / "models" / f"refit_{h['number']}",
+                        {"kind": "combined", "parent": str(comb_path), "refit": h})  # fmt: skip
+    wall["adaptive_waited_s"] = adapter.waited_s
+    return res
+
+
+def _role_process(role: str, spec: dict[str, Any], bundle: str, ref: dict[str, Any], preset: str, seed: int,
+                  device: str) -> tuple[Any, float]:  # fmt: skip
+    """The frozen or the offline run in a process of its own: (result, wall s)."""
+    import torch
+
+    from core.experiments.reproduce import _experiment
+    from core.learning.bundle import load_bundle
+
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    model = load_bundle(Path(bundle), device=device)
+    res = _run(role, spec, model, RandomStepsSpec(**ref), get_preset(preset), seed, device, Path(bundle), None,
+               None, _experiment)  # fmt: skip
+    return res, time.perf_counter() - t0
 
 
 def _run(role: str, spec: dict[str, Any], model: Any, ref: RandomStepsSpec, p: Any, seed: int, device: str,

@@ -1,0 +1,110 @@
+"""``reproduce --adapt`` (core/experiments/adapt.py): the after-drift errors, each swap's next second against the
+frozen run, the report, the documented profile, and the CLI's refusals."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from app.cli.main import cli
+from core.experiments.adapt import (
+    DEFAULT_DRIFT,
+    DEFAULT_REFIT,
+    DEFAULT_STEPS,
+    _summary,
+    adapt_markdown,
+    after_drift_errors,
+)
+from core.experiments.references import RandomStepsSpec, make_reference
+from core.experiments.runner import ExperimentResult
+from core.plants.rig.drift import DriftConfig
+
+DRIFT = DriftConfig(stiffness={"start_s": 2.0, "duration_s": 2.0, "scale": 1.5})
+
+
+def _result(err: np.ndarray, events: list | None = None) -> ExperimentResult:
+    """A run whose tracking error is ``err`` (N,) rad on u, at 50 Hz."""
+    n = len(err)
+    x = np.zeros((n, 8))
+    x[:, 6] = err
+    return ExperimentResult(
+        t=np.arange(n) * 0.02, ref=np.zeros((n, 2)), x_meas=x, x_true=x, u=np.zeros((n, 4)), cost=np.zeros(n),
+        plan=np.zeros((n, 2, 2)), step_time_s=np.zeros(n), deadline_miss=np.zeros(n, bool), segments=np.zeros(1),
+        meta={"events": events or []},
+    )  # fmt: skip
+
+
+def test_the_errors_before_during_and_after_the_drift() -> None:
+    t = np.arange(400) * 0.02
+    err = np.where(t < 2.0, 0.1, np.where(t < 4.0, 0.2, 0.3))
+    out = after_drift_errors(_result(err), DRIFT)
+    assert out == pytest.approx(
+        {"mean_error_before_drift": 0.1, "mean_error_during_drift": 0.2, "mean_error_after_drift": 0.3}
+    )
+
+
+def test_the_summary_compares_each_swap_s_next_second_with_the_frozen_run() -> None:
+    n = 400
+    frozen = _result(np.full(n, 0.4))
+    offline = _result(np.full(n, 0.2))
+    err = np.full(n, 0.4)
+    err[250:] = 0.22  # the swap at 5 s helps from then on
+    swap = {"kind": "model", "step": 250, "t": 5.0, "candidate": 2, "model_version": 1}
+    gate = {"kind": "refit", "step": 240, "t": 4.8, "accepted": True}
+    adaptive = _result(err, [gate, swap])
+    results = {"frozen": frozen, "adaptive": adaptive, "offline": offline}
+    metrics = {r: {"mean_error_after_drift": after_drift_errors(v, DRIFT)["mean_error_after_drift"]}
+               for r, v in results.items()}  # fmt: skip
+    log = [{"number": 1, "decision": {"accepted": False}}, {"number": 2, "decision": {"accepted": True}}]
+    s = _summary(results, metrics, log, DRIFT, DEFAULT_REFIT)
+    (sw,) = s["swaps"]
+    assert sw["t"] == 5.0 and sw["next_second_adaptive"] == pytest.approx(0.22)
+    assert sw["next_second_ratio"] == pytest.approx(0.55)
+    assert s["candidates"] == 2 and s["accepted"] == 1
+    assert s["adaptive_vs_frozen_reduction"] == pytest.approx(
+        1 - metrics["adaptive"]["mean_error_after_drift"] / 0.4
+    )
+    assert s["adaptive_vs_offline"] == pytest.approx(metrics["adaptive"]["mean_error_after_drift"] / 0.2)
+
+
+def test_the_report_lists_every_candidate_and_the_swap() -> None:
+    m = {k: 0.1 for k in ("itae", "mean_error", "median_error", "std_error", "mean_error_before_drift",
+                          "mean_error_during_drift", "mean_error_after_drift")}  # fmt: skip
+    dec = {"accepted": True, "candidate_recent": 0.05, "current_recent": 0.08, "candidate_original": 0.1,
+           "original_bound": 0.3}  # fmt: skip
+    r = {"preset": "quick", "seed": 0, "rig": {"plant": "rig"}, "drift": DRIFT.model_dump(mode="json"),
+         "drift_starts": DRIFT.resolved_starts(), "drift_end_s": DRIFT.end_s(),
+         "experiments": {"frozen": m, "adaptive": m, "offline": m}, "adaptive_vs_offline": 1.0,
+         "adaptive_vs_frozen_reduction": 0.0, "candidates": 1, "accepted": 1, "worst_next_second_ratio": 0.9,
+         "refits": [{"number": 1, "t_request": 10.0, "t_answer": 13.0, "decision": dec}],
+         "swaps": [{"candidate": 1, "t": 13.02, "next_second_adaptive": 0.1, "next_second_frozen": 0.2}]}  # fmt: skip
+    md = adapt_markdown(r)
+    assert (
+        "| 1 | 10.0 | 13.0 | 0.0500 / 0.0800 | 0.1000 (0.3000) | accepted | 13.02 | 0.1000 / 0.2000 |" in md
+    )
+    assert "refit online" in md and "retrained offline" in md
+
+
+def test_the_documented_profile_fits_its_reference() -> None:
+    length = make_reference(RandomStepsSpec(**DEFAULT_STEPS, seed=0)).duration
+    assert DEFAULT_DRIFT.end_s() == 12.0 and length == 40.0
+    assert DEFAULT_REFIT.min_data_s < DEFAULT_DRIFT.end_s() < length - 2 * DEFAULT_REFIT.every_s
+    settled = DEFAULT_DRIFT.settled()
+    assert settled.end_s() == 0.0 and settled.stiffness is not None and settled.stiffness.scale == 1.4
+
+
+@pytest.mark.parametrize(
+    ("args", "field"),
+    [
+        (["reproduce", "--adapt", "--drift", '{"stiffness": {"scale": 99}}'], "--drift"),
+        (["reproduce", "--adapt", "--refit", '{"margin": 2}'], "--refit"),
+        (["reproduce", "--adapt", "--preset", "huge"], "--preset"),
+        (["reproduce", "--adapt", "--rig", "[1]"], "--rig"),
+        (["reproduce", "--adapt", "--rig", '{"plant": "analytical"}'], "rig"),
+    ],
+)
+def test_bad_adapt_input_exits_2_with_one_line(args: list[str], field: str, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    result = CliRunner().invoke(cli, [*args, "--out", str(tmp_path / "o")])
+    assert result.exit_code == 2, result.output
+    assert field in result.output and len(result.output.strip().splitlines()) == 1
