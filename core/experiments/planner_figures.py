@@ -232,6 +232,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--models", default="combined", help="surrogate and/or combined, comma-separated")
     ap.add_argument("--steps", type=int, default=None, help="step targets (default: the preset's)")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    ap.add_argument(
+        "--out", type=Path, default=None, help="where the figure, JSON and time series go (default: --from)"
+    )
     ap.add_argument("--preset", default=None, help="without results.json yet: the preset the models are of")
     ap.add_argument("--seed", type=int, default=0, help="with --preset: the seed of the references")
     ap.add_argument(
@@ -293,9 +296,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         budgets_run = [b for b in budgets if b != p.population]
     else:
         budgets_run, reused = budgets, []
+    out_dir = args.out or args.src
     t0 = time.perf_counter()
     points = reused + (sweep(models, result["rig"], p, seed, "cpu", budgets_run, planners, n_steps=args.steps,
-                             out=args.src,
+                             out=out_dir,
                              progress=lambda name: print(f"{time.perf_counter() - t0:7.0f} s  {name}", flush=True))
                        if budgets_run else [])  # fmt: skip
     meta = {
@@ -311,7 +315,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "command": "python -m core.experiments.planner_figures "
         + " ".join(sys.argv[1:] if argv is None else argv),
     }
-    png, js = write_planner_figure(points, args.src / "figures", json_dir=args.src, meta=meta)
+    png, js = write_planner_figure(points, out_dir / "figures", json_dir=out_dir, meta=meta)
     print(json.dumps({"figure": str(png), "json": str(js), "best": json.loads(js.read_text())["best"]}))
     return 0
 
