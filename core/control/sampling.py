@@ -205,6 +205,8 @@ class SamplingPlanner:
         kind); return False (nothing changed) where a new planner is needed."""
         if type(config) is not type(self.config):
             return False
+        if getattr(config, "precision", None) == "auto":  # "auto" was resolved when this planner was built
+            config = config.model_copy(update={"precision": self.precision})
         old, new = self.config.model_dump(), config.model_dump()
         if any(old[k] != new[k] for k in old if k not in self.LIVE_FIELDS):
             return False
