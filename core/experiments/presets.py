@@ -10,7 +10,7 @@ spec (the same controller for every model) and the references.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -55,6 +55,11 @@ class Preset(BaseModel):
         "paper's N_err (k = 1).",
     )
     meaningless: bool = Field(False, description="The numbers mean nothing (smoke).")
+    default_planner: Literal["nempc", "mppi", "cem", "ps"] = Field(
+        "nempc",
+        description="The planner that measured best on the rig at this preset's budget (docs/control.md, planners "
+        "compared); Table 2's own rows stay the paper's NEMPC.",
+    )
 
     # the planner's main settings, read-only (forms and tables show them)
     @property
@@ -80,6 +85,18 @@ class Preset(BaseModel):
     def planner_for(self, seed: int) -> NEMPCConfig:
         """The planner with its seed."""
         return NEMPCConfig.model_validate({**self.planner.model_dump(), "seed": seed})
+
+    def default_planner_for(self, seed: int) -> Any:
+        """The :attr:`default_planner` with this preset's horizon, knots, rates, cost and bounds and its seed, sized
+        to the preset's rollout budget (:func:`core.control.planners.with_budget`; NEMPC: :meth:`planner_for`)."""
+        from core.control.planners import planner_config_classes, with_budget
+
+        base = self.planner_for(seed)
+        if self.default_planner == "nempc":
+            return base
+        cls = planner_config_classes()[self.default_planner]
+        shared = {k: v for k, v in base.model_dump().items() if k in cls.model_fields and k != "planner"}
+        return with_budget(cls.model_validate({**shared, "planner": self.default_planner}), self.population)
 
     def references(self, seed: int) -> dict[str, ReferenceSpec]:
         """Seeded random steps, sines and ramps (triangle waves)."""
@@ -125,6 +142,8 @@ PRESETS: dict[str, Preset] = {
         eval_s=30.0,
         hybrid=False,
         error_history=5,
+        # MPPI measured best with the combined model on the default rig at 400 rollouts per step (docs/control.md)
+        default_planner="mppi",
     ),
     "paper": _preset(
         "paper",

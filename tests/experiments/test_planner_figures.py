@@ -111,3 +111,18 @@ def test_the_command_refuses_bad_input_with_one_line(
     assert pf.main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith(message) and "\n" not in err
+
+
+def test_each_presets_default_planner_is_the_compared_planner_at_its_budget() -> None:
+    """quick: MPPI (measured best with the combined model on the rig at 400 rollouts per step, docs/control.md);
+    smoke and paper keep NEMPC. The default shares the preset's horizon, rates, cost and bounds and its budget."""
+    from core.experiments.reproduce import comparable_planner
+
+    quick = get_preset("quick")
+    assert quick.default_planner == "mppi"
+    cfg = quick.default_planner_for(3)
+    assert cfg == comparable_planner("mppi", quick, 3) and cfg.seed == 3
+    assert rollout_budget(cfg) == quick.population and cfg.q == quick.planner.q
+    for name in ("smoke", "paper"):
+        p = get_preset(name)
+        assert p.default_planner == "nempc" and p.default_planner_for(1) == p.planner_for(1)
