@@ -66,7 +66,7 @@ def _dataset(path: Path, spec: dict[str, Any], runs: int, seconds: float, seed: 
              progress: ProgressCallback | None) -> Dataset:  # fmt: skip
     """The dataset saved at ``path``, or a new one of ``spec`` saved there."""
     from core.data.format import load_dataset, save_dataset
-    from core.experiments.reproduce import make_dataset
+    from core.experiments.parts import make_dataset
 
     if (path / "metadata.json").exists():
         return load_dataset(path)
@@ -78,11 +78,12 @@ def _dataset(path: Path, spec: dict[str, Any], runs: int, seconds: float, seed: 
 def _error_model(path: Path, data: Dataset, base: Any, preset: str, seed: int, device: str,
                  progress: ProgressCallback | None) -> Any:  # fmt: skip
     """The combined model saved at ``path``, or N_err trained on ``data`` over ``base`` and saved there."""
-    from core.learning.bundle import load_bundle, save_bundle
+    from core.learning.bundle import save_bundle
+    from core.learning.loader import BundleModelRef, load_model
     from core.learning.train import train_error
 
     if (path / "metadata.json").exists():
-        return load_bundle(path, device=device)
+        return load_model(BundleModelRef(path=str(path)), device=device)
     tr = train_error(data, base, preset=preset, seed=seed, device=device, progress=progress)
     save_bundle(tr.model, path, {**tr.metadata, "metrics": tr.metrics})
     return tr.model.to(device).eval()
@@ -126,9 +127,10 @@ def adapt(
     run is seeded and simulated)."""
     import torch
 
-    from core.experiments.reproduce import rig_spec
-    from core.learning.bundle import load_bundle, save_bundle
+    from core.experiments.parts import rig_spec
+    from core.learning.bundle import save_bundle
     from core.learning.data import split_runs
+    from core.learning.loader import BundleModelRef, load_model
     from core.learning.refit import first_original_error
 
     p = get_preset(preset)
@@ -160,7 +162,7 @@ def adapt(
         # 1. N_sim, the pre-drift N_err (with its data: the replay and the gate's original validation set)
         t0 = time.perf_counter()
         if surrogate_bundle is not None:
-            sim = load_bundle(Path(surrogate_bundle), device=device)
+            sim = load_model(BundleModelRef(path=str(surrogate_bundle)), device=device)
         else:
             from core.learning.train import train_surrogate
 
@@ -259,7 +261,7 @@ def _one(role: str, spec: dict[str, Any], model: Any, ref: RandomStepsSpec, p: A
     """One of the three runs in this process (the adaptive one with its refit worker and adapter)."""
     import os
 
-    from core.experiments.reproduce import _experiment
+    from core.experiments.parts import _experiment
     from core.learning.bundle import save_bundle
     from core.learning.refit import OnlineAdapter, RefitWorker
 
@@ -290,12 +292,12 @@ def _role_process(role: str, spec: dict[str, Any], bundle: str, ref: dict[str, A
     """The frozen or the offline run in a process of its own: (result, wall s)."""
     import torch
 
-    from core.experiments.reproduce import _experiment
-    from core.learning.bundle import load_bundle
+    from core.experiments.parts import _experiment
+    from core.learning.loader import BundleModelRef, load_model
 
     torch.set_num_threads(1)
     t0 = time.perf_counter()
-    model = load_bundle(Path(bundle), device=device)
+    model = load_model(BundleModelRef(path=str(bundle)), device=device)
     res = _run(role, spec, model, RandomStepsSpec(**ref), get_preset(preset), seed, device, Path(bundle), None,
                None, _experiment)  # fmt: skip
     return res, time.perf_counter() - t0

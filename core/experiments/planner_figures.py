@@ -3,7 +3,7 @@ time, at equal rollout budgets.
 
 A *point* is one closed-loop experiment: one planner (``nempc``, ``mppi``, ``cem``, ``ps``) with one model on the
 rig, its rollout budget set by :func:`core.control.planners.with_budget` from the preset's planner (same horizon,
-knots, rates, cost and bounds: :func:`core.experiments.reproduce.comparable_planner`), on the preset's seeded step
+knots, rates, cost and bounds: :func:`core.experiments.parts.comparable_planner`), on the preset's seeded step
 reference. Its numbers: ``rollouts_per_step`` (sequences rolled out per control step, each over the horizon:
 :func:`~core.control.planners.rollout_budget`), ``mean_error`` / ``median_error`` (rad), ``itae`` (rad·s²),
 ``step_time_ms_median`` (median wall time of one planner step, ms), ``wall_s`` (the experiment's wall time).
@@ -63,7 +63,7 @@ def _point(
 def planner_budget(kind: str, p: Any, seed: int, rollouts: int | None = None) -> Any:
     """Planner ``kind`` comparable with preset ``p``'s NEMPC, sized to ``rollouts`` (None: the preset's)."""
     from core.control.planners import with_budget
-    from core.experiments.reproduce import comparable_planner
+    from core.experiments.parts import comparable_planner
 
     cfg = comparable_planner(kind, p, seed)
     return cfg if rollouts is None else with_budget(cfg, rollouts)
@@ -103,7 +103,7 @@ def sweep(
     targets instead of the preset's, if given). ``out``: where ``timeseries/<name>.csv`` go. Returns the points,
     budget-major."""
     from core.control.planners import rollout_budget
-    from core.experiments.reproduce import MODEL_DIRS, _experiment
+    from core.experiments.parts import MODEL_DIRS, _experiment
 
     if not budgets or any(int(b) < 1 for b in budgets):
         raise ValueError("budgets: give rollout budgets ≥ 1")
@@ -265,13 +265,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     import torch
 
+    from core.experiments.parts import MODEL_DIRS
     from core.experiments.presets import get_preset
-    from core.experiments.reproduce import MODEL_DIRS
     from core.learning.loader import BundleModelRef, load_model
 
     torch.set_num_threads(max(1, args.threads))
     if args.preset is not None:  # the models of a reproduce still running (its results.json not written yet)
-        from core.experiments.reproduce import rig_spec
+        from core.experiments.parts import rig_spec
 
         try:
             p = get_preset(args.preset)

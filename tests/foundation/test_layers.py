@@ -170,6 +170,7 @@ def test_one_plant_dispatch_one_model_loader_one_closed_loop() -> None:
         "core/experiments/runner.py",
         "core/experiments/run.py",
         "core/experiments/bench_hardware.py",
+        "core/experiments/bench_loop.py",
         "app/live/bench.py",
     }
     assert {f for f in users("load_bundle") if not f.startswith("core/learning/")} == set()

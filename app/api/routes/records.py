@@ -20,7 +20,7 @@ from fastapi.responses import FileResponse, StreamingResponse
 from sqlalchemy import delete, func, select, text
 from sqlalchemy.orm import Session
 
-from app.api import search
+import app.api.search as search
 from app.api.deps import DbDep, ReadSessionDep, SettingsDep
 from app.api.errors import ApiError, api_router
 from app.api.schemas import (
