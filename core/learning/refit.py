@@ -360,7 +360,7 @@ class OnlineAdapter:
                 self.waited_s += time.perf_counter() - w0
             if fut.done() and (self.cfg.latency_s is None or due):
                 self._pending = None
-                self._take(fut.result(), rel)
+                self._take(fut.result(), rel, self.buffer.total - 1)
         if (
             self._pending is None
             and rel >= self._next_t - 1e-9
@@ -372,10 +372,10 @@ class OnlineAdapter:
             self._pending = (req, self.worker.submit(req))
             self._next_t = rel + self.cfg.every_s
 
-    def _take(self, ans: RefitAnswer, rel: float) -> None:
+    def _take(self, ans: RefitAnswer, rel: float, step: int) -> None:
         rec: dict[str, Any] = {"number": ans.number, "t_request": ans.t_request, "t_answer": rel,
                                "decision": ans.decision.to_dict(), "info": ans.info, "pid": ans.pid}  # fmt: skip
-        self.control.record_event("refit", candidate=ans.number, accepted=ans.decision.accepted,
+        self.control.record_event("refit", step=step, t=rel, candidate=ans.number, accepted=ans.decision.accepted,
                                   reason=ans.decision.reason, t_request=ans.t_request,
                                   recent_error=ans.decision.candidate_recent,
                                   current_recent_error=ans.decision.current_recent,

@@ -146,6 +146,8 @@ def test_the_adapter_refits_in_a_worker_records_every_decision_and_swaps_at_the_
     swaps = [e for e in res.meta["events"] if e["kind"] == "model"]
     assert len(refits) == len(adapter.history) >= 2  # requests at 5 s and 7 s of plant time (+1 s latency)
     assert all(e["pid"] != os.getpid() for e in refits)
+    assert [e["t"] for e in refits] == pytest.approx([h["t_answer"] for h in adapter.history], abs=1e-9)
+    assert all(res.t[e["step"]] == pytest.approx(e["t"], abs=1e-9) for e in refits)
     assert [h["t_request"] for h in adapter.history][:2] == pytest.approx([5.0, 7.0], abs=0.021)
     assert len(swaps) == sum(e["accepted"] for e in refits) >= 1, [e["reason"] for e in refits]
     for h, e in zip([h for h in adapter.history if h["decision"]["accepted"]], swaps, strict=True):
