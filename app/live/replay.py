@@ -70,17 +70,24 @@ class Timeseries:
         }
 
 
+#: The runner's text columns (the planner kind per row): not drawn, not read as numbers.
+TEXT_COLUMNS = frozenset({"planner"})
+
+
 def _columns_from_file(path: Path) -> dict[str, np.ndarray]:
     if path.suffix == ".parquet":
         import pyarrow.parquet as pq
 
         table = pq.read_table(path)
-        return {name: np.asarray(table.column(name).to_numpy(), dtype=float) for name in table.column_names}
+        return {
+            name: np.asarray(table.column(name).to_numpy(), dtype=float)
+            for name in table.column_names
+            if name not in TEXT_COLUMNS
+        }
     with path.open(newline="") as f:
         reader = csv.reader(f)
         header = next(reader)
-        text = {"planner"}  # the runner's text columns (the planner kind per row): not drawn
-        keep = [i for i, name in enumerate(header) if name not in text]
+        keep = [i for i, name in enumerate(header) if name not in TEXT_COLUMNS]
         rows = [
             [float(row[i]) if row[i] not in ("", "nan") else np.nan for i in keep] for row in reader if row
         ]
