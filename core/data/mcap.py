@@ -112,8 +112,13 @@ def _read_table(path: Path) -> dict[str, np.ndarray]:
             table = pacsv.read_csv(path)
     except Exception as exc:  # pyarrow raises several types for unreadable files
         raise ExportError(f"{path}: not a readable time series ({exc})".splitlines()[0]) from exc
+    import pyarrow as pa
+
+    # numeric columns only: a text column (the planner's kind per row) is named in the run's events instead
     cols = {
-        n: np.asarray(table.column(n).to_numpy(zero_copy_only=False), dtype=float) for n in table.column_names
+        n: np.asarray(table.column(n).to_numpy(zero_copy_only=False), dtype=float)
+        for n in table.column_names
+        if not (pa.types.is_string(table.column(n).type) or pa.types.is_large_string(table.column(n).type))
     }
     if "t" not in cols:
         raise ExportError(f"{path}: the time series has no 't' column")
