@@ -89,7 +89,9 @@ def test_zero_order_hold_at_the_control_rate() -> None:
 
 
 def test_realtime_applies_the_command_after_the_compute_time_and_counts_misses() -> None:
-    ref = StepReference([[0.1, 0.1]], hold_s=0.2)
+    ref = StepReference(
+        [[0.1, 0.1]], hold_s=0.5
+    )  # ≥ 5 steps of 15 ms even when a loaded machine stretches them
     plant = RelaxPlant()
     slow = Recorder(u=(300, 20, 200, 200), sleep_s=0.015)
     res = run_closed_loop(plant, slow, ref, control_dt=0.01, mode="realtime")

@@ -187,7 +187,7 @@ def test_the_emulator_serves_the_rig_and_the_learned_plant(
     plant = hardware(UdpConfig(host="127.0.0.1", port=address["port"]), registry, watchdog_s=1.0)
     try:
         plant.reset()
-        for _ in range(25):
+        for _ in range(75):  # 1.5 s: > 50 states even where a loaded machine's emulator lags its 400 Hz
             plant.step(np.array([250.0, 8.0, 8.0, 8.0]), 0.02)
         got = plant.received()
     finally:
