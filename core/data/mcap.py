@@ -61,7 +61,7 @@ TIMESERIES_FILES = ("timeseries.parquet", "timeseries.csv")
 #: Columns that go to /timing besides step_time_ms and deadline_miss (where a run records them).
 TIMING_PATTERN = re.compile(r"(plan_age|latency|send_lag|state_seq|jitter|ticks_skipped)", re.IGNORECASE)
 #: Columns that go to /metrics where a run records them: the closed-loop model errors (rad) and the model version.
-MODEL_COLUMNS = ("model_error_1", "model_error_h", "model_version")
+MODEL_COLUMNS = ("model_error_1", "model_error_h", "model_version", "settings_version")
 #: Columns read as events (a nonzero value at a step is one /events message), e.g. a model swap.
 EVENT_PATTERN = re.compile(r"^(event.*|.*swap.*)$", re.IGNORECASE)
 #: Joint length (m) for the kinematics shown in /tf and /scene (the kinematics module's default).

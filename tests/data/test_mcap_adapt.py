@@ -45,8 +45,5 @@ def test_an_adapt_folder_exports_its_swaps_and_model_errors(tmp_path: Path) -> N
     metrics = [m for _ns, m in by["/metrics"]]
     assert [m["model_version"] for m in metrics] == [0.0] * 20 + [1.0] * 10
     assert metrics[0]["model_error_1"] is None and metrics[-1]["model_error_h"] is not None
-    assert set(by["/extra"][0][1]) == {
-        "timestamp",
-        "t",
-        "settings_version",
-    }  # the model's columns are on /metrics
+    assert "/extra" not in by  # the model's columns and the settings version are on /metrics
+    assert [m["settings_version"] for m in metrics] == [0.0] * 30
