@@ -18,7 +18,7 @@ PREFIX/timing          softmpc.Timing              step_time_ms, deadline_miss, 
                                                    latency_s, plan_age_s, send_lag_s
 PREFIX/metrics         softmpc.Metrics             tracking_error rad (|ref − q|), running mean_error rad, cost, and
                                                    where recorded model_error_1 / model_error_h rad (the applied
-                                                   plan's one-step and horizon-end error) and model_version
+                                                   plan's one-step and horizon-end error), model_version, settings_version
 PREFIX/metrics/summary softmpc.Summary             one message at the last step: the run's summary metrics
 PREFIX/tf              foxglove.FrameTransforms    ``base`` → ``tip`` (measured) and ``tip_true`` (PCC kinematics)
 PREFIX/scene           foxglove.SceneUpdate        the joint's centre line and the predicted tip path, in ``base``
@@ -361,6 +361,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "model_error_1": VAL,
             "model_error_h": VAL,
             "model_version": VAL,
+            "settings_version": VAL,
         },
         ("timestamp", "t", "tracking_error", "mean_error"),
     ),
