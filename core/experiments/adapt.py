@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from core.data.format import Dataset, Run
+from core.experiments.parts import json_default
 from core.experiments.presets import get_preset
 from core.experiments.references import RandomStepsSpec
 from core.learning.config import Stage
@@ -246,7 +247,7 @@ def adapt(
             "first_model_original_error": first, "pids": pids, **summary,
             "wall": {**wall, "total_s": time.perf_counter() - t_all}, "code_revision": code_revision(),
         }  # fmt: skip
-        (out / "adapt.json").write_text(json.dumps(result, indent=2, default=_json_default))
+        (out / "adapt.json").write_text(json.dumps(result, indent=2, default=json_default))
         (out / "adapt.md").write_text(adapt_markdown(result))
         _stage(progress, 1.0, f"done in {time.perf_counter() - t_all:.0f} s")
         return result
@@ -347,14 +348,6 @@ def _summary(results: dict[str, Any], metrics: dict[str, Any], log: list[dict[st
         "candidates": len(log),
         "accepted": sum(1 for h in log if h["decision"]["accepted"]),
     }  # fmt: skip
-
-
-def _json_default(o: object) -> object:
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.generic):
-        return o.item()
-    return str(o)
 
 
 def adapt_markdown(r: dict[str, Any]) -> str:

@@ -155,3 +155,12 @@ def comparable_planner(kind: str, p: Preset, seed: int) -> Any:
     shared.pop("planner", None)
     shared.pop("population", None)
     return with_budget(cls.model_validate({**shared, "planner": kind}), p.population)
+
+
+def json_default(o: object) -> object:
+    """``json.dumps``'s fallback for what results hold: numpy arrays and scalars as lists and numbers, else str."""
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    return str(o)

@@ -42,6 +42,7 @@ from core.experiments.parts import (
     _controller_config,
     _experiment,
     comparable_planner,
+    json_default,
     make_dataset,
     rig_spec,
 )
@@ -410,7 +411,7 @@ def stage_report(
     }
     if m.hybrid is not None:
         result["improvement_hybrid"] = improvement("rig_surrogate", "rig_hybrid")
-    (r.out / "results.json").write_text(json.dumps(result, indent=2, default=_json_default))
+    (r.out / "results.json").write_text(json.dumps(result, indent=2, default=json_default))
     (r.out / "table2.md").write_text(table2_markdown(result))
     return result
 
@@ -540,14 +541,6 @@ def _variants(models: dict[str, Any], runs: list[Run], horizon_s: float) -> dict
     for name in models:
         out[name]["angle_mae_ratio_to_paper"] = out[name]["angle_mae"] / base if base > 0 else float("nan")
     return out
-
-
-def _json_default(o: object) -> object:
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.generic):
-        return o.item()
-    return str(o)
 
 
 def table2_markdown(result: dict[str, Any]) -> str:

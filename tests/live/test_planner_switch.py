@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import csv
 import io
-import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -25,6 +24,7 @@ import httpx
 import pytest
 
 from tests.browser.conftest import CHROMIUM, FLAGS, Service, _start, _stop, new_context
+from tests.service.conftest import wait_for as service_wait_for
 
 #: The analytical plant and model, a small NEMPC population, two 60 s steps: it lasts (paced to 1× through the
 #: REST control) until the test cancels it.
@@ -41,14 +41,7 @@ WAIT_S = 240.0
 
 
 def wait_for(predicate: Callable[[], Any], what: str, timeout: float = WAIT_S) -> Any:
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.2)
+    return service_wait_for(predicate, timeout, what)
 
 
 @pytest.fixture(scope="module")
