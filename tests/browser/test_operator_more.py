@@ -327,7 +327,8 @@ def test_pipeline_models_have_curves_metrics_dataset_and_training_time(
         for key in ("val_angle_mae_2s", "n_params", "train_seconds"):
             assert isinstance(m["metrics"].get(key), int | float), (m["name"], key)
         assert m["dataset_id"] is not None and m["started_at"] and m["finished_at"]
-        assert m["started_at"] < m["finished_at"]
+        # The stage clock has one-second resolution: a quick training can start and end within the same second.
+        assert m["started_at"] <= m["finished_at"] and m["metrics"]["train_seconds"] > 0
     assert comb["base_model_id"] == sur["id"] and comb["kind"] == "combined"
     resp = service.api("GET", f"/api/v1/models/{comb['id']}/metrics").json()
     series = {s["name"]: s for s in resp["series"]}

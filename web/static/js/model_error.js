@@ -17,9 +17,21 @@ export function swapMarkers(t, version) {
   return out;
 }
 
+/** Whether the record has its time series yet (a running experiment has none; asking for it would be a 404). */
+async function hasSeries() {
+  try {
+    const resp = await api(`${collection}/${id}/artifacts`);
+    const list = Array.isArray(resp) ? resp : resp?.items || resp?.artifacts || [];
+    return list.some((a) => (typeof a === "string" ? a : a.name) === "timeseries.parquet");
+  } catch {
+    return false;
+  }
+}
+
 async function load(attempt = 0) {
   let cols;
   try {
+    if (!(await hasSeries())) throw new Error("no time series yet");
     cols = columns(await api(`${collection}/${id}/timeseries?format=json`));
   } catch {
     if (attempt < 360) setTimeout(() => load(attempt + 1), 10000); // a running experiment has no time series yet
