@@ -14,6 +14,7 @@ import numpy as np
 
 from core.plants.rig.config import RigConfig, RigParams, resolve
 from core.plants.rig.mechanics import MechanicsLayer
+from core.plants.rig.scalar import ScalarRig
 from core.plants.rig.sensing import Sensor
 from core.plants.rig.valves import ValveLayer
 from core.progress import ProgressCallback, ProgressTracker
@@ -24,9 +25,13 @@ N_RIG = 15
 
 
 class RigSim:
-    """``n`` copies of one rig instance (sensor noise seeded per run by ``seeds``)."""
+    """``n`` copies of one rig instance (sensor noise seeded per run by ``seeds``).
 
-    def __init__(self, rp: RigParams, seeds: list[int]) -> None:
+    ``scalar``: step on Python floats (:class:`~core.plants.rig.scalar.ScalarRig`, the same formulas ≈8× faster
+    for one run); default: for a single run (``n == 1``), the batched numpy layers otherwise.
+    """
+
+    def __init__(self, rp: RigParams, seeds: list[int], *, scalar: bool | None = None) -> None:
         self.rp = rp
         self.n = len(seeds)
         self.dt = float(rp.config.dt_sim)
@@ -34,6 +39,11 @@ class RigSim:
         self.valves = ValveLayer(rp)
         self.delay = int(rp["delay_ms"] * 1e-3 / self.dt + 0.5)
         self.seeds = [int(s) for s in seeds]
+        self.scalar = (
+            ScalarRig(self.mech, self.valves) if (self.n == 1 if scalar is None else scalar) else None
+        )
+        if self.scalar is not None and self.n != 1:
+            raise ValueError("scalar: the float path steps one run (n = 1)")
         self.reset(None)
 
     def reset(self, x0: np.ndarray | None) -> None:
@@ -63,6 +73,33 @@ class RigSim:
         u_all = np.concatenate([self.buf, u], 1) if self.delay else u
         out = np.empty((self.n, k + 1, 8))
         out[:, 0] = self.x[:, :8]
+        if self.scalar is not None:
+            self._advance_scalar(u_all, k, out)
+        else:
+            self._advance_batched(u_all, k, out)
+        if self.delay:
+            self.buf = u_all[:, -self.delay :]
+        return out
+
+    def _advance_scalar(self, u_all: np.ndarray, k: int, out: np.ndarray) -> None:
+        assert self.scalar is not None
+        rk4, dt = self.scalar.rk4, self.dt
+        xs = self.x[0].tolist()
+        us = u_all[0, :k].tolist()
+        t = self.t
+        rows = []
+        for j in range(k):
+            uj = us[j]
+            xs = rk4(xs, (uj[0], uj[1], uj[2], uj[3]), t, dt)
+            t = t + dt
+            rows.append(xs)
+        self.t = t
+        if rows:
+            arr = np.asarray(rows)
+            out[0, 1:] = arr[:, :8]
+            self.x = arr[-1:].copy()
+
+    def _advance_batched(self, u_all: np.ndarray, k: int, out: np.ndarray) -> None:
         x, dt = self.x, self.dt
         f = self.derivative
         for j in range(k):
@@ -76,9 +113,6 @@ class RigSim:
             self.t = t + dt
             out[:, j + 1] = x[:, :8]
         self.x = x
-        if self.delay:
-            self.buf = u_all[:, -self.delay :]
-        return out
 
 
 @dataclass
