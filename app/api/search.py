@@ -40,6 +40,7 @@ from sqlalchemy import ColumnElement, Text, and_, case, cast, exists, func, lite
 from sqlalchemy.orm import Session
 
 from app.api.errors import ApiError
+from app.db.engine import NATURAL
 from app.db.models import STATUSES
 
 #: Longest filter / order_by accepted (characters), most clauses and order keys, deepest path.
@@ -438,11 +439,14 @@ def where(session: Session, cls: Any, text: str) -> list[Any]:
 
 
 def order(session: Session, cls: Any, text: str) -> list[Any]:
-    """ORDER BY clauses of ``text`` (records without the value last in either direction)."""
+    """ORDER BY clauses of ``text`` (records without the value last in either direction; names in natural
+    order: digit runs compare as numbers, case ignored)."""
     try:
         out: list[Any] = []
         for key in parse_order(text):
             col = expression(cls, key.field)
+            if key.field.scope == "attributes" and key.field.path[0] == "name":
+                col = col.collate(NATURAL)  # "run 9" before "run 10" (app.db.engine.natural_compare)
             _check_known(session, cls, key.field, "order_by")
             out += [col.is_(None), col.desc() if key.descending else col.asc()]
         return out

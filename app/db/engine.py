@@ -7,6 +7,7 @@ then writes waits for the lock instead of failing with SQLITE_BUSY), plain ``BEG
 
 from __future__ import annotations
 
+import re
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -17,6 +18,22 @@ from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
 BUSY_TIMEOUT_MS = 15_000
+#: The collation that orders names naturally ("run 9" before "run 10"; case ignored), on every connection.
+NATURAL = "natural"
+_DIGITS = re.compile(r"(\d+)")
+
+
+def natural_key(text: str) -> tuple[tuple[str | int, ...], str]:
+    """Sort key of ``text``: text and digit runs alternating (runs of digits as numbers, text case-folded),
+    then ``text`` itself (so that only equal strings compare equal)."""
+    parts = _DIGITS.split(text.casefold())
+    return tuple(int(p) if i % 2 else p for i, p in enumerate(parts)), text
+
+
+def natural_compare(a: str, b: str) -> int:
+    """SQLite collation :data:`NATURAL`: -1, 0 or 1 as ``a`` sorts before, with or after ``b``."""
+    ka, kb = natural_key(a), natural_key(b)
+    return (ka > kb) - (ka < kb)
 
 
 def _sqlite_path(url: str) -> Path | None:
@@ -50,6 +67,7 @@ def _install_sqlite_events(engine: Engine) -> None:
         cur.execute("PRAGMA foreign_keys=ON")
         cur.execute("PRAGMA synchronous=NORMAL")
         cur.close()
+        dbapi_conn.create_collation(NATURAL, natural_compare)
 
     @event.listens_for(engine, "begin")
     def _begin(conn: Any) -> None:

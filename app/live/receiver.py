@@ -31,6 +31,39 @@ STALE_AFTER_S = 10.0
 FORGET_AFTER_S = 600.0
 
 
+#: Frames kept per stream for the dashboard's live plots: 20 s at the publisher's 60 frames/s.
+PLOT_ROWS = 1200
+
+
+def _num(value: Any) -> float | None:
+    """A finite number, else None (JSON null)."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        return None
+    return float(value)
+
+
+def plot_row(seq: int, frame: dict[str, Any]) -> dict[str, Any]:
+    """One row of the live plots from a runner frame: ``seq`` (the stream's frame number, from 1), ``t`` (s of
+    run time), ``cost`` (the applied plan's predicted cost), ``u`` (p1..p4, kPa), ``step_time_ms`` (controller
+    compute), ``plan_age_ms``, ``control_dt_ms`` and ``deadline_misses`` (the run's count so far); None where the
+    frame lacks a value."""
+    metrics = frame.get("metrics")
+    m: dict[str, Any] = metrics if isinstance(metrics, dict) else {}
+    u = frame.get("u")
+    us = [_num(x) for x in u[:4]] if isinstance(u, list) else []
+    misses = _num(m.get("deadline_misses"))
+    return {
+        "seq": seq,
+        "t": _num(frame.get("t")),
+        "cost": _num(m.get("cost")),
+        "u": us + [None] * (4 - len(us)),
+        "step_time_ms": _num(m.get("step_time_ms")),
+        "plan_age_ms": _num(m.get("plan_age_ms")),
+        "control_dt_ms": _num(m.get("control_dt_ms")),
+        "deadline_misses": None if misses is None else int(misses),
+    }
+
+
 def _angles(value: Any) -> tuple[float, float]:
     """(u, v) from a state (8,), a pair (2,) or a trajectory's first row; NaN when absent."""
     try:
@@ -67,6 +100,8 @@ class LiveStream:
     history: deque[tuple[float, float, float, float, float]] = field(
         default_factory=lambda: deque(maxlen=4000)
     )
+    #: The dashboard's live plots (:func:`plot_row`): the last :data:`PLOT_ROWS` frames' rows, ``seq`` rising.
+    rows: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=PLOT_ROWS))
 
     def state(self, now: float | None = None) -> str:
         """The state: running, stale (silent for STALE_AFTER_S) or the end status (finished, failed, ...)."""
@@ -123,6 +158,18 @@ class FrameReceiver:
     def get(self, experiment_id: str) -> LiveStream | None:
         with self._lock:
             return self._streams.get(experiment_id)
+
+    def plot_rows(self, experiment_id: str, since: int = 0) -> tuple[str, int, list[dict[str, Any]]]:
+        """(the stream's state — ``none`` when no stream of ``experiment_id`` is known —, the newest seq, its plot
+        rows with ``seq > since``), read under the lock; all rows when ``since`` is beyond the newest seq (the
+        stream was restarted)."""
+        with self._lock:
+            s = self._streams.get(experiment_id)
+            if s is None:
+                return "none", 0, []
+            if since > s.version:
+                since = 0
+            return s.state(), s.version, [r for r in s.rows if r["seq"] > since]
 
     def snapshot(self) -> list[LiveStream]:
         """All known streams, newest first (the objects are live; read, do not mutate)."""
@@ -195,6 +242,7 @@ class FrameReceiver:
                 if s.history and t < s.history[-1][0]:
                     s.history.clear()  # a rerun restarted the clock
                 s.history.append((t, u, v, ur, vr))
+                s.rows.append(plot_row(s.version, frame))
             elif kind == "end":
                 s.ended = True
                 s.status = str(msg.get("status") or "finished")

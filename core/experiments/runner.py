@@ -518,6 +518,12 @@ def run_closed_loop(
                 "step": k,
                 **latest_model_errors(log_rows.plan, log_rows.xm, round(model_dt / control_dt)),
                 "model_version": _versions(controller)[1],
+                # the applied plan's predicted cost, the plan age and the deadline misses so far (the
+                # dashboard's live planner-timing plot, docs/live-view.md); the loops' own figures override
+                "cost": log_rows.cost[-1] if log_rows.cost else math.nan,
+                "plan_age_ms": log_rows.age[-1] * 1e3 if log_rows.age else math.nan,
+                "deadline_misses": float(log_rows.n_miss),
+                "control_dt_ms": control_dt * 1e3,
                 **extra,
             },
         }

@@ -39,6 +39,7 @@ from app.api.schemas import (
     Tag,
 )
 from app.db.base import json_safe
+from app.db.engine import NATURAL
 from app.db.models import ACTIVE, RECORD_CLASSES, Dataset, Experiment, MetricPoint, Model, Pipeline
 from app.settings import Settings
 
@@ -70,6 +71,8 @@ def sort_clauses(cls: Any, sort: str) -> list[Any]:
         clauses = [col.is_(None), col.desc() if desc else col.asc()]
     else:
         col = getattr(cls, field)
+        if field == "name":
+            col = col.collate(NATURAL)  # "run 9" before "run 10"
         clauses = [col.desc() if desc else col.asc()]
     return [*clauses, cls.id.desc()]
 
