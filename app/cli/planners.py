@@ -192,6 +192,7 @@ def register(cli: typer.Typer) -> None:
         horizon: int = typer.Option(5, help="Horizon (model steps of 0.02 s)."),
         rate_hz: float = typer.Option(100.0, "--rate-hz", help="Actuation rate (Hz): 100 = the paper's."),
         model: str = typer.Option("combined", help="surrogate | combined (the paper's networks)."),
+        plant: str = typer.Option("rig", help="rig | analytical: the plant stepping in wall-clock time."),
         seconds: float = typer.Option(10.0, help="Wall seconds to run the loop (≤ 600)."),
         threads: int | None = typer.Option(None, help="torch CPU threads (default: torch's)."),
         device: str = typer.Option("cpu", help="cpu | cuda."),
@@ -203,7 +204,7 @@ def register(cli: typer.Typer) -> None:
     ) -> None:
         """The asynchronous loop's actuation timing: jitter, deadline misses, plan age and latency (wall clock,
         at the plant's boundary) with the planner thread running the given planner over the paper's networks
-        against the analytical plant in wall-clock time."""
+        against the virtual rig (or the analytical plant) in wall-clock time."""
         import torch
 
         from core.control.planners import with_budget
@@ -214,6 +215,8 @@ def register(cli: typer.Typer) -> None:
             fail(f"--planner: {planner!r} is not one of {', '.join(KNOWN)}")
         if model not in ("surrogate", "combined"):
             fail(f"--model: {model!r} is not surrogate or combined")
+        if plant not in ("rig", "analytical"):
+            fail(f"--plant: {plant!r} is not rig or analytical")
         if not 0 < seconds <= 600:
             fail("--seconds: must be in (0, 600]")
         if not 1 <= rate_hz <= 1000:
@@ -231,7 +234,9 @@ def register(cli: typer.Typer) -> None:
             spec = with_budget(
                 {"planner": planner, "horizon": horizon, "control_dt": 1.0 / rate_hz}, rollouts
             )
-            r = bench_async_loop(net, spec, seconds=seconds, device=device, max_plan_age_s=max_plan_age_s)
+            r = bench_async_loop(
+                net, spec, seconds=seconds, plant=plant, device=device, max_plan_age_s=max_plan_age_s
+            )
         except (ValueError, FileNotFoundError) as exc:
             fail(str(exc).splitlines()[0])
         except RuntimeError as exc:  # e.g. no first plan fresh enough within the warm-up
@@ -241,6 +246,7 @@ def register(cli: typer.Typer) -> None:
             typer.echo(json.dumps(r))
             return
         typer.echo(f"{r['planner']}  rollouts {rollouts}  horizon {horizon}  {rate_hz:g} Hz  model {model}  "
+                   f"plant {r['plant']} (clock slip {r['plant_slip_s'] or 0.0:.3f} s)  "
                    f"threads {r['threads']}  cpu {r['cpu']} ({r['cpus']})  torch {r['torch']}")  # fmt: skip
         stop = r["safety_stop"]
         typer.echo(f"ticks {r['control_ticks']:.0f}  sent {r['rows']}  skipped {r['ticks_skipped']:.0f}  "

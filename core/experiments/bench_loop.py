@@ -1,8 +1,8 @@
 """``softmpc bench loop``: the asynchronous real-time loop's actuation timing with a given planner and model.
 
 The planner runs generations back to back on its thread; the actuation loop sends the plan's input for *now* at
-every control tick against a plant stepping in wall-clock time (the analytical plant by default, in a
-:class:`~core.hardware.realtime.WallClockPlant`). What is reported is measured on the wall clock at the plant's
+every control tick against a plant stepping in wall-clock time (the virtual rig by default, on its one-run float
+path, in a :class:`~core.hardware.realtime.WallClockPlant`). What is reported is measured on the wall clock at the plant's
 boundary (docs/realtime.md), never from the planner's bookkeeping:
 
 - ``jitter_*_ms``: tick → the command's send (``send_lag_s``);
@@ -27,6 +27,7 @@ from core.control.planners import make_planner
 from core.experiments.references import StepReference
 from core.experiments.runner import run_closed_loop
 from core.plants.analytical import AnalyticalPlantSpec
+from core.plants.rig import RigPlant
 from core.version import code_revision
 
 
@@ -48,7 +49,12 @@ def bench_async_loop(
         raise ValueError(f"seconds: {seconds!r} is not in (0, 600]")
     planner = make_planner(planner_spec, model, device)
     cfg = planner.config
-    plant = plant if plant is not None else AnalyticalPlantSpec().build()
+    if plant is None or plant == "rig":
+        plant = RigPlant(seed=seed)
+    elif plant == "analytical":
+        plant = AnalyticalPlantSpec().build()
+    elif isinstance(plant, str):
+        raise ValueError(f"plant: {plant!r} is not rig or analytical")
     ref = StepReference([[0.4, -0.3], [-0.3, 0.4], [0.2, 0.2]], hold_s=max(seconds / 3, 0.5))
     try:
         res = run_closed_loop(
@@ -73,6 +79,7 @@ def bench_async_loop(
     wall = float(res.meta.get("wall_s", seconds)) or seconds
     out: dict[str, Any] = {
         "planner": getattr(cfg, "planner", "nempc"),
+        "plant": getattr(plant, "kind", type(plant).__name__),
         "control_dt_s": float(cfg.control_dt),
         "seconds": seconds,
         "rows": len(res.t),
@@ -94,4 +101,5 @@ def bench_async_loop(
             out[f"{key}_{stat}_ms"] = m.get(f"{key}_{stat}_ms")
     p99 = m.get("plan_age_p99_ms")
     out["plan_age_p99_periods"] = None if p99 is None else p99 / 1e3 / float(cfg.control_dt)
+    out["plant_slip_s"] = (res.meta.get("wall_clock") or {}).get("slip_s")
     return out

@@ -27,9 +27,11 @@ def test_the_loop_bench_accounts_for_every_tick_and_reports_the_timing_figures()
     assert out["latency_median_ms"] >= out["generation_median_ms"] * 0.999  # latency includes the compute
 
 
-def test_the_loop_bench_refuses_an_unbounded_duration() -> None:
+def test_the_loop_bench_refuses_an_unbounded_duration_and_an_unknown_plant() -> None:
     with pytest.raises(ValueError, match="seconds"):
         bench_async_loop(RelaxModel(), {"planner": "nempc", "population": 16}, seconds=1e9)
+    with pytest.raises(ValueError, match="plant"):
+        bench_async_loop(RelaxModel(), {"planner": "nempc", "population": 16}, seconds=1.0, plant="robot")
 
 
 def test_bench_loop_on_the_command_line_prints_its_figures_and_refuses_bad_options() -> None:
@@ -46,6 +48,7 @@ def test_bench_loop_on_the_command_line_prints_its_figures_and_refuses_bad_optio
         (["--rate-hz", "0"], "--rate-hz"),
         (["--model", "analytical"], "--model"),
         (["--max-plan-age-s", "-1"], "--max-plan-age-s"),
+        (["--plant", "robot"], "--plant"),
     ):
         res = runner.invoke(cli, ["bench", "loop", *args])
         assert res.exit_code == 2 and field in res.output, res.output
@@ -58,5 +61,6 @@ def test_bench_loop_on_the_command_line_prints_its_figures_and_refuses_bad_optio
     ):  # 1: a machine so loaded that no plan was fresh within the warm-up (said in one line)
         out = json.loads(res.output.strip().splitlines()[-1])
         assert out["control_dt_s"] == 0.05 and out["rows"] + out["ticks_skipped"] == out["control_ticks"]
+        assert out["plant"] == "rig" and out["plant_slip_s"] is not None and out["plant_slip_s"] >= 0
     else:
         assert res.output.count("\n") <= 1 and "error:" in res.output
