@@ -35,6 +35,7 @@ from __future__ import annotations
 import csv
 import logging
 import math
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -56,6 +57,9 @@ from core.state import ANGLES, INPUT_NAMES, STATE_NAMES
 from core.version import code_revision
 
 log = logging.getLogger(__name__)
+#: The interpreter's thread switch interval during a real-time run (s; CPython's default is 5 ms): the actuation
+#: tick and a wall-clock plant's thread wait at most this long for the GIL while another thread runs Python.
+REALTIME_SWITCH_S = 5e-4
 
 #: How many elite paths (after the best) a live frame carries (the live view draws up to 4).
 FRAME_ELITES = 4
@@ -543,6 +547,9 @@ def run_closed_loop(
         if k % report_every == 0:
             tracker.update(k, f"{name}: t = {t:.1f} s", mean_error=log_rows.err_sum / max(k, 1))
 
+    switch_s = sys.getswitchinterval()
+    if mode == "realtime":  # a thread waiting for the GIL (the tick, the plant's clock) gets it within 0.5 ms
+        sys.setswitchinterval(min(switch_s, REALTIME_SWITCH_S))
     try:
         if loop == "wall":
             assert is_realtime(runner_plant)
@@ -610,6 +617,7 @@ def run_closed_loop(
     except SafetyStop as exc:  # a hardware plant's safety layer (or the stale-plan bound) stopped the run
         safety_stop = exc.event.to_dict()
     finally:
+        sys.setswitchinterval(switch_s)
         if mailbox is not None:
             mailbox.close()
         if wrapped is not None:
@@ -641,6 +649,7 @@ def run_closed_loop(
     }
     if mode == "realtime":
         result.meta["deadline_slack_s"] = slack
+        result.meta["gil_switch_interval_s"] = min(switch_s, REALTIME_SWITCH_S)
         if planning == "async":
             result.meta["max_plan_age_s"] = max_age
     if safety_stop is not None:

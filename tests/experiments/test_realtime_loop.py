@@ -7,6 +7,7 @@ where the point of the test is the rate; there the bound is loose and the synchr
 
 from __future__ import annotations
 
+import sys
 import time
 from types import SimpleNamespace
 
@@ -85,8 +86,11 @@ def test_async_actuation_runs_every_tick_and_applies_the_plan_for_its_age() -> N
 def test_sync_on_a_wall_clock_plant_skips_ticks_and_never_bursts() -> None:
     ctrl = RampPlanner(sleep_s=0.05)  # 2.5 periods per step
     plant = WallClockPlant(RelaxPlant())
+    before = sys.getswitchinterval()
     # 1.5 s: at least 3 steps even when a loaded machine stretches each 50 ms step several times over
     res = run_closed_loop(plant, ctrl, REF, duration_s=1.5, control_dt=0.02, mode="realtime", planning="sync")
+    # the GIL changes hands within 0.5 ms during the run; the interpreter's own interval is restored after it
+    assert res.meta["gil_switch_interval_s"] == min(before, 5e-4) and sys.getswitchinterval() == before
     n = len(res.t)
     # each step takes at least its compute: at most one per 50 ms of wall time (a loaded machine's plant may step
     # slower than the wall clock, so the run may take longer than its 1.5 s of plant time)
