@@ -400,7 +400,7 @@ class _Panel:
         if isinstance(metrics.get("deadline_misses"), int | float):
             parts.append(f"deadline misses **{float(metrics['deadline_misses']):.0f}**")
         shown = ("step_time_ms", "tracking_error", "step", "plan_age_ms", "latency_ms", "deadline_misses",
-                 "settings_version")  # fmt: skip
+                 "settings_version", "control_dt_ms")  # fmt: skip
         for k, v in metrics.items():
             if k not in shown and isinstance(v, int | float):
                 parts.append(f"{k} {float(v):.3g}")

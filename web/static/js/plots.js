@@ -24,7 +24,7 @@ function observe(chart, box) {
 
 /**
  * A line chart in a new `.plot` box appended to `parent`.
- * spec: {title, xlabel, ylabel, x: number[], series: [{label, data: number[], color?, dash?}], height?, log?,
+ * spec: {title, xlabel, ylabel, x: number[], series: [{label, data: number[], color?, dash?, points?}], height?, log?,
  * markers?: [{x, label}]} — markers are vertical dashed lines at x with their label (e.g. a training curriculum's
  * stages), drawn on the chart and listed under it (`.plot-markers li[data-x]`).
  * Returns {chart, box, update(x, seriesData[], markers?)}.
@@ -61,8 +61,8 @@ export function lineChart(parent, spec) {
         stroke: s.color || COLORS[i % COLORS.length],
         width: s.width || 1.6,
         dash: s.dash,
-        points: { show: false },
-        spanGaps: true,
+        // `points: true`: the values drawn as dots only, no line (e.g. the ticks that missed their deadline)
+        ...(s.points ? { points: { show: true, size: 7, fill: s.color || COLORS[i % COLORS.length] }, paths: () => null } : { points: { show: false }, spanGaps: true }),
       })),
     ],
   };
