@@ -317,7 +317,8 @@ def register(cli: typer.Typer) -> None:
         ),
         refit: str | None = typer.Option(None, help="--adapt: the online refit, RefitConfig JSON."),
         combined: Path | None = typer.Option(
-            None, help="--adapt: reuse this pre-drift N_sim + N_err bundle."
+            None,
+            help="Reuse this N_sim + N_err bundle (needs --surrogate, its N_sim; --adapt: the pre-drift one).",
         ),
     ) -> None:
         """Data → N_sim → N_err → closed-loop experiments → results.json, table2.md, figures (Table 2).
@@ -355,12 +356,14 @@ def register(cli: typer.Typer) -> None:
         rig_over = parse_json("--rig", rig, None)
         if rig_over is not None and not isinstance(rig_over, dict):
             fail("--rig: must be a JSON object")
+        if combined is not None and surrogate is None:
+            fail("--combined: needs --surrogate (the N_sim bundle the N_err was trained on)")
         from app.db.recording import record
         from app.jobs.kinds.pipeline import pipeline_metrics
 
         params = {"preset": preset, "seed": seed, "device": device, "rig": rig_over, "hybrid": hybrid,
                   "error_history": error_history, "surrogate": str(surrogate) if surrogate else None,
-                  "only": only, "planners": list(planner_list), "mode": mode, "planning": planning}  # fmt: skip
+                  "combined": str(combined) if combined else None, "only": only, "planners": list(planner_list), "mode": mode, "planning": planning}  # fmt: skip
         with record("pipeline", params=params, seed=seed, data_dir=data_dir, artifact_dir=out,
                     name=f"reproduce-{preset}-seed{seed}") as rec:  # fmt: skip
             with _progress_bar(f"reproduce {preset}") as cb:
@@ -377,6 +380,7 @@ def register(cli: typer.Typer) -> None:
                         hybrid=hybrid,
                         error_history=error_history,
                         surrogate_bundle=surrogate,
+                        combined_bundle=combined,
                         experiments=tuple(only.split(",")) if only else None,
                         context=PlantContext(paper_dir=DEFAULT_DLMPC),
                         planners=planner_list,

@@ -31,6 +31,7 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -263,10 +264,16 @@ def stage_data(r: ReproduceRun, *, reuse_surrogate: bool) -> Data:
     return Data(ds_a, ds_r, ev_a, ev_r)
 
 
-def stage_train(r: ReproduceRun, data: Data, surrogate_bundle: str | Path | None) -> Models:
+def stage_train(
+    r: ReproduceRun,
+    data: Data,
+    surrogate_bundle: str | Path | None,
+    combined_bundle: str | Path | None = None,
+) -> Models:
     """2. N_sim [0.15–0.40] on the analytical runs; N_err [0.40–0.55] on the rig runs on top of N_sim (the combined
     model, Eq. 9); analytical + N_err [0.55–0.62] (the hybrid); the state-history N_err when ``error_history`` > 1.
-    Every model is saved as a bundle under ``out/models`` (:data:`MODEL_DIRS`)."""
+    Every model is saved as a bundle under ``out/models`` (:data:`MODEL_DIRS`). ``combined_bundle``: reuse this
+    N_sim + N_err bundle instead of training N_err (e.g. the same models in simulated and in real time)."""
     from core.learning.bundle import save_bundle
     from core.learning.loader import BundleModelRef, load_model
     from core.learning.train import train_error, train_surrogate
@@ -310,7 +317,18 @@ def stage_train(r: ReproduceRun, data: Data, surrogate_bundle: str | Path | None
         ] = time.perf_counter() - t1
         return tr
 
-    tr_err = train("combined", sim_model, 0.4, 0.55, "training N_err (combined)")
+    if combined_bundle is not None:
+        comb = load_model(BundleModelRef(path=str(combined_bundle)))
+        tr_err = SimpleNamespace(
+            model=comb,
+            metrics={
+                "reused_bundle": str(combined_bundle),
+                **getattr(comb, "metadata", {}).get("metrics", {}),
+            },
+        )
+        save_bundle(comb, models_dir / MODEL_DIRS["combined"], {**getattr(comb, "metadata", {})})
+    else:
+        tr_err = train("combined", sim_model, 0.4, 0.55, "training N_err (combined)")
     hybrid = history = None
     if p.hybrid:  # 4 RK4 steps per 0.02 s inside: 5x cheaper in NEMPC
         base = AnalyticalStepModel(dt_sim=p.hybrid_dt_sim)
@@ -441,13 +459,15 @@ def reproduce(
     planning: str = "sync",
     adapt: dict[str, Any] | None = None,
     planner_budgets: tuple[int, ...] | None = None,
+    combined_bundle: str | Path | None = None,
 ) -> dict[str, Any]:
     """Run the pipeline (module docstring) and return the content of ``out/results.json``.
 
     rig: the plant standing for the rig (a plant spec, or RigConfig overrides); threads: torch CPU threads (1 by
     default: on a shared 2-core machine one thread avoids OpenMP spin contention; None keeps torch's setting);
     hybrid: train and run the analytical + N_err model (None: the preset's choice); surrogate_bundle: reuse this
-    N_sim bundle (skips the analytical data and N_sim's training); experiments: run only these closed-loop
+    N_sim bundle (skips the analytical data and N_sim's training); combined_bundle: reuse this N_sim + N_err bundle
+    (skips N_err's training; with ``surrogate_bundle`` its N_sim); experiments: run only these closed-loop
     experiments; error_history: k > 1 also trains the state-history N_err (None: the preset's choice; 1: off);
     context: where a plant spec's references resolve (the paper's networks, record ids, a robot's registry);
     planners: also run Table 2's experiments with these planners (``nempc``, ``mppi``, ``cem``, ``ps``) at the
@@ -466,6 +486,8 @@ def reproduce(
                          threads=threads, context=context, **adapt)  # fmt: skip
     if mode not in ("simulated", "realtime"):
         raise ValueError(f"mode: {mode!r} is not simulated or realtime")
+    if combined_bundle is not None and surrogate_bundle is None:
+        raise ValueError("combined_bundle: reuse the N_sim it was trained on too (surrogate_bundle)")
     loop = {"mode": mode, "planning": planning} if mode == "realtime" else None
     p = get_preset(preset)
     if hybrid is not None:
@@ -480,7 +502,7 @@ def reproduce(
     (r.out / "timeseries").mkdir(parents=True, exist_ok=True)
     try:
         data = stage_data(r, reuse_surrogate=surrogate_bundle is not None)
-        models = stage_train(r, data, surrogate_bundle)
+        models = stage_train(r, data, surrogate_bundle, combined_bundle)
         checks, variants = stage_checks(r, data, models)
         # 4. closed loop [0.62–0.99]: one planner setting for every model
         ran, results, refs = run_experiments(

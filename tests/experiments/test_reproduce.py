@@ -109,3 +109,33 @@ def test_table2_and_figures(smoke: tuple[Path, dict]) -> None:
         "figure12_error_hist.png",
         "figure13_sine.png",
     } <= figs
+
+
+def test_reusing_both_models_reruns_the_same_experiment_without_training(
+    smoke: tuple[Path, dict], tmp_path: Path
+) -> None:
+    """``surrogate_bundle`` + ``combined_bundle``: no N_sim / N_err training, and the same seeded closed loop
+    (simulated time) gives the same numbers as the run that trained the models."""
+    out, result = smoke
+    models = out / "models"
+    again = reproduce(
+        "smoke",
+        tmp_path / "again",
+        seed=3,
+        rig={"instance_seed": 5},
+        figures=False,
+        hybrid=False,
+        error_history=1,
+        surrogate_bundle=models / "surrogate",
+        combined_bundle=models / "combined",
+        experiments=("rig_surrogate", "rig_combined"),
+    )
+    assert "train_error_s" not in again["timing"]
+    assert again["models"]["error_train"]["reused_bundle"] == str(models / "combined")
+    for name in ("rig_surrogate", "rig_combined"):
+        for key in ("mean_error", "itae", "n_steps"):
+            assert again["experiments"][name][key] == pytest.approx(
+                result["experiments"][name][key], rel=1e-9
+            )
+    with pytest.raises(ValueError, match="combined_bundle"):
+        reproduce("smoke", tmp_path / "bad", combined_bundle=models / "combined")
