@@ -180,13 +180,13 @@ def adapt(
         ds_r = _dataset(
             out / "datasets" / "rig", spec0, n_r, d_r, seed + 1, sub_callback(progress, 0.2, 0.25)
         )
-        _stage(progress, 0.25, "N_err before the drift")
+        _stage(progress, 0.25, "training N_err before the drift")
         comb_path = Path(combined_bundle) if combined_bundle is not None else out / "models" / "combined"
         frozen = _error_model(comb_path, ds_r, sim, preset, seed, device, sub_callback(progress, 0.25, 0.35))
         _stage(progress, 0.35, "datasets: the drifted rig")
         ds_d = _dataset(out / "datasets" / "rig_drifted", spec_settled, n_r, d_r, seed + 2,
                         sub_callback(progress, 0.35, 0.4))  # fmt: skip
-        _stage(progress, 0.4, "N_err on the drifted rig (offline)")
+        _stage(progress, 0.4, "training N_err on the drifted rig (offline)")
         offline = _error_model(out / "models" / "combined_drifted", ds_d, sim, preset, seed, device,
                                sub_callback(progress, 0.4, 0.55))  # fmt: skip
         wall["models_s"] = time.perf_counter() - t0
@@ -204,6 +204,8 @@ def adapt(
         adapter_log: list[dict[str, Any]] = []
         pids: dict[str, int] = {}
         spans = {"frozen": (0.55, 0.68), "adaptive": (0.68, 0.87), "offline": (0.87, 0.99)}
+        if parallel:  # in the order they are announced (the progress never goes back)
+            spans = {"adaptive": (0.55, 0.85), "frozen": (0.85, 0.92), "offline": (0.92, 0.99)}
         bundles = {"frozen": comb_path, "adaptive": comb_path, "offline": out / "models" / "combined_drifted"}
         pool = None
         futures: dict[str, Any] = {}

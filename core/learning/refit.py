@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field, StrictInt
+from pydantic import BaseModel, ConfigDict, Field, StrictInt, model_validator
 
 from core.data.format import Run
 from core.learning.config import Stage, TrainConfig
@@ -78,6 +78,18 @@ class RefitConfig(BaseModel):
         1.5, ge=1, le=100, description="Largest error on the original validation set, × the first model's"
     )
     seed: StrictInt = Field(0, ge=0, le=2**31 - 1, description="Seed of the replay draws and the training")
+
+    @model_validator(mode="after")
+    def _enough_data(self) -> RefitConfig:
+        # a request is sent once min_data_s is buffered (never more than window_s is), and split_recent needs
+        # training data before the newest holdout_s: a config that cannot refit is refused, not run
+        if self.min_data_s > self.window_s:
+            raise ValueError("min_data_s: must be at most window_s (the buffer never holds more)")
+        if self.min_data_s < self.holdout_s + 0.5:
+            raise ValueError(
+                "min_data_s: must exceed holdout_s by at least 0.5 s (the refit's training part)"
+            )
+        return self
 
     def train_config(self, base: TrainConfig | None = None) -> TrainConfig:
         """The TrainConfig of one refit (the base model's training config with this schedule)."""
@@ -329,12 +341,21 @@ def first_original_error(model: Any, original_val: list[Run]) -> float:
 class OnlineAdapter:
     """Feeds the buffer from the runner's rows, asks the worker for refits, records and swaps (module docstring).
 
-    control: the run's :class:`~core.experiments.control.RunControl`; model: the model the run starts with."""
+    control: the run's :class:`~core.experiments.control.RunControl`; model: the model the run starts with;
+    on_answer: called on the loop's thread with (the history entry, the candidate) after each answer was recorded
+    and, if accepted, queued for the swap (keep it O(1): e.g. hand an accepted candidate to a recorder thread)."""
 
     def __init__(
-        self, control: Any, model: Any, worker: RefitWorker, cfg: RefitConfig, control_dt: float
+        self,
+        control: Any,
+        model: Any,
+        worker: RefitWorker,
+        cfg: RefitConfig,
+        control_dt: float,
+        on_answer: Any = None,
     ) -> None:
         self.control, self.model, self.worker, self.cfg = control, model, worker, cfg
+        self.on_answer = on_answer
         self.buffer = RollingBuffer(cfg.window_s, control_dt)
         self._pending: tuple[RefitRequest, Future[RefitAnswer]] | None = None
         self._t0: float | None = None
@@ -388,6 +409,8 @@ class OnlineAdapter:
             )  # fmt: skip
             self.model = ans.candidate
         self.history.append(rec)
+        if self.on_answer is not None:
+            self.on_answer(rec, ans.candidate)
 
     def close(self) -> None:
         if self._pending is not None:

@@ -9,13 +9,25 @@ from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt, String
 from app.api.schemas.common import RecordMeta, RecordPublic
 from app.api.schemas.legacy import legacy_model, legacy_plant, no_server_paths
 from core.experiments.spec import ExperimentSpec
+from core.learning.refit import RefitConfig
+from core.state import DT_MODEL
 
 
 class ExperimentCreate(RecordMeta, ExperimentSpec):
     """A closed-loop experiment: an :class:`~core.experiments.spec.ExperimentSpec` (plant, model, planner,
     reference, duration, mode, seed) with a name, tags and notes. Validated whole before anything is created;
     the record's ``params`` is the spec. Earlier bodies (``plant: "rig"`` + ``rig``, ``model_id``, ``nempc``)
-    are still read. A model is a recorded one or the paper's networks, never a server path."""
+    are still read. A model is a recorded one or the paper's networks, never a server path.
+
+    ``adapt`` (beyond the paper, docs/learning.md): refit the model's N_err online while the run lasts — only for a
+    model record of kind ``combined`` (the service checks it) — stored in the record's ``params`` beside the
+    spec."""
+
+    adapt: RefitConfig | None = Field(
+        None,
+        description="Online refit of N_err while the experiment runs (a combined model record only): refits in "
+        "a worker process, a validation gate, accepted candidates hot-swapped and recorded as model records",
+    )
 
     @model_validator(mode="before")
     @classmethod
@@ -26,11 +38,30 @@ class ExperimentCreate(RecordMeta, ExperimentSpec):
     @model_validator(mode="after")
     def _paths(self) -> ExperimentCreate:
         no_server_paths(self)
+        if self.adapt is not None:
+            realtime = self.mode == "realtime" or self.plant.plant == "hardware"
+            if realtime and self.adapt.latency_s is not None:
+                raise ValueError(
+                    "adapt.latency_s: a real-time run takes a refit when it arrives (null); it cannot wait"
+                )
+            ratio = DT_MODEL / float(self.planner.control_dt)
+            if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
+                raise ValueError(
+                    f"adapt: the refit needs a control period dividing the model step {DT_MODEL} s "
+                    f"(planner.control_dt is {self.planner.control_dt} s)"
+                )
         return self
 
     def spec(self) -> ExperimentSpec:
-        """The experiment's spec (what the record stores as ``params``)."""
-        return ExperimentSpec.model_validate(self.model_dump(exclude={"name", "tags", "notes"}))
+        """The experiment's spec (what the record stores as ``params``, with ``adapt`` when given)."""
+        return ExperimentSpec.model_validate(self.model_dump(exclude={"name", "tags", "notes", "adapt"}))
+
+    def params(self) -> dict[str, Any]:
+        """The record's ``params``: the spec, and ``adapt`` when given."""
+        out: dict[str, Any] = self.spec().model_dump(mode="json")
+        if self.adapt is not None:
+            out["adapt"] = self.adapt.model_dump(mode="json")
+        return out
 
 
 class ExperimentPublic(RecordPublic):

@@ -4,17 +4,50 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictInt, field_validator, model_validator
 
 from app.api.schemas.common import Preset, RecordMeta, RecordPublic, Seed
 from app.api.schemas.legacy import legacy_plant
+from core.experiments.references import MAX_TARGETS, Hold
 from core.experiments.spec import BundleModelRef, HardwarePlantSpec, LearnedPlantSpec, RigPlantSpec
+from core.learning.refit import RefitConfig
+from core.plants.rig.drift import DriftConfig
 
 PlannerName = Literal["nempc", "mppi", "cem", "ps"]
 
 
 def _nempc_only() -> list[PlannerName]:
     return ["nempc"]
+
+
+class AdaptSteps(BaseModel):
+    """The adaptation runs' reference: ``n`` random steps held ``hold_s`` each, targets in ±``bound`` rad (the
+    documented default: 10 × 4 s in ±0.8 rad); seeded with the pipeline's seed."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    n: StrictInt = Field(10, ge=1, le=MAX_TARGETS)
+    hold_s: Hold = 4.0
+    bound: float = Field(0.8, gt=0, le=1.6, description="rad")
+
+
+class PipelineAdapt(BaseModel):
+    """The adaptation experiment instead of Table 2 (core.experiments.adapt, docs/learning.md): the combined
+    model frozen, refit online and retrained offline on a drifting rig. Each part left out is the documented
+    default (``DEFAULT_DRIFT``, ``DEFAULT_REFIT``, 10 steps × 4 s)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    drift: DriftConfig | None = Field(
+        None, description="How the rig drifts (default: the documented profile)"
+    )
+    refit: RefitConfig | None = Field(None, description="The online refit and its gate (default: documented)")
+    steps: AdaptSteps | None = Field(None, description="The reference of the three runs")
+
+    def kwargs(self) -> dict[str, Any]:
+        """``reproduce(..., adapt=...)``'s keyword arguments (only the parts given)."""
+        return {k: getattr(self, k).model_dump(mode="json") for k in ("drift", "refit", "steps")
+                if getattr(self, k) is not None}  # fmt: skip
 
 
 class PipelineCreate(RecordMeta):
@@ -53,6 +86,17 @@ class PipelineCreate(RecordMeta):
     planning: Literal["sync", "async"] = Field(
         "sync", description="realtime: sync or async (docs/realtime.md)"
     )
+    adapt: PipelineAdapt | None = Field(
+        None,
+        description="Run the adaptation experiment instead (a drifting rig; the combined model frozen, refit "
+        "online and retrained offline): true for the documented defaults, or the drift, refit and steps to use; "
+        "writes adapt.json and adapt.md",
+    )
+
+    @field_validator("adapt", mode="before")
+    @classmethod
+    def _adapt_true(cls, value: Any) -> Any:
+        return {} if value is True else value
 
     @model_validator(mode="before")
     @classmethod
@@ -72,6 +116,19 @@ class PipelineCreate(RecordMeta):
         if len(set(self.planners)) != len(self.planners):
             raise ValueError("planners: must not repeat a value")
         kind = self.plant.plant if self.plant is not None else "rig"
+        if self.adapt is not None:
+            if kind != "rig":
+                raise ValueError(
+                    f"adapt: the adaptation experiment drifts the virtual rig, not plant = {kind}"
+                )
+            if self.seeds or self.instance_seeds:
+                raise ValueError(
+                    "adapt: one adaptation experiment per pipeline (no seeds / instance_seeds fan-out)"
+                )
+            if self.mode != "simulated" or self.planners != ["nempc"]:
+                raise ValueError("adapt: the adaptation experiment runs simulated with the preset's NEMPC")
+            if isinstance(self.plant, RigPlantSpec) and self.plant.drift is not None:
+                raise ValueError("adapt: give the drift as adapt.drift, not plant.drift")
         if kind != "rig" and (self.seeds or self.instance_seeds):
             raise ValueError(f"seeds: a fan-out runs on the virtual rig, not on plant = {kind}")
         if isinstance(self.plant, LearnedPlantSpec) and isinstance(self.plant.model, BundleModelRef):

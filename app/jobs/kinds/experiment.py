@@ -6,6 +6,10 @@ Artifacts: ``timeseries.parquet`` and ``timeseries.csv`` (one row per control st
 error over time goes into the metric series ``tracking_error`` (≤ 2000 points). A cancel stops the loop
 gracefully (``run_experiment(should_stop=...)``): the steps done so far are saved, then the job is ``cancelled``.
 Frames go to the live view through :func:`app.live.publisher.publisher_from_env` when the live view runs.
+
+``ctx.params`` may carry ``adapt`` (a :class:`~core.learning.refit.RefitConfig`, beside the spec's fields): the
+online refit of N_err while the run lasts (:mod:`app.jobs.kinds.refit`: refits in a worker process, the gate,
+hot swaps between two steps, a model record per accepted candidate); its summary is ``metrics["adaptation"]``.
 """
 
 from __future__ import annotations
@@ -35,13 +39,22 @@ def _live_publisher(ctx: JobContext, label: str) -> Any | None:
 
 
 def run_experiment_job(ctx: JobContext) -> dict[str, Any]:
-    """``ctx.params`` is the validated :class:`~core.experiments.spec.ExperimentSpec` (as JSON)."""
+    """``ctx.params`` is the validated :class:`~core.experiments.spec.ExperimentSpec` (as JSON), with ``adapt``
+    (a RefitConfig) or without."""
     from core.experiments.run import run_experiment
     from core.experiments.spec import ExperimentSpec
+    from core.learning.refit import RefitConfig
 
-    spec = ExperimentSpec.model_validate(ctx.params)
-    publisher = _live_publisher(ctx, f"experiment {ctx.record_id}: {spec.label()}")
+    params = dict(ctx.params)
+    adapt = params.pop("adapt", None)
+    spec = ExperimentSpec.model_validate(params)
     control = RunControl()
+    adaptation = None
+    if adapt is not None:
+        from app.jobs.kinds.refit import ExperimentAdaptation
+
+        adaptation = ExperimentAdaptation(ctx, spec, RefitConfig.model_validate(adapt), control)
+    publisher = _live_publisher(ctx, f"experiment {ctx.record_id}: {spec.label()}")
     server = ControlServer(
         control, ctx.artifact_dir, load_model=lambda mid: _load_record_model(ctx, mid)
     ).start()
@@ -55,15 +68,21 @@ def run_experiment_job(ctx: JobContext) -> dict[str, Any]:
             context=ctx.plant_context(),
             name=f"experiment-{ctx.record_id}",
             control=control,
+            model=adaptation.model if adaptation is not None else None,
         )
     finally:
         server.close()
+        if adaptation is not None:
+            adaptation.close()
         if publisher is not None:
             publisher.close("cancelled" if ctx.cancelled.is_set() else "finished")
+    metrics: dict[str, Any] = {k: float(v) for k, v in result.metrics.items()}
+    if adaptation is not None:
+        metrics["adaptation"] = result.meta["adaptation"] = adaptation.summary(result.meta.get("events", []))
     _save(ctx, result)
     if ctx.cancelled.is_set():
         raise JobCancelled("cancelled; the steps done so far are saved")
-    return {"metrics": {k: float(v) for k, v in result.metrics.items()}}
+    return {"metrics": metrics}
 
 
 def _load_record_model(ctx: JobContext, model_id: int) -> tuple[Any, str]:

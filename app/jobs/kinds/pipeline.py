@@ -1,5 +1,7 @@
 """The ``pipeline`` job kind: the whole reproduce (core.experiments.reproduce), alone or fanned out over seeds
-and rig instances; the datasets, models and experiments it wrote become child records of the pipeline."""
+and rig instances, or with ``adapt`` the adaptation experiment (core.experiments.adapt: a drifting rig, the
+combined model frozen, refit online and retrained offline; ``adapt.json`` / ``adapt.md``); the datasets, models
+and experiments it wrote become child records of the pipeline."""
 
 from __future__ import annotations
 
@@ -10,7 +12,7 @@ from typing import Any
 
 from app.db.base import json_safe
 from app.jobs.context import JobCancelled, JobContext
-from app.jobs.kinds.stages import RECORDING, StageBoard, plan_stages
+from app.jobs.kinds.stages import RECORDING, Stage, StageBoard, group_of, label_of, plan_stages
 from core.progress import ProgressEvent
 
 
@@ -27,6 +29,8 @@ def run_pipeline(ctx: JobContext) -> dict[str, Any]:
     from core.experiments.reproduce import reproduce
 
     p = ctx.params
+    if p.get("adapt") is not None:
+        return _run_pipeline_adapt(ctx)
     if p.get("seeds") or p.get("instance_seeds"):
         return _run_pipeline_fanout(ctx)
     _publish_artifact_dir(ctx)
@@ -57,6 +61,77 @@ def run_pipeline(ctx: JobContext) -> dict[str, Any]:
         board.close("failed")
         raise
     return {"metrics": pipeline_metrics(results)}
+
+
+#: The stages ``reproduce(adapt=...)`` announces (core/experiments/adapt.py, parallel runs) and their spans.
+ADAPT_STAGES = (
+    ("datasets: analytical", 0.0, 0.05),
+    ("training N_sim", 0.05, 0.2),
+    ("datasets: the rig before the drift", 0.2, 0.25),
+    ("training N_err before the drift", 0.25, 0.35),
+    ("datasets: the drifted rig", 0.35, 0.4),
+    ("training N_err on the drifted rig (offline)", 0.4, 0.55),
+    ("experiment adaptive", 0.55, 0.85),
+    ("experiment frozen", 0.85, 0.92),
+    ("experiment offline", 0.92, 0.99),
+)
+
+
+def plan_adapt_stages(params: dict[str, Any]) -> list[Stage]:
+    """The stages of the adaptation experiment, planned ahead (the experiments' length from ``adapt.steps``)."""
+    from core.experiments.adapt import DEFAULT_STEPS
+
+    steps = {**DEFAULT_STEPS, **((params.get("adapt") or {}).get("steps") or {})}
+    length = float(steps["n"]) * float(steps["hold_s"])
+    out = []
+    for key, lo, hi in ADAPT_STAGES:
+        group = group_of(key)
+        exp = group == "experiment"
+        out.append(Stage(key, label_of(key), group, lo, hi, length if exp else hi - lo,
+                         duration_s=length if exp else None))  # fmt: skip
+    out.append(Stage(RECORDING, label_of(RECORDING), "other", 1.0, 1.0, 0.0))
+    return out
+
+
+def _run_pipeline_adapt(ctx: JobContext) -> dict[str, Any]:
+    """``reproduce(..., adapt=...)`` in the job's artifact directory (``adapt.json``, ``adapt.md``, the three runs'
+    time series and events under ``timeseries/``), its stages streamed like a reproduce's; its datasets, the
+    surrogate, the pre-drift and the drifted-rig combined models, every accepted refit candidate (its parent the
+    model it replaced) and the three experiments become child records."""
+    from core.experiments.reproduce import reproduce
+
+    p = ctx.params
+    kwargs = {k: v for k, v in (p.get("adapt") or {}).items() if v is not None}
+    _publish_artifact_dir(ctx)
+    children = PipelineChildren(ctx, ctx.artifact_dir)
+    board = StageBoard(children.observe(ctx.progress), ctx.artifact_dir, plan_adapt_stages(p),
+                       on_stage_end=children.stage_ended)  # fmt: skip
+    children.board = board
+    try:
+        result = reproduce(p.get("preset", "smoke"), ctx.artifact_dir, int(p.get("seed", 0)), ctx.device,
+                           p.get("plant"), board, context=ctx.plant_context(), adapt=kwargs)  # fmt: skip
+        board(ProgressEvent(1.0, RECORDING))
+        exps = {f"adapt_{role}": m for role, m in (result.get("experiments") or {}).items()}
+        children.record(datasets=True, models=True, results={"experiments": exps})
+        board.close("done")
+    except JobCancelled:
+        board.close("cancelled")
+        raise
+    except BaseException:
+        board.close("failed")
+        raise
+    return {"metrics": adapt_metrics(result)}
+
+
+def adapt_metrics(result: dict[str, Any]) -> dict[str, Any]:
+    """An adaptation pipeline's summary metrics from ``adapt.json``'s content."""
+    metrics: dict[str, Any] = {f"after_drift.{k}": v for k, v in (result.get("after_drift") or {}).items()}
+    for key in ("adaptive_vs_offline", "adaptive_vs_frozen_reduction", "worst_next_second_ratio", "candidates",
+                "accepted"):  # fmt: skip
+        metrics[key] = result.get(key)
+    metrics["swaps"] = len(result.get("swaps") or [])
+    metrics["total_s"] = (result.get("wall") or {}).get("total_s")
+    return _json_safe(metrics)
 
 
 def _publish_artifact_dir(ctx: JobContext) -> None:
@@ -139,10 +214,19 @@ PIPELINE_MODELS = {
     "combined": "combined",
     "hybrid": "hybrid",
     "combined_history": "combined",
+    "combined_drifted": "combined",  # the adaptation experiment's N_err retrained offline on the drifted rig
+}
+#: The adaptation experiment's runs (``adapt_<role>``) → the model each starts with.
+ADAPT_EXPERIMENT_MODELS = {
+    "adapt_frozen": "combined",
+    "adapt_adaptive": "combined",
+    "adapt_offline": "combined_drifted",
 }
 
 
 def _experiment_model(name: str) -> str | None:
+    if name in ADAPT_EXPERIMENT_MODELS:
+        return ADAPT_EXPERIMENT_MODELS[name]
     if name.endswith("_history"):
         return "combined_history"
     for key in ("combined", "hybrid", "surrogate"):
@@ -152,14 +236,17 @@ def _experiment_model(name: str) -> str | None:
 
 
 #: The dataset each reproduce model is trained on (a directory of ``<out>/datasets``).
-MODEL_DATASETS = {"surrogate": "analytical", "combined": "rig", "hybrid": "rig", "combined_history": "rig"}
+MODEL_DATASETS = {"surrogate": "analytical", "combined": "rig", "hybrid": "rig", "combined_history": "rig",
+                  "combined_drifted": "rig_drifted"}  # fmt: skip
 #: The model under each error model (None: the analytical model, or none).
-MODEL_BASES = {"combined": "surrogate", "combined_history": "surrogate"}
+MODEL_BASES = {"combined": "surrogate", "combined_history": "surrogate", "combined_drifted": "surrogate"}
 #: The training stage of reproduce (its announcement, :mod:`app.jobs.kinds.stages`) → the model it trains.
 TRAINING_STAGES = {
     "training N_sim": "surrogate",
     "training N_err (combined)": "combined",
     "training N_err on the analytical model (hybrid)": "hybrid",
+    "training N_err before the drift": "combined",
+    "training N_err on the drifted rig (offline)": "combined_drifted",
 }
 #: The training history keys a progress event after validation carries (core.learning.train.fit).
 HISTORY_KEYS = ("epoch", "step", "loss", "val_loss", "horizon", "stage")
@@ -334,6 +421,41 @@ class PipelineChildren:
             ]
             if points:
                 s.add_all([MetricPoint(**pt) for pt in points])
+        self._refit_models(s)
+
+    def _refit_models(self, s: Any) -> None:
+        """The accepted refit candidates of an adaptation run (``models/refit_<n>``), in order: kind combined,
+        ``params.parent_model_id`` the model each replaced, the gate's figures as metrics."""
+        from app.db.models import Model
+        from app.jobs.kinds.refit import GATE_METRICS
+
+        dirs = sorted((self.out / "models").glob("refit_*/metadata.json"),
+                      key=lambda d: int(d.parent.name.removeprefix("refit_") or 0))  # fmt: skip
+        parent = self.ids["models"].get("combined")
+        for d in dirs:
+            name = d.parent.name
+            if name in self.ids["models"]:
+                parent = self.ids["models"][name]
+                continue
+            if parent is None:  # the model it replaced is not recorded yet
+                return
+            refit = json.loads(d.read_text()).get("refit") or {}
+            dec = refit.get("decision") or {}
+            metrics = {new: dec.get(old) for old, new in GATE_METRICS.items()}
+            metrics.update({k: v for k, v in (refit.get("info") or {}).items()
+                            if isinstance(v, int | float) and not isinstance(v, bool)})  # fmt: skip
+            params = {"source": "refit", "name": name, "kind": "combined", "parent_model_id": parent,
+                      "candidate": refit.get("number"), "t_request": refit.get("t_request"),
+                      "t_answer": refit.get("t_answer"), "reason": dec.get("reason")}  # fmt: skip
+            m = Model(
+                name=name, kind="combined", params=_json_safe(params), metrics=_json_safe(metrics),
+                dataset_id=self.ids["datasets"].get("rig"), base_model_id=self.ids["models"].get("surrogate"),
+                artifact_dir=self.ctx.relative(d.parent), **self._common("model", name),
+            )  # fmt: skip
+            m.tags = [*m.tags, "refit"]
+            s.add(m)
+            s.flush()
+            self.ids["models"][name] = parent = m.id
 
     def _experiments(self, s: Any, results: dict[str, Any]) -> None:
         import shutil
