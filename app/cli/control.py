@@ -409,6 +409,11 @@ def register(cli: typer.Typer) -> None:
                 }
             )
         )
+        stopped = [n for n, m in ex.items() if m.get("safety_stop")]
+        if stopped:  # a real-time run that stopped early is not a result: say so, and exit non-zero
+            typer.echo(f"error: {len(stopped)} real-time experiment(s) stopped early ({', '.join(stopped)}): "
+                       f"{ex[stopped[0]]['safety_stop'].get('reason', '')} (see {out / 'table2.md'})", err=True)  # fmt: skip
+            raise typer.Exit(1)
 
     def _reproduce_fanout(
         preset: str,

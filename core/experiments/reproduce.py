@@ -187,6 +187,14 @@ def run_experiments(
         results[name] = res
         experiments[name] = {**res.metrics, "wall_s": time.perf_counter() - t0, "preview": preview,
                              "planner": (planner or _controller_config(p, seed)).planner}  # fmt: skip
+        if loop is not None:  # real time: how much of the reference ran, and why a run ended early
+            dt = float(res.meta.get("control_dt", p.control_dt))
+            duration = float(res.meta.get("duration_s", make_reference(ref).duration))
+            experiments[name]["completed_fraction"] = (
+                min(1.0, len(res.t) * dt / duration) if duration else 1.0
+            )
+            experiments[name]["safety_stop"] = res.meta.get("safety_stop")
+            experiments[name]["plant_clock"] = res.meta.get("wall_clock")
     return experiments, results, refs
 
 
@@ -565,6 +573,15 @@ def _variants(models: dict[str, Any], runs: list[Run], horizon_s: float) -> dict
     return out
 
 
+def _stop_text(stop: dict[str, Any]) -> str:
+    """A safety stop in one cell: its kind, the plant time and the reason ('' when the run was not stopped)."""
+    if not stop:
+        return ""
+    t = stop.get("t_robot")
+    at = f" at t = {t:.2f} s" if isinstance(t, int | float) else ""
+    return f"{stop.get('kind', 'stop')}{at}: {stop.get('reason', '')}".replace("|", "/")
+
+
 def table2_markdown(result: dict[str, Any]) -> str:
     """Table 2's layout with the paper's hardware numbers beside ours."""
     ex = result["experiments"]
@@ -600,6 +617,32 @@ def table2_markdown(result: dict[str, Any]) -> str:
             f"{fmt(pp.get('mean_error'))} | {fmt(m['median_error'])} | {fmt(pp.get('median_error'))} | "
             f"{fmt(m['std_error'])} | {fmt(m.get('step_time_ms_median'), 2)} | {fmt(pp.get('step_time_ms'), 1)} |"
         )
+    realtime = {k: m for k, m in ex.items() if "completed_fraction" in m}
+    if realtime:  # real-time runs: the timing bars of docs/realtime.md, and any run that stopped early
+        lines += [
+            "",
+            "Real time (wall clock, docs/realtime.md): plan age in control periods; a run that stopped early "
+            "covers only part of its reference and is not comparable.",
+            "",
+            "| experiment | ran | deadline misses | ticks skipped | plan age p99 (periods) | latency p99 ms | "
+            "jitter p99 ms | plant clock slip s | stop |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        period_ms = 1e3 * float(result["controller"].get("control_dt", 0.02))
+        for key, m in realtime.items():
+            stop = m.get("safety_stop") or {}
+            age = m.get("plan_age_p99_ms")
+            slip = (m.get("plant_clock") or {}).get("slip_s")
+
+            def num(v: float | None, d: int = 1) -> str:
+                return "—" if v is None else f"{v:.{d}f}"
+
+            lines.append(
+                f"| {key} | {100 * m['completed_fraction']:.0f} % | {num(m.get('deadline_misses'), 0)} | "
+                f"{num(m.get('ticks_skipped'), 0)} | {num(None if age is None else age / period_ms, 2)} | "
+                f"{num(m.get('latency_p99_ms'))} | {num(m.get('jitter_p99_ms'))} | {num(slip, 3)} | "
+                f"{_stop_text(stop)} |"
+            )
     imp = result["improvement"]
     if imp:
         lines += [

@@ -139,3 +139,35 @@ def test_reusing_both_models_reruns_the_same_experiment_without_training(
             )
     with pytest.raises(ValueError, match="combined_bundle"):
         reproduce("smoke", tmp_path / "bad", combined_bundle=models / "combined")
+
+
+def test_table2_in_real_time_reports_the_timing_and_how_much_of_each_run_ran(
+    smoke: tuple[Path, dict], tmp_path: Path
+) -> None:
+    """``mode="realtime"``: the rig on the wall clock, the asynchronous planner; each experiment records the share
+    of its reference that ran, its safety stop (if any), its deadline misses and plan age; table2.md has them."""
+    out, _ = smoke
+    rt = reproduce(
+        "smoke",
+        tmp_path / "rt",
+        seed=3,
+        rig={"instance_seed": 5},
+        figures=False,
+        hybrid=False,
+        error_history=1,
+        surrogate_bundle=out / "models" / "surrogate",
+        combined_bundle=out / "models" / "combined",
+        experiments=("rig_surrogate", "rig_combined"),
+        mode="realtime",
+        planning="async",
+    )
+    for name in ("rig_surrogate", "rig_combined"):
+        m = rt["experiments"][name]
+        assert 0 < m["completed_fraction"] <= 1
+        if m["safety_stop"] is None:  # a loaded machine may stop a run (plan_stale): then it covers less
+            assert m["completed_fraction"] == pytest.approx(1.0, abs=0.02)
+        else:
+            assert m["completed_fraction"] < 1 and m["safety_stop"]["kind"]
+        assert m["deadline_misses"] >= 0 and m["plan_age_p99_ms"] > 0 and m["plant_clock"]["slip_s"] >= 0
+    text = (tmp_path / "rt" / "table2.md").read_text()
+    assert "Real time (wall clock" in text and "| rig_combined |" in text
