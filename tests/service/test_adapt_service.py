@@ -179,3 +179,40 @@ def test_the_pipeline_s_adapt_option_refuses_a_fan_out_and_a_non_rig_plant(api: 
     r = api.post("/pipelines", json={"preset": "smoke", "adapt": True,
                                      "plant": {"plant": "learned", "model": {"kind": "paper"}}})  # fmt: skip
     assert r.status_code == 422 and r.json()["errors"][0]["field"] == "body.adapt", r.text
+
+
+def test_a_pipeline_with_adapt_runs_the_adaptation_experiment_with_its_stages_artifacts_and_children(
+    api: httpx.Client,
+) -> None:
+    """Smoke sizes, three 6 s runs on a rig drifting from 0.5 s to 1.5 s (about a minute on a loaded machine)."""
+    refit = {"window_s": 4.0, "holdout_s": 2.5, "min_data_s": 3.0, "every_s": 1.5, "latency_s": 0.5,
+             "stages": [{"horizon": 5, "epochs": 2}], "windows_per_epoch": 128, "margin": 0.0,
+             "original_bound": 100.0}  # fmt: skip
+    drift = {"stiffness": {"start_s": 0.5, "duration_s": 1.0, "scale": 2.0}}
+    body = _post(api, "/pipelines", {"preset": "smoke", "seed": 0, "adapt": {"drift": drift, "refit": refit,
+                                                                             "steps": {"n": 3, "hold_s": 2.0}}})  # fmt: skip
+    _done(api, body)
+    rec = api.get(f"/pipelines/{body['id']}").json()
+    m = rec["metrics"]
+    assert m["candidates"] >= 1 and m["accepted"] == m["swaps"] <= m["candidates"]
+    assert all(m[f"after_drift.{r}"] > 0 for r in ("frozen", "adaptive", "offline"))
+    names = {a["name"] for a in api.get(f"/pipelines/{body['id']}/artifacts").json()}
+    assert {"adapt.json", "adapt.md", "stages.json", "timeseries/adapt_adaptive.csv"} <= names
+    adapt = json.loads(api.get(f"/pipelines/{body['id']}/artifacts/adapt.json").content)
+    assert adapt["drift"]["stiffness"]["scale"] == 2.0 and adapt["candidates"] == m["candidates"]
+    stages = json.loads(api.get(f"/pipelines/{body['id']}/artifacts/stages.json").content)
+    assert [s["state"] for s in stages["stages"]] == ["done"] * len(stages["stages"])
+    keys = [s["key"] for s in stages["stages"]]
+    assert keys[:2] == ["datasets: analytical", "training N_sim"] and "experiment adaptive" in keys
+    models = {api.get(f"/models/{i}").json()["name"]: api.get(f"/models/{i}").json()
+              for i in rec["children"]["models"]}  # fmt: skip
+    assert {"surrogate", "combined", "combined_drifted"} <= set(models)
+    assert models["combined_drifted"]["base_model_id"] == models["surrogate"]["id"]
+    refits = [v for k, v in models.items() if k.startswith("refit_")]
+    assert len(refits) == m["accepted"] and all(v["params"]["parent_model_id"] for v in refits)
+    exps = {api.get(f"/experiments/{i}").json()["name"]: api.get(f"/experiments/{i}").json()
+            for i in rec["children"]["experiments"]}  # fmt: skip
+    assert set(exps) == {"adapt_frozen", "adapt_adaptive", "adapt_offline"}
+    assert exps["adapt_offline"]["model_id"] == models["combined_drifted"]["id"]
+    assert exps["adapt_adaptive"]["model_id"] == exps["adapt_frozen"]["model_id"] == models["combined"]["id"]
+    assert api.get(f"/experiments/{exps['adapt_adaptive']['id']}/timeseries").status_code == 200
