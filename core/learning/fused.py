@@ -316,6 +316,59 @@ def _in_worker(threads: int, fn: Any, *args: Any) -> Any:
     return fn(*args)
 
 
+class SideBySideStep(nn.Module):
+    """A combined :class:`~core.learning.networks.StepModel` of any two nets (e.g. the presets' PaperNets) for
+    inference, with N_sim and N_err evaluated **side by side**: ``step(x: (B, 8), u: (B, 4) kPa) -> (B, 8)``.
+
+    With two or more intra-op threads, N_sim runs on the process's one worker thread and N_err on the caller's,
+    each on half the threads, joined once per step: two sequential chains of small products instead of one chain
+    of parallel regions, each of which ends in a barrier that waits for a descheduled thread on a loaded machine.
+    With one thread, under autocast (thread-local, the worker would not see it) or with a gradient wanted, it is
+    the model's own ``step``. The arithmetic is the model's (x + (N_sim + N_err), then the guards): equal up to
+    the products' float rounding at another thread count (tested).
+    """
+
+    def __init__(self, model: Any) -> None:
+        super().__init__()
+        if model.sim is None or model.err is None:
+            raise ValueError("model: side by side needs N_sim and N_err")
+        self.model = model
+        self.dt = float(model.dt)
+        self.guards = model.guards
+
+    def _pair(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        threads = torch.get_num_threads()
+        per_net = max(1, threads // 2)
+        with intra_op_threads(per_net):
+            first = _net_worker().submit(_in_worker, per_net, _no_grad_call, self.model.sim, x, u)
+            try:
+                second = self.model.err(x, u)
+            finally:
+                sim = first.result()
+        return sim + second
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return self.model(x, u)
+
+    @torch.no_grad()
+    def step(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """Next state (B, 8) after dt; guarded like the model."""
+        if torch.get_num_threads() < 2 or x.device.type != "cpu" or torch.is_autocast_enabled("cpu"):
+            return self.model.step(x, u)
+        nxt = x + self._pair(x, u)
+        if self.guards.enabled:
+            g = self.guards
+            nxt[..., PRESSURES].clamp_(g.pressure_min, g.pressure_max)
+            nxt[..., ANGLES].clamp_(-g.angle_limit, g.angle_limit)
+        return nxt
+
+
+def _no_grad_call(net: Any, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """``net(x, u)`` without autograd (grad mode is per thread: the worker's own is on)."""
+    with torch.no_grad():
+        return net(x, u)
+
+
 def _first_layer(net: Any) -> torch.Tensor:
     w = net.linear[0].weight
     assert isinstance(w, torch.Tensor)

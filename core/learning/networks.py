@@ -250,17 +250,22 @@ class StepModel(nn.Module):
         return nxt
 
     def fused_for_inference(self) -> Any:
-        """The fused inference path (:func:`core.learning.fused.fuse_nets`: the same result up to float
-        rounding) of a surrogate or combined model of PublicNets with no state history in eval mode, else None.
-        Planners ask the model for it, so the planners know no network type."""
-        from core.learning.fused import fuse_nets
+        """The inference path of this model in eval mode with no state history, the same result up to float
+        rounding: PublicNets fused (:func:`core.learning.fused.fuse_nets`); any other combined pair (the presets'
+        PaperNets) side by side (:class:`core.learning.fused.SideBySideStep`); else None. Planners ask the model
+        for it, so the planners know no network type."""
+        from core.learning.fused import SideBySideStep, fuse_nets
 
         if self.sim is None or int(getattr(self, "history", 1)) != 1:
             return None
         nets = [self.sim] + ([self.err] if self.err is not None else [])
-        if not all(isinstance(n, PublicNet) and not n.training for n in nets):
+        if any(n.training for n in nets):
             return None
-        return fuse_nets(nets, self.dt, self.guards)
+        if all(isinstance(n, PublicNet) for n in nets):
+            return fuse_nets(nets, self.dt, self.guards)
+        if self.err is not None:  # other nets (the presets' PaperNets): N_sim and N_err side by side
+            return SideBySideStep(self)
+        return None
 
     def with_guards(self, enabled: bool) -> StepModel:
         """The same networks (shared, not copied) with the guards switched on or off."""

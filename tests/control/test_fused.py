@@ -16,7 +16,7 @@ from torch.nn import functional as F
 from core.control import NEMPC, NEMPCConfig
 from core.learning.config import GuardConfig, PaperNetConfig
 from core.learning.dlmpc import DlmpcModel, PublicNet, load_dlmpc
-from core.learning.fused import FusedPublicStep, fuse_for_inference
+from core.learning.fused import FusedPublicStep, SideBySideStep, fuse_for_inference
 from core.learning.networks import PaperNet, StepModel
 from core.physics.model import AnalyticalStepModel
 from core.state import default_x0
@@ -188,7 +188,7 @@ def test_fusion_applies_only_where_it_is_exact() -> None:
     sim = _random_public(0)
     assert fuse_for_inference(AnalyticalStepModel()) is None
     assert fuse_for_inference(StepModel(analytical=AnalyticalStepModel(), err=_random_public(1))) is None
-    assert fuse_for_inference(StepModel(PaperNet(PaperNetConfig())).eval()) is None
+    assert fuse_for_inference(StepModel(PaperNet(PaperNetConfig())).eval()) is None  # N_sim alone: as it is
     assert fuse_for_inference(DlmpcModel(sim, _random_public(1, hidden=12)).eval()) is None  # two widths
     training = DlmpcModel(_random_public(3), None)
     training.sim.train()  # dropout on: not the inference function
@@ -340,3 +340,51 @@ def test_two_nets_side_by_side_equal_one_after_the_other(monkeypatch: pytest.Mon
     worker = fused_mod._net_worker()
     monkeypatch.setattr(fused_mod.os, "getpid", lambda: -1)
     assert fused_mod._net_worker() is not worker
+
+
+def test_a_combined_model_of_paper_nets_runs_its_two_nets_side_by_side() -> None:
+    """The presets' PaperNet pair: N_sim on the worker thread, N_err on the caller's (two threads), the model's own
+    step on one; the same next state within float rounding, no gradient, the guards applied; not for N_sim alone,
+    a history model or dropout on."""
+    from core.learning import fused as fused_mod
+
+    torch.manual_seed(0)
+    cfg = PaperNetConfig(x_hidden=32, u_hidden=32, out_hidden=64)
+    model = StepModel(PaperNet(cfg), PaperNet(cfg), guards=GuardConfig(angle_limit=0.5)).eval()
+    side = fuse_for_inference(model)
+    assert isinstance(side, SideBySideStep) and side.dt == model.dt
+    x, u = _batch(200, 4)
+    x[:5, 6:] = 3.0  # beyond the angle guard
+    seen: list[str] = []
+    call = fused_mod._no_grad_call
+
+    def spy(net: object, *args: torch.Tensor) -> torch.Tensor:
+        import threading
+
+        seen.append(threading.current_thread().name)
+        out = call(net, *args)
+        assert not out.requires_grad
+        return out
+
+    before = torch.get_num_threads()
+    fused_mod._no_grad_call = spy  # type: ignore[assignment]
+    try:
+        torch.set_num_threads(2)
+        got = side.step(x, u)
+        assert torch.get_num_threads() == 2 and len(seen) == 1 and seen[0].startswith("fused-net")
+        torch.set_num_threads(1)
+        seen.clear()
+        one = side.step(x, u)
+        assert not seen  # one thread: the model's own step
+    finally:
+        fused_mod._no_grad_call = call  # type: ignore[assignment]
+        torch.set_num_threads(before)
+    want = model.step(x, u)
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(one, want, rtol=0, atol=0)
+    assert float(got[:5, 6:].abs().max()) <= 0.5
+    hist = StepModel(PaperNet(cfg.model_copy(update={"history": 3})), PaperNet(cfg)).eval()
+    assert fuse_for_inference(hist) is None
+    assert fuse_for_inference(StepModel(PaperNet(cfg), PaperNet(cfg)).train()) is None
+    nempc = NEMPC(model, NEMPCConfig(population=16, horizon=3, seed=0))
+    assert isinstance(nempc.rollout_model, SideBySideStep)
