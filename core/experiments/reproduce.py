@@ -496,7 +496,8 @@ def reproduce(
         raise ValueError(f"mode: {mode!r} is not simulated or realtime")
     if combined_bundle is not None and surrogate_bundle is None:
         raise ValueError("combined_bundle: reuse the N_sim it was trained on too (surrogate_bundle)")
-    loop = {"mode": mode, "planning": planning} if mode == "realtime" else None
+    # real time: the rig steps in its own process, as a robot runs beside its controller (no shared interpreter lock)
+    loop = {"mode": mode, "planning": planning, "plant_process": True} if mode == "realtime" else None
     p = get_preset(preset)
     if hybrid is not None:
         p = p.with_(hybrid=hybrid)

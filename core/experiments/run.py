@@ -71,6 +71,7 @@ def run_experiment(
             mode=spec.mode or "simulated",
             planning=spec.planning,
             max_plan_age_s=spec.max_plan_age_s,
+            plant_process=spec.plant_process,
             on_frame=on_frame,
             progress=progress,
             preview=spec.preview,

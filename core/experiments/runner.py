@@ -49,6 +49,7 @@ from core.experiments.control import RunControl
 from core.experiments.metrics import compute_metrics
 from core.experiments.model_error import latest_model_errors, model_errors
 from core.experiments.references import Reference
+from core.hardware.plant_process import ProcessClockPlant
 from core.hardware.realtime import Measurement, RealtimePlant, WallClockPlant, is_realtime
 from core.hardware.safety import SafetyEvent, SafetyStop
 from core.plants.base import Plant
@@ -436,6 +437,7 @@ def run_closed_loop(
     deadline_slack_s: float | None = None,
     first_plan_timeout_s: float = 30.0,
     control: RunControl | None = None,
+    plant_process: bool = False,
 ) -> ExperimentResult:
     """Run ``controller`` against ``plant`` following ``reference`` and return the logged time series + metrics.
 
@@ -449,7 +451,9 @@ def run_closed_loop(
     one control period); first_plan_timeout_s: how long the asynchronous loop waits for the first plan (the
     warm-up) before it starts its clock. control: the run's :class:`~core.experiments.control.RunControl` (pause
     and real-time factor of a simulated run; its applied changes become ``meta["events"]``); planner changes
-    reach the steps through the controller it wrapped.
+    reach the steps through the controller it wrapped. plant_process: a simulated plant in wall-clock time
+    steps in its own process (:class:`~core.hardware.plant_process.ProcessClockPlant`: no interpreter lock
+    shared with the planner) instead of on a thread of this one.
     """
     if mode not in ("simulated", "realtime"):
         raise ValueError(f"mode: {mode!r} is not 'simulated' or 'realtime'")
@@ -474,14 +478,14 @@ def run_closed_loop(
     max_age = float(max(horizon * model_dt, 5 * control_dt) if max_plan_age_s is None else max_plan_age_s)
     n_max = math.floor(duration / control_dt + 1e-9)
 
-    wrapped: WallClockPlant | None = None
+    wrapped: WallClockPlant | ProcessClockPlant | None = None
     runner_plant: Plant = plant
     if (
         mode == "realtime"
         and not is_realtime(plant)
-        and (wall_clock or (wall_clock is None and planning == "async"))
+        and (wall_clock or plant_process or (wall_clock is None and planning == "async"))
     ):
-        wrapped = WallClockPlant(plant)
+        wrapped = ProcessClockPlant(plant) if plant_process else WallClockPlant(plant)
         runner_plant = wrapped
     loop = "simulated" if mode == "simulated" else ("wall" if is_realtime(runner_plant) else "stepped")
 

@@ -97,6 +97,11 @@ class ExperimentSpec(BaseModel):
     max_plan_age_s: float | None = Field(
         None, gt=0, le=10, description="async: stop safely when the newest plan is older than this (s)"
     )
+    plant_process: bool = Field(
+        False,
+        description="realtime, a simulated plant: step it in its own process (no interpreter lock shared with "
+        "the planner) instead of on a thread of the experiment's",
+    )
     preview: bool = Field(False, description="Give the planner the reference along its horizon")
     seed: int = Field(0, ge=0, le=2**31 - 1, description="Seed of the plant's random draws")
 
@@ -110,6 +115,8 @@ class ExperimentSpec(BaseModel):
             raise ValueError("planning: async planning runs in real time (mode = realtime)")
         if self.max_plan_age_s is not None and self.planning != "async":
             raise ValueError("max_plan_age_s: only with planning = async")
+        if self.plant_process and (self.mode != "realtime" or self.plant.plant == "hardware"):
+            raise ValueError("plant_process: a simulated plant in real time (mode = realtime) only")
         if self.duration_s is None:
             length = float(make_reference(self.reference).duration)
             if not math.isfinite(length) or length > MAX_DURATION_S:

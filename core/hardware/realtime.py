@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -105,6 +106,8 @@ class WallClockPlant(Plant):
         self.error: BaseException | None = None
         #: (t_send monotonic, plant time it took effect, u) of every command, for tests and records
         self.command_log: list[tuple[float, float, np.ndarray]] = []
+        #: called with each published measurement and the clock's slip (s), on the stepping thread
+        self.on_publish: Callable[[Measurement, float], None] | None = None
 
     # ------------------------------------------------------------------ Plant API
     def reset(self, x0: np.ndarray | None = None, *, seed: int | None = None) -> Sample:
@@ -176,11 +179,20 @@ class WallClockPlant(Plant):
                 self._new.wait(left)
         return self.latest()
 
-    def actuate(self, u: np.ndarray, *, state_seq: int, hold_s: float, deadline: float | None = None) -> Sent:
-        """Send ``u`` (4,) kPa (clamped to 8–400) now; it takes effect at the plant time of its send."""
+    def actuate(
+        self,
+        u: np.ndarray,
+        *,
+        state_seq: int,
+        hold_s: float,
+        deadline: float | None = None,
+        t_send: float | None = None,
+    ) -> Sent:
+        """Send ``u`` (4,) kPa (clamped to 8–400) now; it takes effect at the plant time of its send (``t_send``,
+        ``time.monotonic()``: when it was sent from another process; default: now)."""
         v = clamp_pressure(np.asarray(u, dtype=float).reshape(4))
         with self._lock:
-            now = time.monotonic()
+            now = time.monotonic() if t_send is None else float(t_send)
             t_eff = now - self._t0 - self.slip_s + self._t_origin
             self._pending.append((t_eff, v))
             self.command_log.append((now, t_eff, v.copy()))
@@ -219,6 +231,8 @@ class WallClockPlant(Plant):
             truth=None if truth is None else np.asarray(truth, dtype=float).copy(),
         )
         self._new.notify_all()
+        if self.on_publish is not None:  # e.g. forward it to another process (core.hardware.plant_process)
+            self.on_publish(self._latest, self.slip_s)
 
     def _advance(self, target: float) -> None:
         """Step the plant to plant time ``target``, applying each pending command at its time."""
