@@ -306,6 +306,9 @@ def register(cli: typer.Typer) -> None:
             "simulated", help="simulated | realtime (plants stepping on the wall clock)."
         ),
         planning: str = typer.Option("sync", help="realtime: sync | async (docs/realtime.md)."),
+        max_plan_age_s: float | None = typer.Option(
+            None, help="realtime, async: stop safely when the newest plan is older (s; default: the horizon)."
+        ),
         adapt: bool = typer.Option(
             False,
             "--adapt",
@@ -356,6 +359,8 @@ def register(cli: typer.Typer) -> None:
         rig_over = parse_json("--rig", rig, None)
         if rig_over is not None and not isinstance(rig_over, dict):
             fail("--rig: must be a JSON object")
+        if max_plan_age_s is not None and (planning != "async" or not 0 < max_plan_age_s <= 10):
+            fail("--max-plan-age-s: a bound in (0, 10] s, with --mode realtime --planning async")
         if combined is not None and surrogate is None:
             fail("--combined: needs --surrogate (the N_sim bundle the N_err was trained on)")
         from app.db.recording import record
@@ -363,7 +368,8 @@ def register(cli: typer.Typer) -> None:
 
         params = {"preset": preset, "seed": seed, "device": device, "rig": rig_over, "hybrid": hybrid,
                   "error_history": error_history, "surrogate": str(surrogate) if surrogate else None,
-                  "combined": str(combined) if combined else None, "only": only, "planners": list(planner_list), "mode": mode, "planning": planning}  # fmt: skip
+                  "combined": str(combined) if combined else None, "only": only, "planners": list(planner_list), "mode": mode, "planning": planning,
+                  "max_plan_age_s": max_plan_age_s}  # fmt: skip
         with record("pipeline", params=params, seed=seed, data_dir=data_dir, artifact_dir=out,
                     name=f"reproduce-{preset}-seed{seed}") as rec:  # fmt: skip
             with _progress_bar(f"reproduce {preset}") as cb:
@@ -386,6 +392,7 @@ def register(cli: typer.Typer) -> None:
                         planners=planner_list,
                         mode=mode,
                         planning=planning,
+                        max_plan_age_s=max_plan_age_s,
                     )
                 except ValidationError as exc:
                     fail(f"--rig: {_first_error(exc)}")

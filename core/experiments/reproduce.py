@@ -468,6 +468,7 @@ def reproduce(
     adapt: dict[str, Any] | None = None,
     planner_budgets: tuple[int, ...] | None = None,
     combined_bundle: str | Path | None = None,
+    max_plan_age_s: float | None = None,
 ) -> dict[str, Any]:
     """Run the pipeline (module docstring) and return the content of ``out/results.json``.
 
@@ -480,7 +481,8 @@ def reproduce(
     context: where a plant spec's references resolve (the paper's networks, record ids, a robot's registry);
     planners: also run Table 2's experiments with these planners (``nempc``, ``mppi``, ``cem``, ``ps``) at the
     preset's rollout budget; mode / planning: every experiment in ``simulated`` time (the paper's numbers) or in
-    ``realtime`` against plants stepping on the wall clock, ``sync`` or ``async`` (docs/realtime.md).
+    ``realtime`` against plants stepping on the wall clock, ``sync`` or ``async`` (docs/realtime.md);
+    max_plan_age_s: the asynchronous loop's stale-plan bound (s; default: the planner's horizon).
     With several planners, ``figures/planner_compute.png`` and ``planner_compute.json`` (quality against compute,
     :mod:`core.experiments.planner_figures`) at the preset's budget; ``planner_budgets``: also at these rollout
     budgets, with the combined model on the rig (4 planners × budgets more experiments).
@@ -497,7 +499,13 @@ def reproduce(
     if combined_bundle is not None and surrogate_bundle is None:
         raise ValueError("combined_bundle: reuse the N_sim it was trained on too (surrogate_bundle)")
     # real time: the rig steps in its own process, as a robot runs beside its controller (no shared interpreter lock)
-    loop = {"mode": mode, "planning": planning, "plant_process": True} if mode == "realtime" else None
+    loop: dict[str, Any] | None = None
+    if mode == "realtime":
+        loop = {"mode": mode, "planning": planning, "plant_process": True}
+        if max_plan_age_s is not None:  # the asynchronous loop's stale-plan bound (default: the horizon)
+            loop["max_plan_age_s"] = max_plan_age_s
+    elif max_plan_age_s is not None:
+        raise ValueError("max_plan_age_s: only in real time (mode = realtime, planning = async)")
     p = get_preset(preset)
     if hybrid is not None:
         p = p.with_(hybrid=hybrid)

@@ -115,7 +115,13 @@ class ProcessClockPlant(Plant):
         if not parent.poll(START_TIMEOUT_S):
             proc.kill()
             raise RuntimeError(f"plant process: no first state within {START_TIMEOUT_S:.0f} s")
-        msg = parent.recv()
+        try:
+            msg = parent.recv()
+        except EOFError:
+            proc.join(timeout=5)
+            raise RuntimeError(
+                f"plant process exited before its first state (exit code {proc.exitcode})"
+            ) from None
         if msg[0] != "ready":
             proc.join(timeout=5)
             raise RuntimeError(f"plant process failed to start: {msg[1]}")

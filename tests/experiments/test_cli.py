@@ -22,6 +22,9 @@ runner = CliRunner()
         (["bench", "nempc", "--population", "2"], "--population"),
         (["reproduce", "--preset", "huge"], "--preset"),
         (["reproduce", "--rig", "[1, 2]"], "--rig"),
+        (["reproduce", "--max-plan-age-s", "0.2"], "--max-plan-age-s"),  # simulated time: no plan ages
+        (["reproduce", "--mode", "realtime", "--planning", "async", "--max-plan-age-s", "0"], "--max-plan-age-s"),
+        (["reproduce", "--combined", "/tmp/x"], "--combined"),  # without its --surrogate
         (["reproduce", "--rig", "{bad"], "--rig"),
         (["reproduce", "--error-history", "0"], "--error-history"),
         (["reproduce", "--error-history", "11", "--seeds", "0,1"], "--error-history"),
