@@ -215,6 +215,10 @@ class _Panel:
             if choice == self.selected:
                 return
             self.selected = choice
+            # the selector names what this browser follows (set_choices does so only when the list changes)
+            label = next((k for k, v in view._choice_map.items() if v == choice), None)
+            if label is not None and self.selector.value != label:
+                self.selector.value = label  # type: ignore[misc]
             self.shown = ("", -1)
             self.plotted = ("", -1)
             self.replay = None

@@ -508,12 +508,6 @@ def test_the_experiment_pages_view_follows_its_run_frames_the_joint_and_pauses_a
 # ------------------------------------------------------------------------------ 10. one name while it runs
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="items 5 and 10 left open in app/jobs/kinds/experiment.py and app/live/view.py: a running experiment's "
-    "progress says f'experiment-{id}: t = …' and its live label f'experiment {id}: <spec label>', not the "
-    "record's name; the view that follows the page's run shows 'auto: newest running' in its selector",
-)
 def test_a_named_running_experiment_is_called_by_its_name_and_its_view_says_it_follows_it(
     service: Service, page: Watched
 ) -> None:

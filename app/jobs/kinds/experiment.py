@@ -38,6 +38,21 @@ def _live_publisher(ctx: JobContext, label: str) -> Any | None:
         return None
 
 
+def _record_name(ctx: JobContext) -> str:
+    """The experiment record's user name ('' when it has none, or there is no record)."""
+    if ctx.record_id is None:
+        return ""
+    from app.db.models import Experiment
+
+    try:
+        with ctx.db.read() as s:
+            rec = s.get(Experiment, ctx.record_id)
+            return str(rec.name or "") if rec is not None else ""
+    except Exception:  # a name is a nicety; the experiment runs without it
+        ctx.log.warning("could not read the experiment's name", exc_info=True)
+        return ""
+
+
 def run_experiment_job(ctx: JobContext) -> dict[str, Any]:
     """``ctx.params`` is the validated :class:`~core.experiments.spec.ExperimentSpec` (as JSON), with ``adapt``
     (a RefitConfig) or without."""
@@ -54,7 +69,10 @@ def run_experiment_job(ctx: JobContext) -> dict[str, Any]:
         from app.jobs.kinds.refit import ExperimentAdaptation
 
         adaptation = ExperimentAdaptation(ctx, spec, RefitConfig.model_validate(adapt), control)
-    publisher = _live_publisher(ctx, f"experiment {ctx.record_id}: {spec.label()}")
+    name = _record_name(ctx)
+    # the record's one display name (the dashboard's): its user name, else its kind, id and what it is
+    display = name or f"experiment {ctx.record_id} · {spec.label()}"
+    publisher = _live_publisher(ctx, name or spec.label())  # the view shows the id beside it
     server = ControlServer(
         control, ctx.artifact_dir, load_model=lambda mid: _load_record_model(ctx, mid)
     ).start()
@@ -66,7 +84,7 @@ def run_experiment_job(ctx: JobContext) -> dict[str, Any]:
             should_stop=ctx.cancelled,
             device=ctx.device,
             context=ctx.plant_context(),
-            name=f"experiment-{ctx.record_id}",
+            name=display,
             control=control,
             model=adaptation.model if adaptation is not None else None,
         )
