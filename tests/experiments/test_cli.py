@@ -23,7 +23,10 @@ runner = CliRunner()
         (["reproduce", "--preset", "huge"], "--preset"),
         (["reproduce", "--rig", "[1, 2]"], "--rig"),
         (["reproduce", "--max-plan-age-s", "0.2"], "--max-plan-age-s"),  # simulated time: no plan ages
-        (["reproduce", "--mode", "realtime", "--planning", "async", "--max-plan-age-s", "0"], "--max-plan-age-s"),
+        (
+            ["reproduce", "--mode", "realtime", "--planning", "async", "--max-plan-age-s", "0"],
+            "--max-plan-age-s",
+        ),
         (["reproduce", "--combined", "/tmp/x"], "--combined"),  # without its --surrogate
         (["reproduce", "--rig", "{bad"], "--rig"),
         (["reproduce", "--error-history", "0"], "--error-history"),
