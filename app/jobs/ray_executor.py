@@ -69,6 +69,10 @@ def is_loopback(address: str | None) -> bool:
         return False
 
 
+#: Ray's setting of its workers' niceness (its default: 15), read by the raylet from the environment.
+WORKER_NICENESS_ENV = "RAY_worker_niceness"
+
+
 def _loopback_only() -> None:
     """Make this process, and the Ray processes it starts (they inherit the environment), take 127.0.0.1 as the
     node's address: Ray resolves an explicit ``_node_ip_address="127.0.0.1"`` back to the interface address, and
@@ -100,6 +104,10 @@ def connect(address: str | None, *, num_cpus: int | None = None) -> str:
         if address:
             ray.init(address=address, include_dashboard=False, log_to_driver=True)
         else:
+            # Ray renices its workers to 15 by default: beside any other load (a test, a training, stress-ng)
+            # the fan-out's experiments then get ~2 % of a core. A local Ray's workers run at this process's
+            # priority, as the service's own job processes do (set RAY_worker_niceness to override).
+            os.environ.setdefault(WORKER_NICENESS_ENV, "0")
             ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
         if main and previous is not None:
             signal.signal(signal.SIGTERM, previous)

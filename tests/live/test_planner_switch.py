@@ -204,7 +204,7 @@ def test_a_refused_change_is_shown_at_the_control_it_names(svc: Service) -> None
             url = f"{svc.url}/api/v1/experiments/{eid}/control"
             headers = {"Authorization": f"Bearer {svc.token}"}
             r = (
-                httpx.get(url, headers=headers)
+                httpx.get(url, headers=headers, timeout=30)  # a loaded machine: httpx's 5 s is too short
                 if body is None
                 else httpx.post(url, json=body, headers=headers, timeout=30)
             )

@@ -106,3 +106,14 @@ def test_loopback_addresses_are_recognised() -> None:
         assert is_loopback(a), a
     for a in ("auto", "10.0.0.5:6379", "ray-head:6379", "192.0.2.2:6379", "ray://10.0.0.5:10001"):
         assert not is_loopback(a), a
+
+
+def test_a_local_rays_workers_run_at_the_drivers_priority(ray_address: str) -> None:
+    """Ray renices its workers to 15 by default, so beside any other load a fan-out's experiments starve (under
+    stress-ng a 4-trial sweep did not finish in 15 min); a local Ray's workers run at the driver's niceness."""
+
+    @ray.remote
+    def niceness() -> int:
+        return os.nice(0)
+
+    assert ray.get(niceness.remote(), timeout=300) == os.nice(0)
