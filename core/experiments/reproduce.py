@@ -582,6 +582,11 @@ def _variants(models: dict[str, Any], runs: list[Run], horizon_s: float) -> dict
     return out
 
 
+def _fmt(v: float | None, d: int = 4) -> str:
+    """A table cell: ``v`` with ``d`` decimals, "—" where there is none."""
+    return "—" if v is None else f"{v:.{d}f}"
+
+
 def _stop_text(stop: dict[str, Any]) -> str:
     """A safety stop in one cell: its kind, the plant time and the reason ('' when the run was not stopped)."""
     if not stop:
@@ -617,10 +622,7 @@ def table2_markdown(result: dict[str, Any]) -> str:
         if key not in ex:
             continue
         m, pp = ex[key], PAPER_TABLE2.get(key, {})
-
-        def fmt(v: float | None, d: int = 4) -> str:
-            return "—" if v is None else f"{v:.{d}f}"
-
+        fmt = _fmt
         lines.append(
             f"| {label} | {fmt(m['itae'])} | {fmt(pp.get('itae'))} | {fmt(m['mean_error'])} | "
             f"{fmt(pp.get('mean_error'))} | {fmt(m['median_error'])} | {fmt(pp.get('median_error'))} | "
@@ -642,14 +644,10 @@ def table2_markdown(result: dict[str, Any]) -> str:
             stop = m.get("safety_stop") or {}
             age = m.get("plan_age_p99_ms")
             slip = (m.get("plant_clock") or {}).get("slip_s")
-
-            def num(v: float | None, d: int = 1) -> str:
-                return "—" if v is None else f"{v:.{d}f}"
-
             lines.append(
-                f"| {key} | {100 * m['completed_fraction']:.0f} % | {num(m.get('deadline_misses'), 0)} | "
-                f"{num(m.get('ticks_skipped'), 0)} | {num(None if age is None else age / period_ms, 2)} | "
-                f"{num(m.get('latency_p99_ms'))} | {num(m.get('jitter_p99_ms'))} | {num(slip, 3)} | "
+                f"| {key} | {100 * m['completed_fraction']:.0f} % | {_fmt(m.get('deadline_misses'), 0)} | "
+                f"{_fmt(m.get('ticks_skipped'), 0)} | {_fmt(None if age is None else age / period_ms, 2)} | "
+                f"{_fmt(m.get('latency_p99_ms'), 1)} | {_fmt(m.get('jitter_p99_ms'), 1)} | {_fmt(slip, 3)} | "
                 f"{_stop_text(stop)} |"
             )
     imp = result["improvement"]

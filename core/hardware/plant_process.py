@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from core.hardware.realtime import Measurement, Sent, WallClockPlant
+from core.hardware.realtime import Measurement, Sent, WallClockPlant, _ClockedPlant
 from core.plants.base import Plant, Sample
 from core.state import clamp_pressure
 
@@ -75,7 +75,7 @@ def _serve(conn: Any, plant: Plant, sensor_dt: float | None, x0: np.ndarray | No
         plant.close()
 
 
-class ProcessClockPlant(Plant):
+class ProcessClockPlant(_ClockedPlant):
     """``plant`` stepped in wall-clock time in its own process (module docstring); the API of
     :class:`~core.hardware.realtime.WallClockPlant`. ``sensor_dt``: the child's publishing period (default: the
     plant's dt, at least 2.5 ms)."""
@@ -135,31 +135,6 @@ class ProcessClockPlant(Plant):
         self._rx = threading.Thread(target=self._receive, name="plant-clock-rx", daemon=True)
         self._rx.start()
         return first
-
-    def step(self, u: np.ndarray, duration: float) -> Sample:
-        """Send ``u`` now and hold it ``duration`` s of wall time; return the newest sample."""
-        m = self.latest()
-        sent = self.actuate(u, state_seq=m.seq, hold_s=duration)
-        left = sent.t_send + duration - time.monotonic()
-        if left > 0:
-            time.sleep(left)
-        return self.measure()
-
-    def measure(self) -> Sample:
-        m = self.latest()
-        return Sample(m.t, m.x, self._u.copy())
-
-    def drain_samples(self) -> list[Sample]:
-        return [self.measure()]
-
-    def ground_truth(self) -> np.ndarray | None:
-        m = self._latest
-        return None if m is None or m.truth is None else m.truth.copy()
-
-    @property
-    def t(self) -> float:
-        m = self._latest
-        return 0.0 if m is None else m.t
 
     def describe(self) -> dict[str, object]:
         d = dict(self._describe or self.inner.describe())

@@ -73,7 +73,47 @@ def is_realtime(plant: object) -> bool:
     return callable(getattr(plant, "latest", None)) and callable(getattr(plant, "actuate", None))
 
 
-class WallClockPlant(Plant):
+class _ClockedPlant(Plant):
+    """What a plant on the wall clock answers from its newest measurement (``_latest``, ``latest()``) and its last
+    command (``_u``): the Plant API over the real-time one (:class:`WallClockPlant`,
+    :class:`~core.hardware.plant_process.ProcessClockPlant`)."""
+
+    _latest: Measurement | None
+    _u: np.ndarray
+
+    def latest(self) -> Measurement:
+        raise NotImplementedError
+
+    def actuate(self, u: np.ndarray, *, state_seq: int, hold_s: float, deadline: float | None = None) -> Sent:
+        raise NotImplementedError
+
+    def step(self, u: np.ndarray, duration: float) -> Sample:
+        """Send ``u`` now and hold it ``duration`` s of wall time; return the newest sample."""
+        m = self.latest()
+        sent = self.actuate(u, state_seq=m.seq, hold_s=duration)
+        left = sent.t_send + duration - time.monotonic()
+        if left > 0:
+            time.sleep(left)
+        return self.measure()
+
+    def measure(self) -> Sample:
+        m = self.latest()
+        return Sample(m.t, m.x, self._u.copy())
+
+    def drain_samples(self) -> list[Sample]:
+        return [self.measure()]
+
+    def ground_truth(self) -> np.ndarray | None:
+        m = self._latest
+        return None if m is None or m.truth is None else m.truth.copy()
+
+    @property
+    def t(self) -> float:
+        m = self._latest
+        return 0.0 if m is None else m.t
+
+
+class WallClockPlant(_ClockedPlant):
     """A simulated plant (analytical, rig, learned) stepped in wall-clock time on its own thread.
 
     Every ``sensor_dt`` s (default: the plant's dt, at least 2.5 ms = the paper robot's 400 Hz) the thread advances
@@ -129,31 +169,6 @@ class WallClockPlant(Plant):
         self._thread = threading.Thread(target=self._loop, name="wall-clock-plant", daemon=True)
         self._thread.start()
         return sample
-
-    def step(self, u: np.ndarray, duration: float) -> Sample:
-        """Send ``u`` now and hold it ``duration`` s of wall time; return the newest sample."""
-        m = self.latest()
-        sent = self.actuate(u, state_seq=m.seq, hold_s=duration)
-        left = sent.t_send + duration - time.monotonic()
-        if left > 0:
-            time.sleep(left)
-        return self.measure()
-
-    def measure(self) -> Sample:
-        m = self.latest()
-        return Sample(m.t, m.x, self._u.copy())
-
-    def drain_samples(self) -> list[Sample]:
-        return [self.measure()]
-
-    def ground_truth(self) -> np.ndarray | None:
-        m = self._latest
-        return None if m is None or m.truth is None else m.truth.copy()
-
-    @property
-    def t(self) -> float:
-        m = self._latest
-        return 0.0 if m is None else m.t
 
     def describe(self) -> dict[str, object]:
         return {**self.inner.describe(), "wall_clock": {"sensor_dt": self.sensor_dt}}

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -33,12 +35,7 @@ def run_pipeline(ctx: JobContext) -> dict[str, Any]:
         return _run_pipeline_adapt(ctx)
     if p.get("seeds") or p.get("instance_seeds"):
         return _run_pipeline_fanout(ctx)
-    _publish_artifact_dir(ctx)
-    children = PipelineChildren(ctx, ctx.artifact_dir)
-    board = StageBoard(children.observe(ctx.progress), ctx.artifact_dir, plan_stages(p),
-                       on_stage_end=children.stage_ended)  # fmt: skip
-    children.board = board
-    try:
+    with _staged(ctx, plan_stages(p)) as (children, board):
         results = reproduce(
             p.get("preset", "smoke"),
             ctx.artifact_dir,
@@ -53,13 +50,6 @@ def run_pipeline(ctx: JobContext) -> dict[str, Any]:
         )
         board(ProgressEvent(1.0, RECORDING))
         link_pipeline_children(ctx, results, children=children)
-        board.close("done")
-    except JobCancelled:
-        board.close("cancelled")
-        raise
-    except BaseException:
-        board.close("failed")
-        raise
     return {"metrics": pipeline_metrics(results)}
 
 
@@ -93,6 +83,26 @@ def plan_adapt_stages(params: dict[str, Any]) -> list[Stage]:
     return out
 
 
+@contextmanager
+def _staged(ctx: JobContext, stages: list[Stage]) -> Iterator[tuple[PipelineChildren, StageBoard]]:
+    """A reproduce's child records and stage board in the job's artifact directory; the board closed "done",
+    "cancelled" or "failed" as the block ends."""
+    _publish_artifact_dir(ctx)
+    children = PipelineChildren(ctx, ctx.artifact_dir)
+    board = StageBoard(children.observe(ctx.progress), ctx.artifact_dir, stages,
+                       on_stage_end=children.stage_ended)  # fmt: skip
+    children.board = board
+    try:
+        yield children, board
+    except JobCancelled:
+        board.close("cancelled")
+        raise
+    except BaseException:
+        board.close("failed")
+        raise
+    board.close("done")
+
+
 def _run_pipeline_adapt(ctx: JobContext) -> dict[str, Any]:
     """``reproduce(..., adapt=...)`` in the job's artifact directory (``adapt.json``, ``adapt.md``, the three runs'
     time series and events under ``timeseries/``), its stages streamed like a reproduce's; its datasets, the
@@ -102,24 +112,12 @@ def _run_pipeline_adapt(ctx: JobContext) -> dict[str, Any]:
 
     p = ctx.params
     kwargs = {k: v for k, v in (p.get("adapt") or {}).items() if v is not None}
-    _publish_artifact_dir(ctx)
-    children = PipelineChildren(ctx, ctx.artifact_dir)
-    board = StageBoard(children.observe(ctx.progress), ctx.artifact_dir, plan_adapt_stages(p),
-                       on_stage_end=children.stage_ended)  # fmt: skip
-    children.board = board
-    try:
+    with _staged(ctx, plan_adapt_stages(p)) as (children, board):
         result = reproduce(p.get("preset", "smoke"), ctx.artifact_dir, int(p.get("seed", 0)), ctx.device,
                            p.get("plant"), board, context=ctx.plant_context(), adapt=kwargs)  # fmt: skip
         board(ProgressEvent(1.0, RECORDING))
         exps = {f"adapt_{role}": m for role, m in (result.get("experiments") or {}).items()}
         children.record(datasets=True, models=True, results={"experiments": exps})
-        board.close("done")
-    except JobCancelled:
-        board.close("cancelled")
-        raise
-    except BaseException:
-        board.close("failed")
-        raise
     return {"metrics": adapt_metrics(result)}
 
 
