@@ -109,6 +109,8 @@ class SamplingPlanner:
         steps = torch.arange(cfg.horizon, dtype=torch.float64)
         #: (T, K) knots → inputs; (K, K) shift by one control period for the warm start.
         self.w_interp = interp_matrix(steps, cfg.knots, cfg.horizon).to(dev, f32)
+        #: every horizon step applies the same input (one knot): a model's input-only part is computed once
+        self._held_input = bool((self.w_interp == self.w_interp[:1]).all())
         shift = knot_positions(cfg.knots, cfg.horizon) + cfg.control_dt / cfg.dt
         self.w_shift = interp_matrix(shift, cfg.knots, cfg.horizon).to(dev, f32)
         self.q = torch.tensor(cfg.q, device=dev, dtype=f32)
@@ -327,8 +329,18 @@ class SamplingPlanner:
         xs = [x0.expand(n, N_STATE)]
         use_bf16 = self.precision == "bfloat16"
         threads = self._model_threads  # the model's products on every thread (the rest may run serially)
+        context = getattr(self.rollout_model, "input_context", None)
         with torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=use_bf16):
-            if past is None:
+            if past is None and self._held_input and callable(context):
+                # the input is held over the horizon (one knot): the model's input-only part once per rollout
+                with intra_op_threads(threads):
+                    ctx = context(u_seq[:, 0])
+                step_in = self.rollout_model.step_in_context  # type: ignore[attr-defined]
+                for _ in range(horizon):
+                    with intra_op_threads(threads):
+                        nxt = step_in(xs[-1], ctx)
+                    xs.append(nxt.float())
+            elif past is None:
                 for t in range(horizon):
                     with intra_op_threads(threads):
                         nxt = self.rollout_model.step(xs[-1], u_seq[:, t])

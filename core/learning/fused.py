@@ -394,3 +394,279 @@ def fuse_nets(nets: Sequence[Any], dt: float, guards: Any = None) -> FusedPublic
     if len(slopes) != 1:
         return None
     return FusedPublicStep(list(nets), dt=float(dt), negative_slope=slopes.pop(), guards=guards)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The presets' PaperNets: input context cached over the horizon
+
+
+def _linears(seq: nn.Sequential) -> list[nn.Linear]:
+    return [m for m in seq if isinstance(m, nn.Linear)]
+
+
+def _paper_layers(net: Any) -> dict[str, Any]:
+    """One PaperNet (history 1) folded for inference, in float64: ``x`` and ``u``: [(Wᵀ, b), …] of N_x and N_u
+    (normalisation folded into the first), each followed by the activation; ``ox``, ``ou``, ``b``: N_out's first
+    layer split over [o_x, o_u]; ``mid``: N_out's hidden layers after it; ``last``: its output layer scaled by σ_Δx
+    (no activation)."""
+
+    def chain(seq: nn.Sequential, mean: torch.Tensor, std: torch.Tensor) -> list[tuple[torch.Tensor, ...]]:
+        out = [(lin.weight.detach().double(), lin.bias.detach().double()) for lin in _linears(seq)]
+        w, b = out[0]
+        wf = w / std.detach().double()  # z̃ = (z − m)/s  ⇒  W z̃ = (W/s) z − (W/s) m
+        out[0] = (wf, b - wf @ mean.detach().double())
+        return [(w.T, b) for w, b in out]
+
+    outs = _linears(net.n_out)
+    w1, b1 = outs[0].weight.detach().double(), outs[0].bias.detach().double()
+    hx = net.cfg.x_hidden
+    sigma = net.output_std.detach().double()
+    wl, bl = outs[-1].weight.detach().double(), outs[-1].bias.detach().double()
+    return {
+        "x": chain(net.n_x, net.state_mean, net.state_std),
+        "u": chain(net.n_u, net.action_mean, net.action_std),
+        "ox": w1[:, :hx].T,
+        "ou": w1[:, hx:].T,
+        "b": b1,
+        "mid": [(lin.weight.detach().double().T, lin.bias.detach().double()) for lin in outs[1:-1]],
+        "last": ((wl * sigma[:, None]).T, bl * sigma),
+    }
+
+
+class FusedPaperStep(nn.Module):
+    """N_sim (+ N_err) of the paper's architecture (:class:`~core.learning.networks.PaperNet`, history 1) for
+    inference: ``step(x: (B, 8), u: (B, 4) kPa) -> (B, 8)``, and the same split in two for rollouts whose input
+    is held over the horizon (``knots = 1``, the planners' default):
+
+        ctx = input_context(u)           per net: o_u = N_u(u), then N_out's first layer's o_u part + its bias
+        x'  = step_in_context(x, ctx)    per net: act(W_ox · N_x(x) + ctx) → the rest of N_out; summed, guarded
+
+    ``input_context`` runs once per rollout and ``step_in_context`` once per horizon step: N_u and half of
+    N_out's first layer are not recomputed T times (at the presets' widths a third of a step's products). A
+    state shared by every row (the rollout's x0, expanded: stride 0) goes through N_x once. The normalisations
+    are folded into the first layers and σ_Δx into the last. On the CPU in float32 (no autocast, no gradient)
+    the products go through oneDNN with weights packed once and the activation fused where it is a LeakyReLU
+    (checked once against the portable path; any failure turns it off), else ``F.linear``. With two nets and
+    two or more threads the nets run side by side, one per thread (as :class:`FusedPublicStep`). Exact up to
+    float rounding (tested against the model's ``step``).
+    """
+
+    def __init__(
+        self, nets: Sequence[Any], *, dt: float, guards: Any | None = None, packed: bool | None = None
+    ):
+        super().__init__()
+        if not nets:
+            raise ValueError("nets: at least one network")
+        ref = nets[0].n_out[0].weight
+        acts = {(n.cfg.activation, float(n.cfg.negative_slope)) for n in nets}
+        if len(acts) != 1:
+            raise ValueError("nets: one activation for all")
+        self.activation, self.negative_slope = acts.pop()
+        self.dt = float(dt)
+        self.guards = guards if guards is not None and getattr(guards, "enabled", False) else None
+        self.packed = packed
+
+        def cast(t: torch.Tensor) -> torch.Tensor:
+            return t.to(ref.device, ref.dtype).contiguous()
+
+        self.layers: list[dict[str, Any]] = []
+        for net in nets:
+            f = _paper_layers(net)
+            self.layers.append(
+                {
+                    "x": [(cast(w), cast(b)) for w, b in f["x"]],
+                    "u": [(cast(w), cast(b)) for w, b in f["u"]],
+                    "ox": cast(f["ox"]),
+                    "ou": cast(f["ou"]),
+                    "b": cast(f["b"]),
+                    "mid": [(cast(w), cast(b)) for w, b in f["mid"]],
+                    "last": (cast(f["last"][0]), cast(f["last"][1])),
+                }
+            )
+        self.n_nets = len(nets)
+        #: per net the oneDNN-packed layers, made on first use; False: unavailable here
+        self._pack: list[dict[str, Any]] | Literal[False] | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["_pack"] = None  # packed (opaque) weights are made again on use
+        return state
+
+    # ------------------------------------------------------------------ the activation
+    def _act(self, h: torch.Tensor) -> torch.Tensor:
+        a = self.activation
+        if a == "leaky_relu":
+            return F.leaky_relu(h, self.negative_slope, inplace=True)
+        if a == "relu":
+            return F.relu(h, inplace=True)
+        if a == "tanh":
+            return h.tanh_()
+        if a == "elu":
+            return F.elu(h, inplace=True)
+        return F.silu(h, inplace=True)
+
+    # ------------------------------------------------------------------ the portable path (any device, autocast)
+    def _lin(self, h: torch.Tensor, wb: tuple[torch.Tensor, torch.Tensor], act: bool) -> torch.Tensor:
+        w, b = wb
+        if torch.is_autocast_enabled(h.device.type):
+            dt = torch.get_autocast_dtype(h.device.type)
+            out = torch.addmm(b.to(dt), h.to(dt), w.to(dt))
+        else:
+            out = torch.addmm(b, h, w)
+        return self._act(out) if act else out
+
+    def _context_net(self, i: int, u: torch.Tensor, _: Any, pack: Any) -> torch.Tensor:
+        if pack is not None:
+            h = u
+            for k in pack["u"]:
+                h = self._plin(h, k, act=True)
+            return self._plin(h, pack["ou"], act=False)
+        L = self.layers[i]
+        h = u.to(L["b"].dtype) if not torch.is_autocast_enabled(u.device.type) else u
+        for wb in L["u"]:
+            h = self._lin(h, wb, act=True)
+        return self._lin(h, (L["ou"], L["b"]), act=False)
+
+    def _delta_net(self, i: int, x: torch.Tensor, ctx: torch.Tensor, pack: Any) -> torch.Tensor:
+        shared = x.dim() == 2 and x.shape[0] > 1 and x.stride(0) == 0  # one state for every row (x0 expanded)
+        h = x[:1] if shared else x
+        if pack is not None:
+            for k in pack["x"]:
+                h = self._plin(h, k, act=True)
+            h = self._plin(h, pack["ox"], act=False)
+            h = self._act(h.add_(ctx) if not shared else ctx + h)
+            for k in pack["mid"]:
+                h = self._plin(h, k, act=True)
+            return self._plin(h, pack["last"], act=False)
+        L = self.layers[i]
+        if not torch.is_autocast_enabled(x.device.type):
+            h = h.to(L["b"].dtype)
+        for wb in L["x"]:
+            h = self._lin(h, wb, act=True)
+        w = L["ox"]
+        if torch.is_autocast_enabled(h.device.type):
+            w = w.to(torch.get_autocast_dtype(h.device.type))
+            h = h.to(w.dtype)
+        h = self._act(torch.mm(h, w) + ctx.to(h.dtype))
+        for wb in L["mid"]:
+            h = self._lin(h, wb, act=True)
+        return self._lin(h, L["last"], act=False)
+
+    # ------------------------------------------------------------------ the packed path (CPU, float32)
+    def _plin(self, h: torch.Tensor, k: tuple[torch.Tensor, torch.Tensor | None], act: bool) -> torch.Tensor:
+        w, b = k
+        linear = torch.ops.mkldnn._linear_pointwise
+        if act and self.activation == "leaky_relu":
+            return linear(h, w, b, "leaky_relu", [self.negative_slope], "")
+        out = linear(h, w, b, "none", [], "")
+        return self._act(out) if act else out
+
+    def _packed(self, x: torch.Tensor) -> list[dict[str, Any]] | None:
+        if (
+            self.packed is False
+            or self._pack is False
+            or x.device.type != "cpu"
+            or x.dtype != torch.float32
+            or self.layers[0]["b"].dtype != torch.float32
+            or torch.is_autocast_enabled("cpu")
+            or (torch.is_grad_enabled() and x.requires_grad)
+        ):
+            return None
+        if self._pack is None:
+            self._pack = self._make_packed()
+        return self._pack if isinstance(self._pack, list) else None
+
+    def _make_packed(self) -> list[dict[str, Any]] | Literal[False]:
+        if not torch.backends.mkldnn.is_available():
+            return False
+        try:
+            rows = 1500  # the packing's batch hint: the paper's population
+            reorder = torch.ops.mkldnn._reorder_linear_weight
+
+            def pk(w: torch.Tensor, b: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+                return reorder(w.t().contiguous(), rows), b  # (out, in) for oneDNN
+
+            pack = [
+                {
+                    "x": [pk(w, b) for w, b in L["x"]],
+                    "u": [pk(w, b) for w, b in L["u"]],
+                    "ox": pk(L["ox"], None),
+                    "ou": pk(L["ou"], L["b"]),
+                    "mid": [pk(w, b) for w, b in L["mid"]],
+                    "last": pk(*L["last"]),
+                }
+                for L in self.layers
+            ]
+            g = torch.Generator().manual_seed(0)
+            x = torch.randn(7, N_STATE, generator=g)
+            u = 8 + 392 * torch.rand(7, N_INPUT, generator=g)
+            with torch.no_grad():
+                got = sum(
+                    self._delta_net(i, x, self._context_net(i, u, None, p), p) for i, p in enumerate(pack)
+                )
+                want = sum(
+                    self._delta_net(i, x, self._context_net(i, u, None, None), None)
+                    for i in range(self.n_nets)
+                )
+            assert isinstance(got, torch.Tensor) and isinstance(want, torch.Tensor)
+            scale = float(want.abs().max()) + 1.0
+            if not bool(torch.isfinite(got).all()) or float((got - want).abs().max()) > 1e-4 * scale:
+                return False
+        except (RuntimeError, AttributeError, NotImplementedError):  # no oneDNN kernel for this build / CPU
+            return False
+        return pack
+
+    # ------------------------------------------------------------------ the API
+    def _each(self, fn: Any, a: torch.Tensor, per_net: list[torch.Tensor] | None) -> list[torch.Tensor]:
+        """``fn(i, a, per_net[i], pack_i)`` for every net i; two nets on two or more threads side by side, one
+        per thread (CPU, no autocast: autocast is thread-local and the worker would not see it)."""
+        pack = self._packed(a)
+        packs: list[Any] = list(pack) if pack is not None else [None] * self.n_nets
+        extra: list[Any] = list(per_net) if per_net is not None else [None] * self.n_nets
+        threads = torch.get_num_threads()
+        if (
+            self.n_nets == 2
+            and threads >= 2
+            and a.device.type == "cpu"
+            and not torch.is_autocast_enabled("cpu")
+        ):
+            per = threads // 2
+            with intra_op_threads(per):
+                first = _net_worker().submit(_in_worker, per, _no_grad_apply, fn, 0, a, extra[0], packs[0])
+                try:
+                    second = fn(1, a, extra[1], packs[1])
+                finally:
+                    one = first.result()
+            return [one, second]
+        return [fn(i, a, extra[i], packs[i]) for i in range(self.n_nets)]
+
+    @torch.no_grad()
+    def input_context(self, u: torch.Tensor) -> list[torch.Tensor]:
+        """Per net the part of its step that depends on the input only: (B, H_out) each, from u (B, 4) kPa."""
+        return self._each(self._context_net, u, None)
+
+    @torch.no_grad()
+    def step_in_context(self, x: torch.Tensor, ctx: list[torch.Tensor]) -> torch.Tensor:
+        """Next state (B, 8) after dt from x (B, 8) under the input whose :meth:`input_context` is ``ctx``."""
+        parts = self._each(self._delta_net, x, ctx)
+        delta = parts[0] if len(parts) == 1 else parts[0] + parts[1]
+        nxt = delta.to(x.dtype) + x
+        if self.guards is not None:
+            g = self.guards
+            nxt[..., PRESSURES].clamp_(g.pressure_min, g.pressure_max)
+            nxt[..., ANGLES].clamp_(-g.angle_limit, g.angle_limit)
+        return nxt
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return self.step(x, u) - x
+
+    @torch.no_grad()
+    def step(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """Next state (B, 8) after dt from x (B, 8) and u (B, 4) kPa; guarded like the model."""
+        return self.step_in_context(x, self.input_context(u))
+
+
+def _no_grad_apply(fn: Any, *args: Any) -> Any:
+    """``fn(*args)`` without autograd (grad mode is per thread: the worker's own is on)."""
+    with torch.no_grad():
+        return fn(*args)

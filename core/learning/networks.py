@@ -251,10 +251,11 @@ class StepModel(nn.Module):
 
     def fused_for_inference(self) -> Any:
         """The inference path of this model in eval mode with no state history, the same result up to float
-        rounding: PublicNets fused (:func:`core.learning.fused.fuse_nets`); any other combined pair (the presets'
-        PaperNets) side by side (:class:`core.learning.fused.SideBySideStep`); else None. Planners ask the model
+        rounding: PublicNets fused (:func:`core.learning.fused.fuse_nets`); the presets' PaperNets folded, with the
+        input's part cached over a held input (:class:`core.learning.fused.FusedPaperStep`); any other combined
+        pair side by side (:class:`core.learning.fused.SideBySideStep`); else None. Planners ask the model
         for it, so the planners know no network type."""
-        from core.learning.fused import SideBySideStep, fuse_nets
+        from core.learning.fused import FusedPaperStep, SideBySideStep, fuse_nets
 
         if self.sim is None or int(getattr(self, "history", 1)) != 1:
             return None
@@ -263,7 +264,10 @@ class StepModel(nn.Module):
             return None
         if all(isinstance(n, PublicNet) for n in nets):
             return fuse_nets(nets, self.dt, self.guards)
-        if self.err is not None:  # other nets (the presets' PaperNets): N_sim and N_err side by side
+        papers = [n for n in nets if isinstance(n, PaperNet)]
+        if len(papers) == len(nets) and len({(n.cfg.activation, n.cfg.negative_slope) for n in papers}) == 1:
+            return FusedPaperStep(papers, dt=self.dt, guards=self.guards)
+        if self.err is not None:  # any other pair (e.g. a PaperNet and a PublicNet): side by side
             return SideBySideStep(self)
         return None
 

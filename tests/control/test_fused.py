@@ -188,7 +188,8 @@ def test_fusion_applies_only_where_it_is_exact() -> None:
     sim = _random_public(0)
     assert fuse_for_inference(AnalyticalStepModel()) is None
     assert fuse_for_inference(StepModel(analytical=AnalyticalStepModel(), err=_random_public(1))) is None
-    assert fuse_for_inference(StepModel(PaperNet(PaperNetConfig())).eval()) is None  # N_sim alone: as it is
+    paper_hist = PaperNet(PaperNetConfig(x_hidden=8, u_hidden=8, out_hidden=8, history=2))
+    assert fuse_for_inference(StepModel(paper_hist).eval()) is None  # a state-history model: as it is
     assert fuse_for_inference(DlmpcModel(sim, _random_public(1, hidden=12)).eval()) is None  # two widths
     training = DlmpcModel(_random_public(3), None)
     training.sim.train()  # dropout on: not the inference function
@@ -342,15 +343,15 @@ def test_two_nets_side_by_side_equal_one_after_the_other(monkeypatch: pytest.Mon
     assert fused_mod._net_worker() is not worker
 
 
-def test_a_combined_model_of_paper_nets_runs_its_two_nets_side_by_side() -> None:
-    """The presets' PaperNet pair: N_sim on the worker thread, N_err on the caller's (two threads), the model's own
-    step on one; the same next state within float rounding, no gradient, the guards applied; not for N_sim alone,
-    a history model or dropout on."""
+def test_a_mixed_pair_runs_its_two_nets_side_by_side() -> None:
+    """A combined model of a PaperNet and a PublicNet (no folded path of its own): N_sim on the worker thread,
+    N_err on the caller's (two threads), the model's own step on one; the same next state within float rounding,
+    no gradient, the guards applied; not for a history model or dropout on."""
     from core.learning import fused as fused_mod
 
     torch.manual_seed(0)
     cfg = PaperNetConfig(x_hidden=32, u_hidden=32, out_hidden=64)
-    model = StepModel(PaperNet(cfg), PaperNet(cfg), guards=GuardConfig(angle_limit=0.5)).eval()
+    model = StepModel(PaperNet(cfg), _random_public(3, hidden=20), guards=GuardConfig(angle_limit=0.5)).eval()
     side = fuse_for_inference(model)
     assert isinstance(side, SideBySideStep) and side.dt == model.dt
     x, u = _batch(200, 4)
