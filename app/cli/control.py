@@ -521,6 +521,9 @@ def register(cli: typer.Typer) -> None:
         ablation: bool = typer.Option(
             False, help="Also time the fused path as it was before the packed one (portable, 768-row blocks)."
         ),
+        bundle: Path | None = typer.Option(
+            None, help="A trained model's folder (e.g. a reproduce's models/combined) instead of --model."
+        ),
         as_json: bool = typer.Option(False, "--json", help="Print one JSON line."),
     ) -> None:
         """Time one NEMPC generation; compare with the GEMM at the model's shape, same dtype, in the same run."""
@@ -536,6 +539,8 @@ def register(cli: typer.Typer) -> None:
             fail("--horizon: must be in 1..200")
         if repeats < 1:
             fail("--repeats: must be ≥ 1")
+        if bundle is not None and not (bundle / "metadata.json").is_file():
+            fail(f"--bundle: {bundle} is not a model folder (no metadata.json)")
         r = bench_nempc_suite(
             population=population,
             horizon=horizon,
@@ -547,6 +552,7 @@ def register(cli: typer.Typer) -> None:
             dlmpc_dir=dlmpc_dir,
             fuse=fuse,
             ablation=ablation,
+            bundle=bundle,
         )
         if as_json:
             typer.echo(json.dumps(r))

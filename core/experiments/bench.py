@@ -167,8 +167,12 @@ def bench_nempc(
     fuse: bool = True,
     square: int | None = 2048,
     ablation: bool = False,
+    bundle: Path | None = None,
 ) -> dict[str, Any]:
     """Median time of one generation and the figures around it (one JSON-able dict).
+
+    ``bundle``: a trained model's folder (e.g. a reproduce's ``models/combined``) instead of the paper-size
+    ``model``; ``model`` then reports the bundle's kind and ``bundle`` its path.
 
     With ``fuse`` (the controller's default) and a model the fused inference path applies to
     (:mod:`core.learning.fused`), the unfused controller is timed too, interleaved with the fused one in the same
@@ -187,7 +191,13 @@ def bench_nempc(
     if threads is not None:
         torch.set_num_threads(threads)
     dev = torch.device(device)
-    net = bench_model(model, dev, dlmpc_dir)
+    if bundle is not None:
+        from core.learning.bundle import load_bundle
+
+        net = load_bundle(bundle, device=str(dev)).eval()
+        model = net.kind
+    else:
+        net = bench_model(model, dev, dlmpc_dir)
     cfg = NEMPCConfig(
         population=population, horizon=horizon, knots=min(knots, horizon), precision=dtype, fuse=fuse
     )
@@ -258,6 +268,7 @@ def bench_nempc(
         "population": population,
         "horizon": horizon,
         "model": model,
+        "bundle": None if bundle is None else str(bundle),
         "device": str(dev),
         "device_name": torch.cuda.get_device_name(dev) if dev.type == "cuda" else cpu_info()["cpu_model"],
         "dtype": dtype,

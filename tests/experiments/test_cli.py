@@ -7,6 +7,7 @@ import sqlite3
 from pathlib import Path
 
 import pytest
+import torch
 from typer.testing import CliRunner
 
 from app.cli.main import cli
@@ -108,3 +109,26 @@ def test_experiment_runs_and_writes_its_time_series(dlmpc_dir: Path, tmp_path: P
         rows = con.execute("SELECT status, plant, origin, metrics FROM experiments").fetchall()
     assert len(rows) == 1 and rows[0][:3] == ("succeeded", "analytical", "cli")
     assert json.loads(rows[0][3])["mean_error"] == pytest.approx(metrics["mean_error"])
+
+
+def test_bench_nempc_times_a_trained_bundle_folded_against_unfused(tmp_path: Path) -> None:
+    """``--bundle``: a model folder (a combined model of PaperNets) instead of the paper-size nets; its folded
+    path is timed against the unfused controller in the same run, and FLOP are the model's full step."""
+    from core.learning.bundle import save_bundle
+    from core.learning.config import PaperNetConfig
+    from core.learning.networks import PaperNet, StepModel
+
+    torch.manual_seed(0)
+    cfg = PaperNetConfig(x_hidden=16, u_hidden=16, out_hidden=32)
+    folder = save_bundle(StepModel(PaperNet(cfg), PaperNet(cfg)).eval(), tmp_path / "combined")
+    args = ["bench", "nempc", "--bundle", str(folder), "--population", "40", "--horizon", "3"]
+    result = runner.invoke(cli, [*args, "--repeats", "2", "--threads", "1", "--json"])
+    assert result.exit_code == 0, result.output
+    r = json.loads(result.stdout.strip().splitlines()[-1])
+    assert r["model"] == "combined" and r["bundle"] == str(folder) and r["fused"] is True
+    assert r["unfused_generation_ms"] > 0 and r["fused_speedup"] > 0
+    # per net and state: 8·16 + 16·16 + 16·16 (N_x) + 4·16 + 2·16·16 (N_u) + 32·32 + 32·32 + 32·8 (N_out)
+    per_net = 8 * 16 + 2 * 16 * 16 + 4 * 16 + 2 * 16 * 16 + 32 * 32 + 32 * 32 + 32 * 8
+    assert r["model_gflop_per_generation"] == pytest.approx(2 * 2 * per_net * 40 * 3 / 1e9, rel=0.05)
+    missing = runner.invoke(cli, ["bench", "nempc", "--bundle", str(tmp_path / "none")])
+    assert missing.exit_code == 2 and "--bundle" in missing.output
