@@ -195,8 +195,9 @@ def bench_nempc(
         from core.learning.bundle import load_bundle
 
         net = load_bundle(bundle, device=str(dev)).eval()
-        model = net.kind
+        label = str(getattr(net, "kind", "bundle"))
     else:
+        label = model
         net = bench_model(model, dev, dlmpc_dir)
     cfg = NEMPCConfig(
         population=population, horizon=horizon, knots=min(knots, horizon), precision=dtype, fuse=fuse
@@ -267,7 +268,7 @@ def bench_nempc(
     return {
         "population": population,
         "horizon": horizon,
-        "model": model,
+        "model": label,
         "bundle": None if bundle is None else str(bundle),
         "device": str(dev),
         "device_name": torch.cuda.get_device_name(dev) if dev.type == "cuda" else cpu_info()["cpu_model"],
