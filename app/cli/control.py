@@ -226,7 +226,7 @@ def register(cli: typer.Typer) -> None:
 
     def _reproduce_adapt(preset: str, out: Path, seed: int, device: str, rig: str | None, threads: int | None,
                          surrogate: Path | None, combined: Path | None, drift: str | None,
-                         refit: str | None) -> None:  # fmt: skip
+                         refit: str | None, steps: str | None = None) -> None:  # fmt: skip
         """``reproduce --adapt`` (core/experiments/adapt.py): validate, run, print the goals' figures."""
         from core.experiments.adapt import adapt as run_adapt
         from core.experiments.presets import PRESETS
@@ -248,6 +248,17 @@ def register(cli: typer.Typer) -> None:
                     typed[flag[2:]] = cls.model_validate(body)
                 except ValidationError as exc:
                     fail(f"{flag}: {_first_error(exc)}")
+        step_fields = parse_json("--steps", steps, None)
+        if step_fields is not None:
+            from core.experiments.references import RandomStepsSpec
+
+            if not isinstance(step_fields, dict) or "seed" in step_fields:
+                fail("--steps: must be a JSON object of RandomStepsSpec fields without seed (--seed is used)")
+            try:
+                RandomStepsSpec.model_validate({**step_fields, "seed": seed})
+            except ValidationError as exc:
+                fail(f"--steps: {_first_error(exc)}")
+            typed["steps"] = step_fields
         with _progress_bar(f"reproduce --adapt {preset}") as cb:
             try:
                 r = run_adapt(preset, out, seed, device, rig_over, cb, surrogate_bundle=surrogate,
@@ -319,6 +330,11 @@ def register(cli: typer.Typer) -> None:
             None, help="--adapt: the drift, DriftConfig JSON (default: the documented)."
         ),
         refit: str | None = typer.Option(None, help="--adapt: the online refit, RefitConfig JSON."),
+        steps: str | None = typer.Option(
+            None,
+            help='--adapt: the step reference, RandomStepsSpec fields JSON (default {"n": 10, "hold_s": 4.0, '
+            '"bound": 0.8}).',
+        ),
         combined: Path | None = typer.Option(
             None,
             help="Reuse this N_sim + N_err bundle (needs --surrogate, its N_sim; --adapt: the pre-drift one).",
@@ -335,7 +351,9 @@ def register(cli: typer.Typer) -> None:
         if error_history is not None and not 1 <= error_history <= 10:
             fail("--error-history: must be in 1..10")
         if adapt:
-            _reproduce_adapt(preset, out, seed, device, rig, threads, surrogate, combined, drift, refit)
+            _reproduce_adapt(
+                preset, out, seed, device, rig, threads, surrogate, combined, drift, refit, steps
+            )
             return
         if seeds is not None or instances is not None:
             _reproduce_fanout(preset, out, seed, device, rig, threads, figures, hybrid, only, data_dir, seeds,

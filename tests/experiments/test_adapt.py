@@ -99,6 +99,9 @@ def test_the_documented_profile_fits_its_reference() -> None:
     [
         (["reproduce", "--adapt", "--drift", '{"stiffness": {"scale": 99}}'], "--drift"),
         (["reproduce", "--adapt", "--refit", '{"margin": 2}'], "--refit"),
+        (["reproduce", "--adapt", "--steps", '{"n": 0}'], "--steps"),
+        (["reproduce", "--adapt", "--steps", '{"n": 4, "seed": 3}'], "--steps"),
+        (["reproduce", "--adapt", "--steps", "[4]"], "--steps"),
         (["reproduce", "--adapt", "--preset", "huge"], "--preset"),
         (["reproduce", "--adapt", "--rig", "[1]"], "--rig"),
         (["reproduce", "--adapt", "--rig", '{"plant": "analytical"}'], "rig"),
