@@ -35,22 +35,24 @@ from core.progress import ProgressCallback, ProgressEvent, sub_callback
 from core.state import DT_MODEL
 from core.version import code_revision
 
-#: The documented drift profile (docs/learning.md): from 6 s to 12 s the bellows stiffen by 40 %, the rest
-#: configuration creeps by (+0.15, −0.10) rad and chamber 2 starts to leak (0.3 /s); at 9 s a 0.4 kg payload.
+#: The documented drift profile (docs/learning.md): from 6 s to 12 s the bellows stiffen by 60 %, the rest
+#: configuration creeps by (+0.25, −0.15) rad and chamber 2 starts to leak (0.5 /s); at 9 s a 0.6 kg payload.
+#: (Until 22 Dec 2026: 40 %, (+0.15, −0.10) rad, 0.3 /s, 0.4 kg — a drift the frozen model hardly felt.)
 DEFAULT_DRIFT = DriftConfig(
-    stiffness={"start_s": 6.0, "duration_s": 6.0, "scale": 1.4},
-    rest_offset={"start_s": 6.0, "duration_s": 6.0, "delta": (0.15, -0.10)},
-    leak={"start_s": 6.0, "duration_s": 6.0, "chamber": 2, "rate": 0.3},
-    payload={"start_s": 9.0, "duration_s": 0.0, "mass_kg": 0.4},
+    stiffness={"start_s": 6.0, "duration_s": 6.0, "scale": 1.6},
+    rest_offset={"start_s": 6.0, "duration_s": 6.0, "delta": (0.25, -0.15)},
+    leak={"start_s": 6.0, "duration_s": 6.0, "chamber": 2, "rate": 0.5},
+    payload={"start_s": 9.0, "duration_s": 0.0, "mass_kg": 0.6},
 )
-#: The online refit of the documented runs.
+#: The online refit of the documented runs (the best measured: replay 0.25 of the original data, a 25 s window,
+#: 4 epochs per stage; docs/learning.md).
 DEFAULT_REFIT = RefitConfig(
-    window_s=20.0, holdout_s=5.0, min_data_s=10.0, every_s=5.0, latency_s=3.0, replay_ratio=0.5,
+    window_s=25.0, holdout_s=5.0, min_data_s=10.0, every_s=5.0, latency_s=3.0, replay_ratio=0.25,
     original_bound=3.0, lr=2e-3, windows_per_epoch=3072,
-    stages=(Stage(horizon=5, epochs=3), Stage(horizon=10, epochs=3), Stage(horizon=20, epochs=3)),
+    stages=(Stage(horizon=5, epochs=4), Stage(horizon=10, epochs=4), Stage(horizon=20, epochs=4)),
 )  # fmt: skip
-#: Reference of the three runs: 10 random steps held 4 s (40 s), targets in ±0.8 rad.
-DEFAULT_STEPS = {"n": 10, "hold_s": 4.0, "bound": 0.8}
+#: Reference of the three runs: 15 random steps held 4 s (60 s: 48 s after the drift), targets in ±0.8 rad.
+DEFAULT_STEPS = {"n": 15, "hold_s": 4.0, "bound": 0.8}
 ROLES = ("frozen", "adaptive", "offline")
 
 

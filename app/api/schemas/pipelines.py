@@ -22,11 +22,11 @@ def _nempc_only() -> list[PlannerName]:
 
 class AdaptSteps(BaseModel):
     """The adaptation runs' reference: ``n`` random steps held ``hold_s`` each, targets in ±``bound`` rad (the
-    documented default: 10 × 4 s in ±0.8 rad); seeded with the pipeline's seed."""
+    documented default: 15 × 4 s in ±0.8 rad); seeded with the pipeline's seed."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
-    n: StrictInt = Field(10, ge=1, le=MAX_TARGETS)
+    n: StrictInt = Field(15, ge=1, le=MAX_TARGETS)
     hold_s: Hold = 4.0
     bound: float = Field(0.8, gt=0, le=1.6, description="rad")
 
@@ -34,7 +34,7 @@ class AdaptSteps(BaseModel):
 class PipelineAdapt(BaseModel):
     """The adaptation experiment instead of Table 2 (core.experiments.adapt, docs/learning.md): the combined
     model frozen, refit online and retrained offline on a drifting rig. Each part left out is the documented
-    default (``DEFAULT_DRIFT``, ``DEFAULT_REFIT``, 10 steps × 4 s)."""
+    default (``DEFAULT_DRIFT``, ``DEFAULT_REFIT``, 15 steps × 4 s)."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
