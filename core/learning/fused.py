@@ -67,6 +67,18 @@ def _folded(net: Any) -> tuple[torch.Tensor, ...]:
     return w1f.T, b1f, w2.T, b2, w3f.T, b3f
 
 
+def _packed_agrees(packed: Any, portable: Any) -> bool:
+    """The one-time self-check of a packed oneDNN path: ``packed(x, u)`` and ``portable(x, u)`` (Δx (B, 8)) on 7
+    seeded rows (inputs in 8–400 kPa) agree within 1e-4 of the output's scale, and the packed one is finite."""
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(7, N_STATE, generator=g)
+    u = 8 + 392 * torch.rand(7, N_INPUT, generator=g)
+    with torch.no_grad():
+        got, want = packed(x, u), portable(x, u)
+    scale = float(want.abs().max()) + 1.0
+    return bool(torch.isfinite(got).all()) and float((got - want).abs().max()) <= 1e-4 * scale
+
+
 class FusedPublicStep(nn.Module):
     """N stacked PublicNets as one batched one-step model: ``step(x: (B, 8), u: (B, 4) kPa) -> (B, 8)``.
 
@@ -196,13 +208,7 @@ class FusedPublicStep(nn.Module):
                 )
                 for i in range(self.n_nets)
             ]
-            g = torch.Generator().manual_seed(0)
-            x = torch.randn(7, N_STATE, generator=g)
-            u = 8 + 392 * torch.rand(7, N_INPUT, generator=g)
-            with torch.no_grad():
-                got, want = self._delta_packed(pack, x, u), self._delta(x, u)
-            scale = float(want.abs().max()) + 1.0
-            if not bool(torch.isfinite(got).all()) or float((got - want).abs().max()) > 1e-4 * scale:
+            if not _packed_agrees(lambda x, u: self._delta_packed(pack, x, u), self._delta):
                 return False
         except (RuntimeError, AttributeError, NotImplementedError):  # no oneDNN kernel for this build / CPU
             return False
@@ -597,20 +603,21 @@ class FusedPaperStep(nn.Module):
                 }
                 for L in self.layers
             ]
-            g = torch.Generator().manual_seed(0)
-            x = torch.randn(7, N_STATE, generator=g)
-            u = 8 + 392 * torch.rand(7, N_INPUT, generator=g)
-            with torch.no_grad():
-                got = sum(
+
+            def packed_delta(x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+                parts = [
                     self._delta_net(i, x, self._context_net(i, u, None, p), p) for i, p in enumerate(pack)
-                )
-                want = sum(
+                ]
+                return torch.stack(parts).sum(0)
+
+            def portable_delta(x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+                parts = [
                     self._delta_net(i, x, self._context_net(i, u, None, None), None)
                     for i in range(self.n_nets)
-                )
-            assert isinstance(got, torch.Tensor) and isinstance(want, torch.Tensor)
-            scale = float(want.abs().max()) + 1.0
-            if not bool(torch.isfinite(got).all()) or float((got - want).abs().max()) > 1e-4 * scale:
+                ]
+                return torch.stack(parts).sum(0)
+
+            if not _packed_agrees(packed_delta, portable_delta):
                 return False
         except (RuntimeError, AttributeError, NotImplementedError):  # no oneDNN kernel for this build / CPU
             return False
