@@ -192,9 +192,9 @@ def bench_nempc(
         torch.set_num_threads(threads)
     dev = torch.device(device)
     if bundle is not None:
-        from core.learning.bundle import load_bundle
+        from core.learning.loader import BundleModelRef, load_model
 
-        net = load_bundle(bundle, device=str(dev)).eval()
+        net = load_model(BundleModelRef(path=str(bundle)), device=str(dev)).eval()
         label = str(getattr(net, "kind", "bundle"))
     else:
         label = model
