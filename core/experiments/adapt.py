@@ -52,7 +52,7 @@ DEFAULT_REFIT = RefitConfig(
     stages=(Stage(horizon=5, epochs=4), Stage(horizon=10, epochs=4), Stage(horizon=20, epochs=4)),
 )  # fmt: skip
 #: Reference of the three runs: 15 random steps held 4 s (60 s: 48 s after the drift), targets in ±0.8 rad.
-DEFAULT_STEPS = {"n": 15, "hold_s": 4.0, "bound": 0.8}
+DEFAULT_STEPS: dict[str, Any] = {"n": 15, "hold_s": 4.0, "bound": 0.8}
 ROLES = ("frozen", "adaptive", "offline")
 
 

@@ -622,11 +622,10 @@ def table2_markdown(result: dict[str, Any]) -> str:
         if key not in ex:
             continue
         m, pp = ex[key], PAPER_TABLE2.get(key, {})
-        fmt = _fmt
         lines.append(
-            f"| {label} | {fmt(m['itae'])} | {fmt(pp.get('itae'))} | {fmt(m['mean_error'])} | "
-            f"{fmt(pp.get('mean_error'))} | {fmt(m['median_error'])} | {fmt(pp.get('median_error'))} | "
-            f"{fmt(m['std_error'])} | {fmt(m.get('step_time_ms_median'), 2)} | {fmt(pp.get('step_time_ms'), 1)} |"
+            f"| {label} | {_fmt(m['itae'])} | {_fmt(pp.get('itae'))} | {_fmt(m['mean_error'])} | "
+            f"{_fmt(pp.get('mean_error'))} | {_fmt(m['median_error'])} | {_fmt(pp.get('median_error'))} | "
+            f"{_fmt(m['std_error'])} | {_fmt(m.get('step_time_ms_median'), 2)} | {_fmt(pp.get('step_time_ms'), 1)} |"
         )
     realtime = {k: m for k, m in ex.items() if "completed_fraction" in m}
     if realtime:  # real-time runs: the timing bars of docs/realtime.md, and any run that stopped early

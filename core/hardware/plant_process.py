@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from core.hardware.realtime import Measurement, Sent, WallClockPlant, _ClockedPlant
+from core.hardware.realtime import ClockedPlant, Measurement, Sent, WallClockPlant
 from core.plants.base import Plant, Sample
 from core.state import clamp_pressure
 
@@ -75,7 +75,7 @@ def _serve(conn: Any, plant: Plant, sensor_dt: float | None, x0: np.ndarray | No
         plant.close()
 
 
-class ProcessClockPlant(_ClockedPlant):
+class ProcessClockPlant(ClockedPlant):
     """``plant`` stepped in wall-clock time in its own process (module docstring); the API of
     :class:`~core.hardware.realtime.WallClockPlant`. ``sensor_dt``: the child's publishing period (default: the
     plant's dt, at least 2.5 ms)."""

@@ -73,7 +73,7 @@ def is_realtime(plant: object) -> bool:
     return callable(getattr(plant, "latest", None)) and callable(getattr(plant, "actuate", None))
 
 
-class _ClockedPlant(Plant):
+class ClockedPlant(Plant):
     """What a plant on the wall clock answers from its newest measurement (``_latest``, ``latest()``) and its last
     command (``_u``): the Plant API over the real-time one (:class:`WallClockPlant`,
     :class:`~core.hardware.plant_process.ProcessClockPlant`)."""
@@ -113,7 +113,7 @@ class _ClockedPlant(Plant):
         return 0.0 if m is None else m.t
 
 
-class WallClockPlant(_ClockedPlant):
+class WallClockPlant(ClockedPlant):
     """A simulated plant (analytical, rig, learned) stepped in wall-clock time on its own thread.
 
     Every ``sensor_dt`` s (default: the plant's dt, at least 2.5 ms = the paper robot's 400 Hz) the thread advances

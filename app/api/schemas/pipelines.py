@@ -8,6 +8,7 @@ from pydantic import BaseModel, ConfigDict, Field, StrictInt, field_validator, m
 
 from app.api.schemas.common import Preset, RecordMeta, RecordPublic, Seed
 from app.api.schemas.legacy import legacy_plant
+from core.experiments.adapt import DEFAULT_STEPS
 from core.experiments.references import MAX_TARGETS, Hold
 from core.experiments.spec import BundleModelRef, HardwarePlantSpec, LearnedPlantSpec, RigPlantSpec
 from core.learning.refit import RefitConfig
@@ -26,9 +27,9 @@ class AdaptSteps(BaseModel):
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
-    n: StrictInt = Field(15, ge=1, le=MAX_TARGETS)
-    hold_s: Hold = 4.0
-    bound: float = Field(0.8, gt=0, le=1.6, description="rad")
+    n: StrictInt = Field(DEFAULT_STEPS["n"], ge=1, le=MAX_TARGETS)
+    hold_s: Hold = DEFAULT_STEPS["hold_s"]
+    bound: float = Field(DEFAULT_STEPS["bound"], gt=0, le=1.6, description="rad")
 
 
 class PipelineAdapt(BaseModel):
