@@ -320,6 +320,10 @@ def register(cli: typer.Typer) -> None:
         max_plan_age_s: float | None = typer.Option(
             None, help="realtime, async: stop safely when the newest plan is older (s; default: the horizon)."
         ),
+        delay_compensation: bool = typer.Option(
+            False,
+            help="realtime, async: plan from the state predicted at the plan's first tick (docs/realtime.md).",
+        ),
         adapt: bool = typer.Option(
             False,
             "--adapt",
@@ -379,6 +383,8 @@ def register(cli: typer.Typer) -> None:
             fail("--rig: must be a JSON object")
         if max_plan_age_s is not None and (planning != "async" or not 0 < max_plan_age_s <= 10):
             fail("--max-plan-age-s: a bound in (0, 10] s, with --mode realtime --planning async")
+        if delay_compensation and planning != "async":
+            fail("--delay-compensation: only with --mode realtime --planning async")
         if combined is not None and surrogate is None:
             fail("--combined: needs --surrogate (the N_sim bundle the N_err was trained on)")
         from app.db.recording import record
@@ -387,7 +393,7 @@ def register(cli: typer.Typer) -> None:
         params = {"preset": preset, "seed": seed, "device": device, "rig": rig_over, "hybrid": hybrid,
                   "error_history": error_history, "surrogate": str(surrogate) if surrogate else None,
                   "combined": str(combined) if combined else None, "only": only, "planners": list(planner_list), "mode": mode, "planning": planning,
-                  "max_plan_age_s": max_plan_age_s}  # fmt: skip
+                  "max_plan_age_s": max_plan_age_s, "delay_compensation": delay_compensation}  # fmt: skip
         with record("pipeline", params=params, seed=seed, data_dir=data_dir, artifact_dir=out,
                     name=f"reproduce-{preset}-seed{seed}") as rec:  # fmt: skip
             with _progress_bar(f"reproduce {preset}") as cb:
@@ -411,6 +417,7 @@ def register(cli: typer.Typer) -> None:
                         mode=mode,
                         planning=planning,
                         max_plan_age_s=max_plan_age_s,
+                        delay_compensation=delay_compensation,
                     )
                 except ValidationError as exc:
                     fail(f"--rig: {_first_error(exc)}")

@@ -15,6 +15,7 @@ implements ``reset`` and ``step``; each step makes exactly one device-to-host co
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -181,6 +182,29 @@ class SamplingPlanner:
             float(self._plan_cost),
             t,
         )
+
+    @torch.no_grad()
+    def predict_ahead(self, x: np.ndarray, u: np.ndarray, lead_s: float) -> np.ndarray | None:
+        """The state (8,) ``lead_s`` s after ``x`` (8,) as the planner's model predicts it under ``u`` (n, 4) kPa,
+        ``u[i]`` held over [i·dt, (i+1)·dt) (the last one past its end): whole model steps, then linear
+        interpolation within the last one. The asynchronous loop's delay compensation (docs/realtime.md).
+        None for a state-history model (its window of past measurements would mix predicted and measured states)."""
+        if self.history > 1:
+            return None
+        dt = float(self.config.dt)
+        steps = max(float(lead_s), 0.0) / dt
+        whole = math.floor(steps + 1e-9)
+        frac = steps - whole
+        n = whole + (1 if frac > 1e-9 else 0)
+        dev = self.device
+        ua = torch.as_tensor(np.asarray(u, dtype=np.float32).reshape(-1, N_INPUT), device=dev)
+        xs = [torch.as_tensor(np.asarray(x, dtype=np.float32).reshape(1, N_STATE), device=dev)]
+        with intra_op_threads(1):  # one row: a parallel region per product would cost more than the product
+            for i in range(n):  # a few model steps (never a loop over members)
+                ui = ua[min(i, ua.shape[0] - 1)].reshape(1, N_INPUT)
+                xs.append(self.rollout_model.step(xs[-1], ui).float())
+        out = xs[whole] if n == whole else xs[whole] + frac * (xs[n] - xs[whole])
+        return out.reshape(N_STATE).cpu().numpy().astype(np.float64)
 
     def generation_flops(self) -> float | None:
         """Model FLOP per step (:meth:`rollouts_per_step` × T one-step evaluations), counted by torch's FLOP

@@ -469,6 +469,7 @@ def reproduce(
     planner_budgets: tuple[int, ...] | None = None,
     combined_bundle: str | Path | None = None,
     max_plan_age_s: float | None = None,
+    delay_compensation: bool = False,
 ) -> dict[str, Any]:
     """Run the pipeline (module docstring) and return the content of ``out/results.json``.
 
@@ -482,7 +483,8 @@ def reproduce(
     planners: also run Table 2's experiments with these planners (``nempc``, ``mppi``, ``cem``, ``ps``) at the
     preset's rollout budget; mode / planning: every experiment in ``simulated`` time (the paper's numbers) or in
     ``realtime`` against plants stepping on the wall clock, ``sync`` or ``async`` (docs/realtime.md);
-    max_plan_age_s: the asynchronous loop's stale-plan bound (s; default: the planner's horizon).
+    max_plan_age_s: the asynchronous loop's stale-plan bound (s; default: the planner's horizon);
+    delay_compensation: its planner plans from the state predicted at the plan's first tick (default: the measured).
     With several planners, ``figures/planner_compute.png`` and ``planner_compute.json`` (quality against compute,
     :mod:`core.experiments.planner_figures`) at the preset's budget; ``planner_budgets``: also at these rollout
     budgets, with the combined model on the rig (4 planners × budgets more experiments).
@@ -504,6 +506,8 @@ def reproduce(
         loop = {"mode": mode, "planning": planning, "plant_process": True}
         if max_plan_age_s is not None:  # the asynchronous loop's stale-plan bound (default: the horizon)
             loop["max_plan_age_s"] = max_plan_age_s
+        if delay_compensation:
+            loop["delay_compensation"] = True
     elif max_plan_age_s is not None:
         raise ValueError("max_plan_age_s: only in real time (mode = realtime, planning = async)")
     p = get_preset(preset)

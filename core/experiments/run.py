@@ -72,6 +72,7 @@ def run_experiment(
             planning=spec.planning,
             max_plan_age_s=spec.max_plan_age_s,
             plant_process=spec.plant_process,
+            delay_compensation=spec.delay_compensation,
             on_frame=on_frame,
             progress=progress,
             preview=spec.preview,

@@ -21,8 +21,10 @@ Modes:
 
 Timing, one definition each (docs/realtime.md), per row: ``state_seq`` (the state the applied plan was computed
 from), ``latency_s`` (that state's arrival → the command's send), ``plan_age_s`` (tick → that state's arrival,
-read at the tick), ``deadline_miss`` (the command left later than ``tick + deadline_slack_s``); summarised in
-the metrics (``deadline_misses``, ``ticks_skipped``, ``latency_*_ms``, ``plan_age_*_ms``, ``jitter_*_ms``).
+read at the tick), ``deadline_miss`` (the command left later than ``tick + deadline_slack_s``), and in the
+asynchronous loop ``plan_lead_s`` (its delay compensation, when on: the plan was computed from the state
+predicted at the tick it aimed at); summarised in the metrics (``deadline_misses``, ``ticks_skipped``,
+``latency_*_ms``, ``plan_age_*_ms``, ``jitter_*_ms``, ``plan_lead_*_ms``).
 
 ``on_frame`` receives plain dicts ``{"t", "x_meas", "x_true", "ref", "u", "plan": [[u, v], ...], "metrics"}``
 (plus ``"elites"``: the next-best members' predicted (u, v) paths, when the controller has ``elite_angles(k)``) on
@@ -38,6 +40,7 @@ import math
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -85,7 +88,9 @@ class ExperimentResult:
     where available (else measured) plus the timing summary; meta: parameters, seeds and code revision.
     state_seq: (N,) int, the state the applied plan was computed from (the row index in simulated mode);
     latency_s: (N,) s from that state's arrival to the command's send (0 in simulated mode); plan_age_s: (N,) s
-    from that state's arrival to the tick (0 in simulated mode); send_lag_s: (N,) s from the tick to the send.
+    from that state's arrival to the tick (0 in simulated mode); send_lag_s: (N,) s from the tick to the send;
+    plan_lead_s: (N,) s, the asynchronous loop's delay compensation of the applied plan (computed from the state
+    predicted that long after the measured one; None in the other loops).
     The timing arrays are None only for results built elsewhere without them. settings_version / model_version:
     (N,) int, the planner settings and the model the row's plan was computed with (0: as the run started, raised
     by each change through a :class:`~core.experiments.control.RunControl`); planner: (N,) str, its kind.
@@ -110,6 +115,7 @@ class ExperimentResult:
     settings_version: np.ndarray | None = None
     model_version: np.ndarray | None = None
     planner: np.ndarray | None = None
+    plan_lead_s: np.ndarray | None = None
 
     @property
     def q(self) -> np.ndarray:
@@ -139,6 +145,8 @@ class ExperimentResult:
             cols["plan_age_s"] = self.plan_age_s
         if self.send_lag_s is not None:
             cols["send_lag_s"] = self.send_lag_s
+        if self.plan_lead_s is not None:
+            cols["plan_lead_s"] = self.plan_lead_s
         if self.settings_version is not None:
             cols["settings_version"] = self.settings_version.astype(float)
         if self.model_version is not None:
@@ -212,9 +220,11 @@ class TimedPlan:
     """A plan as the asynchronous planner publishes it (docs/realtime.md).
 
     state_seq / t_state / t_recv: the state it was computed from (seq, plant time s, arrival monotonic s);
-    u: (T, 4) kPa, u[i] held over [i·dt, (i+1)·dt) after the state; angles: (T+1, 2) predicted rad; cost: its cost;
-    compute_s: the controller step's wall time; t_published: monotonic s; generation: 1, 2, ...; versions:
-    (settings_version, model_version, planner) it was computed with.
+    u: (T, 4) kPa, u[i] held over [lead_s + i·dt, lead_s + (i+1)·dt) after the state's arrival; angles: (T+1, 2)
+    predicted rad from lead_s on; cost: its cost; compute_s: the controller step's wall time; t_published:
+    monotonic s; generation: 1, 2, ...; versions: (settings_version, model_version, planner) it was computed with;
+    lead_s: the delay compensation (s): the plan was computed from the state predicted lead_s after the measured
+    one (0: from the measured state).
     """
 
     state_seq: int
@@ -229,10 +239,12 @@ class TimedPlan:
     generation: int
     elites: np.ndarray | None = None
     versions: tuple[int, int, str] = (0, 0, "")
+    lead_s: float = 0.0
 
     def input_at(self, now: float) -> np.ndarray:
-        """The plan's input for monotonic time ``now``: its time axis shifted by its age (held past its end)."""
-        i = math.floor(max(now - self.t_recv, 0.0) / self.dt + 1e-9)
+        """The plan's input for monotonic time ``now``: its time axis starts ``lead_s`` after the state's arrival
+        (its first input before that, the last one past its end)."""
+        i = math.floor(max(now - self.t_recv - self.lead_s, 0.0) / self.dt + 1e-9)
         return self.u[min(i, len(self.u) - 1)]
 
 
@@ -254,6 +266,7 @@ class _Log:
         self.latency: list[float] = []
         self.age: list[float] = []
         self.lag: list[float] = []
+        self.lead: list[float] = []
         self.ver: list[tuple[int, int, str]] = []
         self.err_sum = 0.0
         self.n_miss = 0
@@ -275,6 +288,7 @@ class _Log:
         age: float,
         lag: float,
         versions: tuple[int, int, str] = (0, 0, ""),
+        lead: float = 0.0,
     ) -> None:
         self.t.append(t)
         self.ref.append(ref)
@@ -291,6 +305,7 @@ class _Log:
         self.latency.append(latency)
         self.age.append(age)
         self.lag.append(lag)
+        self.lead.append(lead)
         self.ver.append(versions)
         q_now = (truth if truth is not None else x_meas)[ANGLES]
         self.err_sum += float(np.linalg.norm(ref - q_now))
@@ -327,6 +342,10 @@ def _versions(controller: Controller) -> tuple[int, int, str]:
     )
 
 
+#: The asynchronous loop's clock starts with a plan of this generation or later (the ones before are the warm-up).
+WARMUP_GENERATIONS = 3
+
+
 class _Planner:
     """The asynchronous planner: controller steps back to back on the newest state, each publishing a plan."""
 
@@ -341,10 +360,22 @@ class _Planner:
         model_dt: float,
         preview: bool,
         stop: threading.Event,
+        control_dt: float,
+        compensate: bool = True,
     ) -> None:
         self.plant, self.controller, self.reference = plant, controller, reference
         self.t_start, self.horizon, self.model_dt, self.preview = t_start, horizon, model_dt, preview
         self.stop = stop
+        self.control_dt = control_dt
+        fn_predict = getattr(controller, "predict_ahead", None)
+        #: delay compensation (docs/realtime.md): plan from the state predicted at the plan's first tick
+        self.predict: Callable[[np.ndarray, np.ndarray, float], np.ndarray | None] | None = (
+            fn_predict if compensate and callable(fn_predict) else None
+        )
+        #: the actuation loop's tick grid origin (monotonic s), set when its clock starts
+        self.tick0: float | None = None
+        #: the last generations' wall time from taking the state to publishing its plan (s)
+        self._gen_s: deque[float] = deque(maxlen=9)
         self.plan: TimedPlan | None = (
             None  # one reference, swapped whole: the actuation loop reads it lock-free
         )
@@ -365,25 +396,45 @@ class _Planner:
         e = fn(FRAME_ELITES)
         return None if e is None or not len(e) else np.asarray(e, dtype=float)
 
+    def _lead(self, m: Measurement, now: float, prev: TimedPlan | None) -> tuple[float, np.ndarray]:
+        """(lead s, the state to plan from): the measured state, or — with delay compensation, once the actuation
+        clock runs — the state predicted at the first tick after this generation's expected publication (now +
+        the median of the last generations), under the inputs the actuation loop applies until then."""
+        tick0 = self.tick0
+        if self.predict is None or prev is None or not self._gen_s or tick0 is None:
+            return 0.0, m.x  # (before the actuation clock starts there is no tick to aim at)
+        t_pub = now + float(np.median(self._gen_s))
+        dt_c = self.control_dt
+        first = tick0 + math.ceil((t_pub - tick0) / dt_c - 1e-9) * dt_c
+        lead = max(first - m.t_recv, 0.0)
+        n = max(1, math.ceil(lead / self.model_dt - 1e-9))
+        u = np.stack([prev.input_at(m.t_recv + i * self.model_dt) for i in range(n)])
+        x = self.predict(m.x, u, lead)
+        return (0.0, m.x) if x is None else (lead, x)
+
     def _run(self) -> None:
         last: Measurement | None = None
+        last_lead = 0.0
         try:
             while not self.stop.is_set():
                 m = self.plant.latest() if last is None else self.plant.wait_newer(last.seq, 0.1)
                 if m is None:
                     continue
+                picked = time.monotonic()
+                lead, x_plan = self._lead(m, picked, self.plan)
                 if last is not None and self.set_shift is not None:
-                    self.set_shift(m.t - last.t)  # warm start: shift by the time that actually passed
+                    # warm start: shift by the time that actually passed between the two plans' starts
+                    self.set_shift(m.t + lead - last.t - last_lead)
                 goal = self.reference.goal(
-                    m.t - self.t_start, self.horizon, self.model_dt, preview=self.preview
+                    m.t + lead - self.t_start, self.horizon, self.model_dt, preview=self.preview
                 )
                 mark = getattr(self.controller, "mark", None)
                 if callable(mark):
                     mark(-1, m.t - self.t_start)
                 t0 = time.perf_counter()
-                u = np.asarray(self.controller.step(m.x, goal), dtype=float)
+                u = np.asarray(self.controller.step(x_plan, goal), dtype=float)
                 compute = time.perf_counter() - t0
-                pu, angles, cost = _plan_of(self.controller, u, m.x, self.horizon, self.model_dt)
+                pu, angles, cost = _plan_of(self.controller, u, x_plan, self.horizon, self.model_dt)
                 self.generations += 1
                 self.plan = TimedPlan(
                     m.seq,
@@ -398,9 +449,11 @@ class _Planner:
                     self.generations,
                     self._elites(),
                     _versions(self.controller),
+                    lead,
                 )
+                self._gen_s.append(time.monotonic() - picked)
                 self.first.set()
-                last = m
+                last, last_lead = m, lead
         except SafetyStop:
             pass  # the actuation loop sees the stop on its next send
         except BaseException as exc:  # surfaced by the actuation loop
@@ -438,6 +491,7 @@ def run_closed_loop(
     first_plan_timeout_s: float = 30.0,
     control: RunControl | None = None,
     plant_process: bool = False,
+    delay_compensation: bool = False,
 ) -> ExperimentResult:
     """Run ``controller`` against ``plant`` following ``reference`` and return the logged time series + metrics.
 
@@ -453,7 +507,9 @@ def run_closed_loop(
     and real-time factor of a simulated run; its applied changes become ``meta["events"]``); planner changes
     reach the steps through the controller it wrapped. plant_process: a simulated plant in wall-clock time
     steps in its own process (:class:`~core.hardware.plant_process.ProcessClockPlant`: no interpreter lock
-    shared with the planner) instead of on a thread of this one.
+    shared with the planner) instead of on a thread of this one. delay_compensation: the asynchronous planner
+    plans from the state its model predicts at the tick its plan is first applied (docs/realtime.md; default
+    False: from the measured state, the better on the rig, whose measured velocities are noisy).
     """
     if mode not in ("simulated", "realtime"):
         raise ValueError(f"mode: {mode!r} is not 'simulated' or 'realtime'")
@@ -590,6 +646,7 @@ def run_closed_loop(
                     preview=preview,
                     slack=slack,
                     max_age=max_age,
+                    compensate=delay_compensation,
                     first_timeout=first_plan_timeout_s,
                     stop=stop,
                     want_elites=mailbox is not None,
@@ -628,6 +685,8 @@ def run_closed_loop(
             wrapped.stop_clock()
     tracker.update(n_max, f"{name}: done")
     result = _result(log_rows, reference, horizon, control_dt, mode)
+    if mode == "realtime" and planning == "async":
+        result.plan_lead_s = np.array(log_rows.lead, dtype=float)
     events = _events(control, result)
     if mode == "realtime":
         result.metrics["deadline_misses"] = float(result.deadline_miss.sum())
@@ -656,6 +715,7 @@ def run_closed_loop(
         result.meta["gil_switch_interval_s"] = min(switch_s, REALTIME_SWITCH_S)
         if planning == "async":
             result.meta["max_plan_age_s"] = max_age
+            result.meta["delay_compensation"] = bool(delay_compensation)
     if safety_stop is not None:
         result.meta["safety_stop"] = safety_stop
     if control is not None:
@@ -843,6 +903,7 @@ def _async_wall_loop(
     preview: bool,
     slack: float,
     max_age: float,
+    compensate: bool,
     first_timeout: float,
     stop: threading.Event | None,
     want_elites: bool,
@@ -861,19 +922,26 @@ def _async_wall_loop(
         model_dt=model_dt,
         preview=preview,
         stop=done,
+        control_dt=control_dt,
+        compensate=compensate,
     )
     planner.want_elites = want_elites
     planner.thread.start()
     skipped = tick = 0
     try:
-        # the first generations are the warm-up (allocation, first compile): the clock starts with the first plan
-        # fresh enough to be used (younger than the stale bound)
+        # the first generations are the warm-up (allocation, oneDNN primitives, a worker thread's first products):
+        # the clock starts with the first plan fresh enough to be used (younger than the stale bound) from the
+        # WARMUP_GENERATIONS-th generation on
         end = time.monotonic() + first_timeout
         while True:
             plan0 = planner.plan
             if planner.error is not None:
                 raise planner.error
-            if plan0 is not None and time.monotonic() - plan0.t_recv <= max_age:
+            if (
+                plan0 is not None
+                and plan0.generation >= WARMUP_GENERATIONS
+                and time.monotonic() - plan0.t_recv <= max_age
+            ):
                 break
             if time.monotonic() > end or not planner.thread.is_alive():
                 plant.latest()  # a stopped hardware plant raises SafetyStop here
@@ -884,6 +952,11 @@ def _async_wall_loop(
                 )
             planner.first.wait(0.001)
         tick0 = time.monotonic()
+        planner.tick0 = tick0  # delay compensation aims at this grid's ticks
+        # the reference starts with the clock: the warm-up (the plant holding what reset commanded) is not
+        # part of the run, which then covers the whole reference
+        t_start = plant.latest().t
+        planner.t_start = t_start
         k = tick = 0
         last_u: np.ndarray | None = None
         while True:
@@ -941,6 +1014,7 @@ def _async_wall_loop(
                 age=age,
                 lag=sent.t_send - t_tick,
                 versions=plan.versions,
+                lead=plan.lead_s,
             )
             frame(
                 k,
@@ -993,6 +1067,7 @@ def _timing_metrics(result: ExperimentResult, loop: str, timing: dict[str, float
         (result.latency_s, "latency"),
         (result.plan_age_s, "plan_age"),
         (result.send_lag_s, "jitter"),
+        (result.plan_lead_s, "plan_lead"),
     ):
         if arr is not None and (loop == "wall" or prefix != "jitter"):  # jitter only where sends are timed
             out.update(_ms(np.asarray(arr, dtype=float), prefix))

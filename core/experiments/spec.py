@@ -97,6 +97,11 @@ class ExperimentSpec(BaseModel):
     max_plan_age_s: float | None = Field(
         None, gt=0, le=10, description="async: stop safely when the newest plan is older than this (s)"
     )
+    delay_compensation: bool = Field(
+        False,
+        description="async: the planner plans from the state its model predicts at the tick its plan is first "
+        "applied, not from the measured one (docs/realtime.md)",
+    )
     plant_process: bool = Field(
         False,
         description="realtime, a simulated plant: step it in its own process (no interpreter lock shared with "
@@ -115,6 +120,8 @@ class ExperimentSpec(BaseModel):
             raise ValueError("planning: async planning runs in real time (mode = realtime)")
         if self.max_plan_age_s is not None and self.planning != "async":
             raise ValueError("max_plan_age_s: only with planning = async")
+        if self.delay_compensation and self.planning != "async":
+            raise ValueError("delay_compensation: only with planning = async")
         if self.plant_process and (self.mode != "realtime" or self.plant.plant == "hardware"):
             raise ValueError("plant_process: a simulated plant in real time (mode = realtime) only")
         if self.duration_s is None:

@@ -439,6 +439,12 @@ def _paper_layers(net: Any) -> dict[str, Any]:
     }
 
 
+#: Below this many rows (a single state: the asynchronous loop's delay compensation) the products take the
+#: portable path on the caller's thread: weights packed for a population's rows are re-laid out per call for
+#: one row, and a thread hand-off costs more than a one-row product.
+SMALL_BATCH_ROWS = 32
+
+
 class FusedPaperStep(nn.Module):
     """N_sim (+ N_err) of the paper's architecture (:class:`~core.learning.networks.PaperNet`, history 1) for
     inference: ``step(x: (B, 8), u: (B, 4) kPa) -> (B, 8)``, and the same split in two for rollouts whose input
@@ -537,10 +543,15 @@ class FusedPaperStep(nn.Module):
         shared = x.dim() == 2 and x.shape[0] > 1 and x.stride(0) == 0  # one state for every row (x0 expanded)
         h = x[:1] if shared else x
         if pack is not None:
-            for k in pack["x"]:
-                h = self._plin(h, k, act=True)
-            h = self._plin(h, pack["ox"], act=False)
-            h = self._act(h.add_(ctx) if not shared else ctx + h)
+            if shared:  # one row: the portable products (packed weights are laid out for a population's rows)
+                L = self.layers[i]
+                for wb in L["x"]:
+                    h = self._lin(h, wb, act=True)
+                h = self._act(ctx + torch.mm(h, L["ox"]))
+            else:
+                for k in pack["x"]:
+                    h = self._plin(h, k, act=True)
+                h = self._act(self._plin(h, pack["ox"], act=False).add_(ctx))
             for k in pack["mid"]:
                 h = self._plin(h, k, act=True)
             return self._plin(h, pack["last"], act=False)
@@ -572,6 +583,7 @@ class FusedPaperStep(nn.Module):
             self.packed is False
             or self._pack is False
             or x.device.type != "cpu"
+            or x.shape[0] < SMALL_BATCH_ROWS
             or x.dtype != torch.float32
             or self.layers[0]["b"].dtype != torch.float32
             or torch.is_autocast_enabled("cpu")
@@ -634,6 +646,7 @@ class FusedPaperStep(nn.Module):
         if (
             self.n_nets == 2
             and threads >= 2
+            and a.shape[0] >= SMALL_BATCH_ROWS
             and a.device.type == "cpu"
             and not torch.is_autocast_enabled("cpu")
         ):

@@ -17,7 +17,7 @@ import torch
 
 from core.control import NEMPC, NEMPCConfig
 from core.experiments.references import StepReference
-from core.experiments.runner import run_closed_loop
+from core.experiments.runner import WARMUP_GENERATIONS, run_closed_loop
 from core.hardware.realtime import WallClockPlant
 from tests.experiments.conftest import RelaxModel, RelaxPlant
 
@@ -81,6 +81,96 @@ def test_async_actuation_runs_every_tick_and_applies_the_plan_for_its_age() -> N
         assert key in res.metrics and np.isfinite(res.metrics[key])
     cols = res.columns()
     assert {"plan_age_s", "latency_s", "deadline_miss", "state_seq"} <= set(cols)
+
+
+class LeadPlanner(RampPlanner):
+    """RampPlanner with a model to predict by: ``predict_ahead`` records (x, u, lead) and returns x with chamber 1
+    set to 1000 + lead kPa (a marker), so the test sees which state each step planned from."""
+
+    def __init__(self, sleep_s: float) -> None:
+        super().__init__(sleep_s)
+        self.predicted: list[tuple[np.ndarray, np.ndarray, float]] = []
+        self.seen: list[np.ndarray] = []
+
+    def predict_ahead(self, x: np.ndarray, u: np.ndarray, lead_s: float) -> np.ndarray:
+        self.predicted.append((np.array(x), np.array(u), float(lead_s)))
+        out = np.array(x, dtype=float)
+        out[0] = 1000.0 + lead_s
+        return out
+
+    def step(self, x_meas: np.ndarray, x_goal: np.ndarray) -> np.ndarray:
+        self.seen.append(np.array(x_meas, dtype=float))
+        return super().step(x_meas, x_goal)
+
+
+@pytest.mark.parametrize("compensate", [True, False])
+def test_delay_compensation_plans_from_the_state_predicted_at_the_plans_first_tick(compensate: bool) -> None:
+    ctrl = LeadPlanner(sleep_s=0.03)  # 1.5 control periods per plan
+    res = run_closed_loop(
+        RelaxPlant(),
+        ctrl,
+        REF,
+        duration_s=1.0,
+        control_dt=0.02,
+        mode="realtime",
+        planning="async",
+        max_plan_age_s=0.6,
+        delay_compensation=compensate,
+    )
+    assert "safety_stop" not in res.meta and res.meta["delay_compensation"] is compensate
+    assert res.plan_lead_s is not None and "plan_lead_s" in res.columns()
+    assert res.plan_age_s is not None and res.latency_s is not None and res.send_lag_s is not None
+    idx = np.round((res.u[:, 0] - 100.0) / 50.0)
+    if not compensate:  # planned from the measured state, applied for its age
+        assert ctrl.predicted == [] and np.all(res.plan_lead_s == 0) and all(x[0] < 500 for x in ctrl.seen)
+        return
+    # every step after the warm-up (before the actuation clock starts there is no tick to aim at) planned from a
+    # prediction
+    assert len(ctrl.predicted) >= len(ctrl.seen) - WARMUP_GENERATIONS - 1 >= 10
+    marked = [x[0] for x in ctrl.seen if x[0] >= 1000]
+    assert len(marked) == len(ctrl.predicted)
+    for (_, u, lead), got in zip(ctrl.predicted, marked, strict=True):
+        assert got == pytest.approx(1000.0 + lead)
+        # the inputs to predict under: the applied plan's, one per model step up to the lead, from its ramp
+        assert len(u) == max(1, int(np.ceil(lead / 0.05 - 1e-9)))
+        assert set(np.round((u[:, 0] - 100.0) / 50.0)) <= {0.0, 1.0, 2.0, 3.0} and np.all(
+            np.diff(u[:, 0]) >= 0
+        )
+    # each lead ends on a tick of the actuation grid: tick − arrival = latency − send lag, a whole number of
+    # periods away from the lead for every row of that plan ...
+    lead = res.plan_lead_s
+    tick_after_arrival = res.latency_s - res.send_lag_s
+    on = lead > 0
+    assert on.sum() > 0.8 * len(lead)
+    periods = (tick_after_arrival[on] - lead[on]) / 0.02
+    np.testing.assert_allclose(periods, np.round(periods), atol=1e-6)
+    # ... and mostly the tick the plan was first applied at (aimed at from the last generations' time)
+    first_rows = np.flatnonzero(on & np.r_[True, np.diff(res.state_seq) != 0])
+    hit = np.abs(tick_after_arrival[first_rows] - lead[first_rows]) < 1e-6
+    assert hit.mean() >= 0.5
+    # a tick applies the plan's input for its time after the lead: u[floor((age − lead) / dt)], held at both ends
+    expect = np.clip(np.floor(np.maximum(res.plan_age_s - lead, 0) / 0.05), 0, 3)
+    near_edge = np.abs((res.plan_age_s - lead) / 0.05 - np.round((res.plan_age_s - lead) / 0.05)) < 0.04
+    assert np.all((idx == expect) | near_edge)
+    assert (
+        res.metrics["plan_lead_median_ms"] > 20
+    )  # at least the compute (30 ms) minus a state's age, to a tick
+
+
+def test_predict_ahead_is_the_models_steps_then_linear_within_the_last() -> None:
+    model = RelaxModel()
+    ctrl = NEMPC(model, NEMPCConfig(population=16, seed=0))
+    x = np.array([100.0, 50.0, 80.0, 20.0, 0.0, 0.0, 0.1, -0.05])
+    u = np.array([[300.0, 8.0, 200.0, 50.0], [8.0, 300.0, 50.0, 200.0]])
+    np.testing.assert_allclose(ctrl.predict_ahead(x, u, 0.0), x, atol=1e-6)
+    xt = torch.tensor(x, dtype=torch.float32)[None]
+    x1 = model.step(xt, torch.tensor(u[:1], dtype=torch.float32))
+    x2 = model.step(x1, torch.tensor(u[1:], dtype=torch.float32))
+    np.testing.assert_allclose(ctrl.predict_ahead(x, u, 0.02), x1[0].numpy(), rtol=1e-5, atol=1e-6)
+    want = x1 + 0.25 * (x2 - x1)  # 0.025 s = one step and a quarter of the next
+    np.testing.assert_allclose(ctrl.predict_ahead(x, u, 0.025), want[0].numpy(), rtol=1e-5, atol=1e-6)
+    x3 = model.step(x2, torch.tensor(u[1:], dtype=torch.float32))  # past the inputs' end the last one is held
+    np.testing.assert_allclose(ctrl.predict_ahead(x, u, 0.06), x3[0].numpy(), rtol=1e-5, atol=1e-5)
 
 
 def test_sync_on_a_wall_clock_plant_skips_ticks_and_never_bursts() -> None:

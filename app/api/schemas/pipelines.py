@@ -87,6 +87,11 @@ class PipelineCreate(RecordMeta):
     planning: Literal["sync", "async"] = Field(
         "sync", description="realtime: sync or async (docs/realtime.md)"
     )
+    delay_compensation: bool = Field(
+        False,
+        description="realtime, async: the planner plans from the state predicted at its plan's first tick "
+        "(docs/realtime.md); false (default): from the measured state",
+    )
     adapt: PipelineAdapt | None = Field(
         None,
         description="Run the adaptation experiment instead (a drifting rig; the combined model frozen, refit "
@@ -114,6 +119,8 @@ class PipelineCreate(RecordMeta):
                 raise ValueError(f"{name}: must not repeat a value")
         if self.planning == "async" and self.mode != "realtime":
             raise ValueError("planning: async planning runs in real time (mode = realtime)")
+        if self.delay_compensation and self.planning != "async":
+            raise ValueError("delay_compensation: only with planning = async")
         if len(set(self.planners)) != len(self.planners):
             raise ValueError("planners: must not repeat a value")
         kind = self.plant.plant if self.plant is not None else "rig"

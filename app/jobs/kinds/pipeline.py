@@ -47,6 +47,7 @@ def run_pipeline(ctx: JobContext) -> dict[str, Any]:
             planners=tuple(p.get("planners") or ("nempc",)),
             mode=str(p.get("mode", "simulated")),
             planning=str(p.get("planning", "sync")),
+            delay_compensation=bool(p.get("delay_compensation", False)),
         )
         board(ProgressEvent(1.0, RECORDING))
         link_pipeline_children(ctx, results, children=children)
