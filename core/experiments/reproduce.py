@@ -190,9 +190,9 @@ def run_experiments(
         if loop is not None:  # real time: how much of the reference ran, and why a run ended early
             dt = float(res.meta.get("control_dt", p.control_dt))
             duration = float(res.meta.get("duration_s", make_reference(ref).duration))
-            experiments[name]["completed_fraction"] = (
-                min(1.0, len(res.t) * dt / duration) if duration else 1.0
-            )
+            # the share of the reference's time that ran (plant time: a slipping plant clock takes more ticks)
+            ran = float(res.t[-1]) + dt if len(res.t) else 0.0
+            experiments[name]["completed_fraction"] = min(1.0, ran / duration) if duration else 1.0
             experiments[name]["safety_stop"] = res.meta.get("safety_stop")
             experiments[name]["plant_clock"] = res.meta.get("wall_clock")
     return experiments, results, refs

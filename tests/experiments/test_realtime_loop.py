@@ -314,3 +314,31 @@ def test_the_rig_and_the_learned_plant_run_in_wall_clock_time(
     assert res.latency_s is not None and np.all(res.latency_s >= 0.03)
     assert np.all(np.isfinite(res.x_meas)) and res.u.min() >= 8 and res.u.max() <= 400
     assert res.meta["wall_clock"]["states"] > len(res.t) / 2
+
+
+def test_delay_compensation_is_an_asynchronous_option_everywhere() -> None:
+    """The experiment spec and the pipeline refuse it outside the asynchronous loop, naming the field."""
+    from pydantic import ValidationError
+
+    from app.api.schemas.pipelines import PipelineCreate
+    from core.experiments.spec import ExperimentSpec
+
+    base = {"plant": {"plant": "analytical"}, "reference": {"kind": "random_steps", "n": 1, "hold_s": 1.0}}
+    assert (
+        ExperimentSpec.model_validate(base).delay_compensation is False
+    )  # off by default (docs/realtime.md)
+    on = ExperimentSpec.model_validate(
+        {**base, "mode": "realtime", "planning": "async", "delay_compensation": True}
+    )
+    assert on.delay_compensation is True
+    for bad in (
+        {**base, "delay_compensation": True},
+        {**base, "mode": "realtime", "delay_compensation": True},
+    ):
+        with pytest.raises(ValidationError, match="delay_compensation"):
+            ExperimentSpec.model_validate(bad)
+    with pytest.raises(ValidationError, match="delay_compensation"):
+        PipelineCreate.model_validate({"preset": "smoke", "mode": "realtime", "delay_compensation": True})
+    assert PipelineCreate.model_validate(
+        {"preset": "smoke", "mode": "realtime", "planning": "async", "delay_compensation": True}
+    ).delay_compensation
