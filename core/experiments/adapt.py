@@ -285,7 +285,7 @@ def _one(role: str, spec: dict[str, Any], model: Any, ref: RandomStepsSpec, p: A
     adapter_log.extend(adapter.history)
     pids.update({"control": os.getpid(), **{f"refit_{h['number']}": h["pid"] for h in adapter.history}})
     for h in adapter.history:
-        if h.get("model_version"):
+        if h["decision"]["accepted"]:  # (a rollback swaps an earlier model back in: nothing new to save)
             save_bundle(adapter.candidates[h["number"] - 1], out / "models" / f"refit_{h['number']}",
                         {"kind": "combined", "parent": str(comb_path), "refit": h})  # fmt: skip
     wall["adaptive_waited_s"] = adapter.waited_s
@@ -395,6 +395,10 @@ def adapt_markdown(r: dict[str, Any]) -> str:
         at = "" if sw is None else f"{sw['t']:.2f}"
         nxt = "" if sw is None else f"{sw['next_second_adaptive']:.4f} / {sw['next_second_frozen']:.4f}"
         verdict = "accepted" if dd["accepted"] else "rejected"
+        if h.get("rollback"):
+            pr = h.get("probation") or {}
+            verdict = (f"rollback (on probation {pr.get('current', float('nan')):.4f}, before it "
+                       f"{pr.get('previous', float('nan')):.4f}); {verdict}")  # fmt: skip
         lines.append(
             f"| {h['number']} | {h['t_request']:.1f} | {h['t_answer']:.1f} | {dd['candidate_recent']:.4f} / "
             f"{dd['current_recent']:.4f} | {dd['candidate_original']:.4f} ({dd['original_bound']:.4f}) | "

@@ -20,7 +20,13 @@ The pieces, in the order the data flows:
 - :class:`OnlineAdapter`: the schedule. Every ``every_s`` of plant time (once ``min_data_s`` is buffered) it
   sends a request; when the answer comes it records the candidate and the gate decision as an event
   (``RunControl.record_event("refit", ...)``) and, if accepted, hot-swaps it (``RunControl.swap_model``: between
-  two controller steps, warm start kept). ``latency_s`` = L (simulated runs): the answer takes effect exactly L s
+  two controller steps, warm start kept).
+- **Probation** (``RefitConfig.probation``, off by default: measured no better, docs/learning.md): the gate judges a candidate on data it was not trained
+  on, but measured under another model's control. So after a swap the next request waits until ``holdout_s`` of
+  data were measured under the new model, and carries the model it replaced: the worker first compares the two
+  on those newest data (the gate's open-loop 2 s error); if the replaced model is better by ``margin``, the
+  answer is a **rollback** — the refit then starts from the replaced model and is gated against it, and the
+  adapter swaps the candidate in if it passes, else the replaced model back. ``latency_s`` = L (simulated runs): the answer takes effect exactly L s
   of plant time after its request (plant time stands still while the worker is slower: a reproducible run);
   None (real time): whenever it arrives, and the loop never waits.
 
@@ -78,6 +84,12 @@ class RefitConfig(BaseModel):
         1.5, ge=1, le=100, description="Largest error on the original validation set, × the first model's"
     )
     seed: StrictInt = Field(0, ge=0, le=2**31 - 1, description="Seed of the replay draws and the training")
+    probation: bool = Field(
+        False,
+        description="After a swap, the next request waits until holdout_s of data were measured under the new "
+        "model; the worker then compares it with the model it replaced on those data (open-loop 2 s, margin): if "
+        "the replaced one is better it is swapped back (a rollback) and the refit starts from it",
+    )
 
     @model_validator(mode="after")
     def _enough_data(self) -> RefitConfig:
@@ -233,19 +245,21 @@ class GateDecision:
         return dict(self.__dict__)
 
 
+def gate_error(model: Any, runs: list[Run]) -> float:
+    """The gate's measure: open-loop 2 s angle MAE (rad, measured states, every 10th start) on ``runs``."""
+    from core.learning.evaluate import rollout_angle_mae
+
+    return rollout_angle_mae(model, runs, GATE_HORIZON_S, truth=False, stride=10) if runs else float("nan")
+
+
 def gate(
     candidate: Any, current: Any, holdout: list[Run], original_val: list[Run], cfg: RefitConfig,
     first_original: float | None = None,
 ) -> GateDecision:  # fmt: skip
     """The validation gate (module docstring). ``first_original``: the first model's error on ``original_val``
     (default: the current model's)."""
-    from core.learning.evaluate import rollout_angle_mae
-
-    def err(m: Any, runs: list[Run]) -> float:
-        return rollout_angle_mae(m, runs, GATE_HORIZON_S, truth=False, stride=10) if runs else float("nan")
-
-    c_rec, k_rec = err(candidate, holdout), err(current, holdout)
-    c_org, k_org = err(candidate, original_val), err(current, original_val)
+    c_rec, k_rec = gate_error(candidate, holdout), gate_error(current, holdout)
+    c_org, k_org = gate_error(candidate, original_val), gate_error(current, original_val)
     ref = k_org if first_original is None else first_original
     bound = cfg.original_bound * ref if np.isfinite(ref) else float("inf")
     better = c_rec <= (1.0 - cfg.margin) * k_rec
@@ -268,6 +282,8 @@ class RefitRequest:
     model: Any
     recent: Run
     seed: int
+    #: on probation: the model ``model`` replaced (the newest holdout_s of ``recent`` ran under ``model``)
+    previous: Any = None
 
 
 @dataclass
@@ -280,6 +296,10 @@ class RefitAnswer:
     decision: GateDecision
     info: dict[str, Any] = field(default_factory=dict)
     pid: int = 0
+    #: the probation's verdict: the model on probation was worse than the one it replaced (refit from that one)
+    rollback: bool = False
+    #: the probation's errors (open-loop 2 s, rad, on the newest holdout_s): {"current", "previous"}; None: none
+    probation: dict[str, float] | None = None
 
 
 _WORKER: dict[str, Any] = {}
@@ -297,15 +317,22 @@ def run_refit(req: RefitRequest) -> RefitAnswer:
     cfg: RefitConfig = _WORKER["cfg"]
     t0 = time.perf_counter()
     train_part, holdout = split_recent(req.recent, cfg.holdout_s)
+    base, rollback, probation = req.model, False, None
+    if req.previous is not None:  # probation: the newest data ran under req.model, unseen by both models
+        now_err, prev_err = (gate_error(m, [holdout]) for m in (req.model, req.previous))
+        probation = {"current": now_err, "previous": prev_err}
+        rollback = bool(prev_err <= (1.0 - cfg.margin) * now_err)
+        if rollback:
+            base = req.previous
     recent_s = len(train_part.t) * DT_MODEL
     replay = replay_runs(_WORKER["train"], cfg.replay_ratio * recent_s, req.seed)
     cand, info = refit_error(
-        req.model, [train_part, *replay], cfg, seed=req.seed, base_config=_WORKER["base_config"]
+        base, [train_part, *replay], cfg, seed=req.seed, base_config=_WORKER["base_config"]
     )
-    dec = gate(cand, req.model, [holdout], _WORKER["val"], cfg, _WORKER["first_original"])
+    dec = gate(cand, base, [holdout], _WORKER["val"], cfg, _WORKER["first_original"])
     info.update(recent_s=recent_s, replay_s=sum(len(r.t) for r in replay) * DT_MODEL,
                 holdout_s=len(holdout.t) * DT_MODEL, seconds=time.perf_counter() - t0)  # fmt: skip
-    return RefitAnswer(req.number, req.t_request, cand, dec, info, os.getpid())
+    return RefitAnswer(req.number, req.t_request, cand, dec, info, os.getpid(), rollback, probation)
 
 
 class RefitWorker:
@@ -358,6 +385,8 @@ class OnlineAdapter:
         self.on_answer = on_answer
         self.buffer = RollingBuffer(cfg.window_s, control_dt)
         self._pending: tuple[RefitRequest, Future[RefitAnswer]] | None = None
+        #: on probation: the model the current one replaced (sent with the next request, then forgotten)
+        self._previous: Any = None
         self._t0: float | None = None
         self._next_t = cfg.min_data_s
         self._n = 0
@@ -381,7 +410,7 @@ class OnlineAdapter:
                 self.waited_s += time.perf_counter() - w0
             if fut.done() and (self.cfg.latency_s is None or due):
                 self._pending = None
-                self._take(fut.result(), rel, self.buffer.total - 1)
+                self._take(req, fut.result(), rel, self.buffer.total - 1)
         if (
             self._pending is None
             and rel >= self._next_t - 1e-9
@@ -389,25 +418,39 @@ class OnlineAdapter:
         ):
             self._n += 1
             req = RefitRequest(self._n, rel, self.model, self.buffer.snapshot(f"recent_{self._n}"),
-                               self.cfg.seed + self._n)  # fmt: skip
+                               self.cfg.seed + self._n, self._previous)  # fmt: skip
+            self._previous = None
             self._pending = (req, self.worker.submit(req))
             self._next_t = rel + self.cfg.every_s
 
-    def _take(self, ans: RefitAnswer, rel: float, step: int) -> None:
+    def _take(self, req: RefitRequest, ans: RefitAnswer, rel: float, step: int) -> None:
         rec: dict[str, Any] = {"number": ans.number, "t_request": ans.t_request, "t_answer": rel,
                                "decision": ans.decision.to_dict(), "info": ans.info, "pid": ans.pid}  # fmt: skip
+        rec.update(rollback=ans.rollback, probation=ans.probation)
         self.control.record_event("refit", step=step, t=rel, candidate=ans.number, accepted=ans.decision.accepted,
                                   reason=ans.decision.reason, t_request=ans.t_request,
                                   recent_error=ans.decision.candidate_recent,
                                   current_recent_error=ans.decision.current_recent,
-                                  original_error=ans.decision.candidate_original, pid=ans.pid)  # fmt: skip
+                                  original_error=ans.decision.candidate_original, pid=ans.pid,
+                                  rollback=ans.rollback, probation=ans.probation)  # fmt: skip
         self.candidates.append(ans.candidate)
+        # the candidate was refit from, and gated against, the current model — or after a rollback the one before
+        replaced = req.previous if ans.rollback else self.model
         if ans.decision.accepted:
             rec["model_version"] = self.control.swap_model(
                 ans.candidate, label=f"refit {ans.number}", source="refit", candidate=ans.number,
-                t_request=ans.t_request,
+                t_request=ans.t_request, rollback=ans.rollback,
             )  # fmt: skip
             self.model = ans.candidate
+            if self.cfg.probation:  # on probation: the next request once holdout_s ran under it
+                self._previous = replaced
+                self._next_t = max(self._next_t, rel + self.cfg.holdout_s)
+        elif ans.rollback:  # the model on probation did worse than the one it replaced: that one again
+            rec["model_version"] = self.control.swap_model(
+                replaced, label=f"rollback (refit {ans.number})", source="rollback", candidate=ans.number,
+                t_request=ans.t_request, rollback=True,
+            )  # fmt: skip
+            self.model = replaced
         self.history.append(rec)
         if self.on_answer is not None:
             self.on_answer(rec, ans.candidate)

@@ -167,3 +167,60 @@ def test_a_refit_needs_an_error_network_and_enough_data(data: dict) -> None:
         rf.split_recent(short.snapshot(), CFG.holdout_s)
     with pytest.raises(ValueError, match="control_dt"):
         rf.RollingBuffer(10.0, 0.03)
+
+
+def _worse(model: StepModel) -> StepModel:
+    worse = copy.deepcopy(model)
+    with torch.no_grad():
+        last_layer(worse.err).bias[4:8] = 1.0  # a wrong drift of the angles and their rates at every step
+    return worse
+
+
+def test_probation_rolls_back_a_model_that_did_worse_than_the_one_it_replaced(data: dict) -> None:
+    """The worker compares the model on probation with the one it replaced on the newest data: the worse one
+    on probation is rolled back (the refit starts from, and is gated against, the replaced one); a better one
+    stays."""
+    good, worse = data["model"], _worse(data["model"])
+    rf._worker_init(data["original"], data["original"], CFG, None, FIRST)
+    back = rf.run_refit(rf.RefitRequest(2, 10.0, worse, data["recent"], seed=3, previous=good))
+    assert back.rollback and back.probation is not None
+    assert back.probation["previous"] < 0.95 * back.probation["current"]
+    # the candidate was gated against the replaced model: its error on the hold-out is the probation's "previous"
+    assert back.decision.current_recent == pytest.approx(back.probation["previous"], rel=1e-9)
+    kept = rf.run_refit(rf.RefitRequest(3, 10.0, good, data["recent"], seed=3, previous=worse))
+    assert not kept.rollback and kept.probation is not None
+    assert kept.decision.current_recent == pytest.approx(kept.probation["current"], rel=1e-9)
+    plain = rf.run_refit(rf.RefitRequest(4, 10.0, good, data["recent"], seed=3))
+    assert not plain.rollback and plain.probation is None
+
+
+def test_the_adapter_puts_a_swapped_model_on_probation_and_swaps_a_rolled_back_one_back(data: dict) -> None:
+    control = RunControl()
+    good, worse = data["model"], _worse(data["model"])
+    cfg = CFG.model_copy(update={"probation": True})
+    adapter = rf.OnlineAdapter(control, good, worker=None, cfg=cfg, control_dt=0.02)  # type: ignore[arg-type]
+    cand = copy.deepcopy(good)
+
+    def answer(n: int, accepted: bool, rollback: bool) -> rf.RefitAnswer:
+        dec = rf.GateDecision(accepted, "accepted" if accepted else "rejected", 0.1, 0.2, 0.1, 0.1, 1.0, 0.05)
+        return rf.RefitAnswer(n, 5.0, cand, dec, {}, 1, rollback, {"current": 0.3, "previous": 0.1})
+
+    # an accepted candidate: swapped in, and on probation — the next request waits for holdout_s under it
+    adapter._next_t = 7.0
+    adapter._take(rf.RefitRequest(1, 5.0, good, data["recent"], 1), answer(1, True, False), 6.0, 300)
+    assert adapter.model is cand and adapter._previous is good and adapter._next_t == pytest.approx(9.0)
+    # its probation failed and the new candidate was rejected: the replaced model is swapped back in
+    adapter.model, adapter._previous = worse, None  # (as sending the request with `previous` does)
+    adapter._take(rf.RefitRequest(2, 9.0, worse, data["recent"], 2, good), answer(2, False, True), 10.0, 500)
+    assert adapter.model is good and adapter._previous is None  # an earlier model back: nothing on probation
+    changes = control._take()
+    assert [c.model for c in changes] == [cand, good]
+    assert changes[1].info["source"] == "rollback" and changes[1].info["rollback"] is True
+    refits = [e for e in control.events if e["kind"] == "refit"]
+    assert [e["rollback"] for e in refits] == [False, True] and refits[1]["probation"]["previous"] == 0.1
+    assert [h["rollback"] for h in adapter.history] == [False, True]
+    # off (the default): a swap keeps the cadence and puts nothing on probation
+    plain = rf.OnlineAdapter(RunControl(), good, worker=None, cfg=CFG, control_dt=0.02)  # type: ignore[arg-type]
+    plain._next_t = 7.0
+    plain._take(rf.RefitRequest(1, 5.0, good, data["recent"], 1), answer(1, True, False), 6.0, 300)
+    assert plain.model is cand and plain._previous is None and plain._next_t == 7.0

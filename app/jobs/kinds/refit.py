@@ -110,20 +110,25 @@ class ExperimentAdaptation:
         #: Candidate number → the model record made of it (accepted candidates only).
         self.recorded: dict[int, int] = {}
         self.unrecorded: dict[int, str] = {}
-        self._parent = self.model_id
+        #: the record ids of the models in use, oldest first (the last: the parent of the next candidate)
+        self._parents = [self.model_id]
         self._queue: queue.Queue[tuple[dict[str, Any], Any] | None] = queue.Queue()
         self._thread = threading.Thread(target=self._recorder, name="refit-recorder", daemon=True)
         self._thread.start()
 
     # ------------------------------------------------------------------------ on the loop's thread (O(1))
     def _on_answer(self, entry: dict[str, Any], candidate: Any) -> None:
-        if entry["decision"]["accepted"]:
+        if entry["decision"]["accepted"] or entry.get("rollback"):
             self._queue.put((entry, candidate))
 
     # ------------------------------------------------------------------------------ the recorder thread
     def _recorder(self) -> None:
         while (item := self._queue.get()) is not None:
             entry, candidate = item
+            if entry.get("rollback") and len(self._parents) > 1:
+                self._parents.pop()  # the model on probation was swapped out: the one before it is the parent
+            if not entry["decision"]["accepted"]:
+                continue
             try:
                 self.recorded[entry["number"]] = self._record(entry, candidate)
             except (
@@ -131,6 +136,7 @@ class ExperimentAdaptation:
             ) as exc:  # a busy database must not stop the run: the summary says what is missing
                 self.ctx.log.warning("refit candidate %s not recorded: %s", entry["number"], exc)
                 self.unrecorded[entry["number"]] = f"{type(exc).__name__}: {exc}"[:300]
+                self._parents.append(self._parents[-1])  # its place in the chain: the last recorded ancestor
 
     def _record(self, entry: dict[str, Any], candidate: Any) -> int:
         from app.db.base import utcnow
@@ -145,7 +151,7 @@ class ExperimentAdaptation:
         metrics.update(
             {k: v for k, v in info.items() if isinstance(v, int | float) and not isinstance(v, bool)}
         )
-        params = {"source": "refit", "parent_model_id": self._parent, "experiment_id": ctx.record_id,
+        params = {"source": "refit", "parent_model_id": self._parents[-1], "experiment_id": ctx.record_id,
                   "candidate": n, "t_request": entry["t_request"], "t_answer": entry["t_answer"],
                   "reason": dec.get("reason"), "refit": self.cfg.model_dump(mode="json")}  # fmt: skip
         out = None
@@ -164,7 +170,7 @@ class ExperimentAdaptation:
                 s.add(m)
                 s.flush()
                 out = ctx.data_dir / "artifacts" / "models" / str(m.id)
-                save_bundle(candidate, out, {"refit": json_safe(entry), "parent_model_id": self._parent,
+                save_bundle(candidate, out, {"refit": json_safe(entry), "parent_model_id": self._parents[-1],
                                              "experiment_id": ctx.record_id})  # fmt: skip
                 m.artifact_dir = ctx.relative(out)
                 model_id = int(m.id)
@@ -172,7 +178,7 @@ class ExperimentAdaptation:
             if out is not None:  # rolled back: no record points at it
                 shutil.rmtree(out, ignore_errors=True)
             raise
-        self._parent = model_id
+        self._parents.append(model_id)
         return model_id
 
     # ------------------------------------------------------------------------------------------ the end
