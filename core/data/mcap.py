@@ -15,7 +15,7 @@ PREFIX/plan            softmpc.Plan                the best member's predicted a
                                                    (T+1,) rad every ``dt`` s when the full plan was recorded
                                                    (``plan.npy``), always ``u_end``, ``v_end`` and ``cost``
 PREFIX/timing          softmpc.Timing              step_time_ms, deadline_miss, and where recorded state_seq,
-                                                   latency_s, plan_age_s, send_lag_s
+                                                   latency_s, plan_age_s, send_lag_s, plan_lead_s
 PREFIX/metrics         softmpc.Metrics             tracking_error rad (|ref − q|), running mean_error rad, cost, and
                                                    where recorded model_error_1 / model_error_h rad (the applied
                                                    plan's one-step and horizon-end error), model_version, settings_version
@@ -59,7 +59,9 @@ from core.state import INPUT_NAMES, STATE_NAMES
 PLAN_FILE = "plan.npy"
 TIMESERIES_FILES = ("timeseries.parquet", "timeseries.csv")
 #: Columns that go to /timing besides step_time_ms and deadline_miss (where a run records them).
-TIMING_PATTERN = re.compile(r"(plan_age|latency|send_lag|state_seq|jitter|ticks_skipped)", re.IGNORECASE)
+TIMING_PATTERN = re.compile(
+    r"(plan_age|plan_lead|latency|send_lag|state_seq|jitter|ticks_skipped)", re.IGNORECASE
+)
 #: Columns that go to /metrics where a run records them: the closed-loop model errors (rad) and the model version.
 MODEL_COLUMNS = ("model_error_1", "model_error_h", "model_version", "settings_version")
 #: Columns read as events (a nonzero value at a step is one /events message), e.g. a model swap.

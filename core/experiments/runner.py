@@ -361,7 +361,7 @@ class _Planner:
         preview: bool,
         stop: threading.Event,
         control_dt: float,
-        compensate: bool = True,
+        compensate: bool = False,
     ) -> None:
         self.plant, self.controller, self.reference = plant, controller, reference
         self.t_start, self.horizon, self.model_dt, self.preview = t_start, horizon, model_dt, preview
