@@ -9,7 +9,8 @@ The pieces, in the order the data flows:
 - :func:`refit_error`: a candidate N_err, **warm-started** from the current one (its weights and normalisation),
   trained by the same rollout loss and loop as Algorithm 2 (:func:`core.learning.train.fit`) on the recent
   window (all but its newest ``holdout_s``) plus a replay of the original training runs (``replay_ratio`` × the
-  recent data's length, drawn with the request's seed), N_sim frozen.
+  recent data's length, drawn with the request's seed), N_sim frozen; ``RefitConfig.trainable``
+  ``"last_layer"`` trains only N_err's output layer (the rest of N_err frozen too).
 - :func:`gate`: the **validation gate**. The open-loop 2 s angle MAE (:func:`core.learning.evaluate.
   rollout_angle_mae`, measured states) of the candidate and the current model on the held-out newest
   ``holdout_s`` of data, and on the original validation runs. Accepted only if the candidate beats the current
@@ -43,7 +44,7 @@ import time
 from collections import deque
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -84,6 +85,11 @@ class RefitConfig(BaseModel):
         1.5, ge=1, le=100, description="Largest error on the original validation set, × the first model's"
     )
     seed: StrictInt = Field(0, ge=0, le=2**31 - 1, description="Seed of the replay draws and the training")
+    trainable: Literal["all", "last_layer"] = Field(
+        "all",
+        description="What a refit trains of N_err: all its weights, or only its output layer (the features the "
+        "offline training learned kept: fewer parameters to fit on a few seconds of closed-loop data)",
+    )
     probation: bool = Field(
         False,
         description="After a swap, the next request waits until holdout_s of data were measured under the new "
@@ -198,9 +204,10 @@ def refit_error(
     base_config: TrainConfig | None = None,
 ) -> tuple[Any, dict[str, Any]]:
     """A candidate: ``current`` (a StepModel with an N_err) copied and its N_err trained further on ``train_runs``
-    (50 Hz, measured states). Returns (candidate in eval mode, training info: epochs, seconds, loss)."""
+    (50 Hz, measured states): all its weights, or only its output layer (``cfg.trainable``). Returns (candidate in
+    eval mode, training info: epochs, seconds, loss)."""
     from core.learning.data import WindowSet, split_runs
-    from core.learning.networks import StepModel
+    from core.learning.networks import StepModel, last_layer
     from core.learning.train import fit
 
     if not isinstance(current, StepModel) or current.err is None:
@@ -213,13 +220,16 @@ def refit_error(
             p.requires_grad_(False)
     err = model.err
     assert err is not None
+    trained = list(err.parameters()) if cfg.trainable == "all" else list(last_layer(err).parameters())
     for p in err.parameters():
+        p.requires_grad_(False)
+    for p in trained:
         p.requires_grad_(True)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     sp = split_runs(train_runs, 0.15, mode="blocks", seed=seed, blocks_per_run=4)
     t0 = time.perf_counter()
-    history, speed = fit(model, list(err.parameters()), WindowSet(sp.train), WindowSet(sp.val), tc, rng,
+    history, speed = fit(model, trained, WindowSet(sp.train), WindowSet(sp.val), tc, rng,
                          torch.device("cpu"), None)  # fmt: skip
     model.eval()
     info = {"epochs": len(history), "train_seconds": time.perf_counter() - t0,

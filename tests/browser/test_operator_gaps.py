@@ -416,6 +416,15 @@ def _status_line(frame: Any, exp: int) -> Any:
     return frame.locator("p", has_text=re.compile(rf"^{exp} .*· running · t = "))
 
 
+def _wait_status(frame: Any, exp: int, body: Any) -> None:
+    """Wait for :func:`_status_line` of ``exp``; on a timeout fail with what the view said instead."""
+    try:
+        _status_line(frame, exp).wait_for()
+    except Exception as exc:  # Playwright's TimeoutError
+        said = body.locator("body").inner_text()[:2000]
+        raise AssertionError(f"the view never showed experiment {exp} running; it said: {said!r}") from exc
+
+
 def _js_click(locator: Any) -> None:
     """Click through the DOM (a loaded SwiftShader page is rarely 'stable' for Playwright's pointer click)."""
     locator.evaluate("el => el.click()")
@@ -434,7 +443,7 @@ def test_the_experiment_pages_view_follows_its_run_frames_the_joint_and_pauses_a
     other.set_default_timeout(WAIT_S * 1000)
     try:
         other.goto("/viser/")
-        _status_line(other, newest).wait_for()
+        _wait_status(other, newest, other)
         assert "following the newest" in _status_line(other, newest).inner_text()
 
         # Item 5: the older run's page shows the older run, whatever the other browser follows.

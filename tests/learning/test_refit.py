@@ -224,3 +224,19 @@ def test_the_adapter_puts_a_swapped_model_on_probation_and_swaps_a_rolled_back_o
     plain._next_t = 7.0
     plain._take(rf.RefitRequest(1, 5.0, good, data["recent"], 1), answer(1, True, False), 6.0, 300)
     assert plain.model is cand and plain._previous is None and plain._next_t == 7.0
+
+
+def test_a_last_layer_refit_moves_only_the_output_layer(data: dict) -> None:
+    """``trainable: "last_layer"``: the candidate's N_err differs from the current one in its output layer only
+    (N_x, N_u and N_out's hidden layers bit-identical, the normalisation kept); an unknown choice is refused."""
+    cfg = CFG.model_copy(update={"trainable": "last_layer"})
+    train, _ = rf.split_recent(data["recent"], cfg.holdout_s)
+    cand, info = rf.refit_error(data["model"], [train], cfg, seed=3)
+    cur_err, new_err = data["model"].err.state_dict(), cand.err.state_dict()
+    out = {f"n_out.{len(cand.err.n_out) - 1}.weight", f"n_out.{len(cand.err.n_out) - 1}.bias"}
+    assert out <= set(new_err)
+    for name, value in new_err.items():
+        assert torch.equal(value, cur_err[name]) != (name in out), name
+    assert info["epochs"] > 0
+    with pytest.raises(ValueError, match="trainable"):
+        rf.RefitConfig(trainable="first_layer")
