@@ -5,6 +5,11 @@ Why: on a CPU every parallel operation ends in a barrier; on a loaded machine (2
 processes) the barrier waits for a descheduled thread, which costs a scheduling quantum (milliseconds) per
 operation. A small operation (a few thousand numbers, or a skinny product such as 1500 × 13 @ 13 × 512) does not
 gain that back from a second thread; a large product does.
+
+:func:`flush_denormals`: subnormal floats (|x| < 1.2e-38 in float32) cost x86 cores 10–100× a normal number's
+time per operation. A planner whose rollouts drift into them ran its generations 5× slower (78–86 ms against 17 ms
+at the quick preset's size, a real-time run stopped by its stale-plan bound: docs/realtime.md), so the processes
+and threads that plan flush them to zero.
 """
 
 from __future__ import annotations
@@ -13,6 +18,14 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 import torch
+
+
+def flush_denormals() -> bool:
+    """Flush subnormal floats to zero (FTZ) and read subnormal inputs as zero (DAZ) on the calling thread, and on
+    every thread it starts afterwards (a new thread inherits its creator's floating-point environment). Changes
+    results only below the smallest normal number (1.2e-38 in float32, 2.2e-308 in float64). Idempotent; returns
+    False where the CPU has no such mode (then nothing changes)."""
+    return bool(torch.set_flush_denormal(True))
 
 
 @contextmanager

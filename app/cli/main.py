@@ -7,6 +7,7 @@ import importlib
 import typer
 
 from app.cli.common import bench
+from core.parallel import flush_denormals
 from core.version import __version__
 
 cli = typer.Typer(
@@ -53,6 +54,7 @@ cli.add_typer(bench, name="bench")
 
 
 def main() -> None:
+    flush_denormals()  # before any thread is started: every thread of the process inherits it (core.parallel)
     cli()
 
 

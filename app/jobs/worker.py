@@ -199,6 +199,9 @@ def artifact_dir_for(data_dir: Path, record_type: str | None, record_id: int | N
 def run_worker(spec: WorkerSpec) -> None:
     """Entry point of the spawned process."""
     from app.jobs.kinds import KINDS
+    from core.parallel import flush_denormals
+
+    flush_denormals()  # before any thread is started: every thread of the job inherits it (core.parallel)
 
     db = Database(spec.db_url, pool_size=2, max_overflow=2)
     data_dir = Path(spec.data_dir)

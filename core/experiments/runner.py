@@ -55,6 +55,7 @@ from core.experiments.references import Reference
 from core.hardware.plant_process import ProcessClockPlant
 from core.hardware.realtime import Measurement, RealtimePlant, WallClockPlant, is_realtime
 from core.hardware.safety import SafetyEvent, SafetyStop
+from core.parallel import flush_denormals
 from core.plants.base import Plant
 from core.progress import ProgressCallback, ProgressTracker
 from core.state import ANGLES, INPUT_NAMES, STATE_NAMES
@@ -415,6 +416,7 @@ class _Planner:
     def _run(self) -> None:
         last: Measurement | None = None
         last_lead = 0.0
+        flush_denormals()  # inherited from the thread that started this one; set again for a caller's own thread
         try:
             while not self.stop.is_set():
                 m = self.plant.latest() if last is None else self.plant.wait_newer(last.seq, 0.1)
@@ -513,6 +515,7 @@ def run_closed_loop(
     """
     if mode not in ("simulated", "realtime"):
         raise ValueError(f"mode: {mode!r} is not 'simulated' or 'realtime'")
+    flush_denormals()  # the controller steps on this thread (sync) or one it starts (async): core.parallel
     if planning not in ("sync", "async"):
         raise ValueError(f"planning: {planning!r} is not 'sync' or 'async'")
     if planning == "async" and mode != "realtime":
