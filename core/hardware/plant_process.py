@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from core.hardware.realtime import ClockedPlant, Measurement, Sent, WallClockPlant
+from core.parallel import flush_denormals
 from core.plants.base import Plant, Sample
 from core.state import clamp_pressure
 
@@ -35,6 +36,7 @@ START_TIMEOUT_S = 120.0
 
 def _serve(conn: Any, plant: Plant, sensor_dt: float | None, x0: np.ndarray | None, seed: int | None) -> None:
     """The child: a WallClockPlant over ``plant``, its states forwarded to the parent, its commands taken in."""
+    flush_denormals()  # a rig's decaying states reach subnormal floats: each then costs 10–100× (core.parallel)
     send_lock = threading.Lock()
 
     def send(msg: tuple[Any, ...]) -> None:

@@ -98,3 +98,23 @@ def test_the_controller_steps_on_a_thread_that_flushes_subnormals(mode: str, pla
     assert "error" not in box, box.get("error")
     assert ctrl.seen and all(ctrl.seen), ctrl.seen
     assert ctrl.threads == ({"caller"} if planning == "sync" else {"planner"}), ctrl.threads
+
+
+class ProbePlant(RelaxPlant):
+    """RelaxPlant that says in its description whether the process describing it flushes subnormals."""
+
+    def describe(self) -> dict[str, object]:
+        return {**super().describe(), "flushes_subnormals": _flushes()}
+
+
+def test_a_plant_in_its_own_process_steps_with_subnormals_flushed() -> None:
+    from core.hardware.plant_process import ProcessClockPlant
+
+    plant = ProcessClockPlant(ProbePlant())
+    plant.reset()
+    try:
+        described = plant.describe()
+    finally:
+        plant.stop_clock()
+    # the description is made in the child process, after its start
+    assert described["flushes_subnormals"] is True, described
