@@ -14,10 +14,15 @@ and threads that plan flush them to zero.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import functools
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from typing import ParamSpec, TypeVar
 
 import torch
+
+P = ParamSpec("P")
+R = TypeVar("R")
 
 
 def flush_denormals() -> bool:
@@ -26,6 +31,36 @@ def flush_denormals() -> bool:
     results only below the smallest normal number (1.2e-38 in float32, 2.2e-308 in float64). Idempotent; returns
     False where the CPU has no such mode (then nothing changes)."""
     return bool(torch.set_flush_denormal(True))
+
+
+def flushing_denormals() -> bool:
+    """Whether the calling thread flushes subnormal floats (a subnormal float32 input reads as zero)."""
+    return float((torch.tensor([1e-39], dtype=torch.float32) * 1.0).item()) == 0.0
+
+
+@contextmanager
+def denormals_flushed() -> Iterator[bool]:
+    """:func:`flush_denormals` inside the block (and on the threads started in it), the calling thread's mode
+    restored after: a library call leaves its caller's floating-point environment as it found it (hypothesis,
+    for one, refuses to draw floats on a thread that flushes). Yields whether flushing is on."""
+    was = flushing_denormals()
+    on = flush_denormals()
+    try:
+        yield on
+    finally:
+        if on and not was:
+            torch.set_flush_denormal(False)
+
+
+def with_denormals_flushed(fn: Callable[P, R]) -> Callable[P, R]:
+    """``fn`` run inside :func:`denormals_flushed`."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: P.args, **kwargs: P.kwargs) -> R:
+        with denormals_flushed():
+            return fn(*args, **kwargs)
+
+    return wrapper
 
 
 @contextmanager

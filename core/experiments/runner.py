@@ -55,7 +55,7 @@ from core.experiments.references import Reference
 from core.hardware.plant_process import ProcessClockPlant
 from core.hardware.realtime import Measurement, RealtimePlant, WallClockPlant, is_realtime
 from core.hardware.safety import SafetyEvent, SafetyStop
-from core.parallel import flush_denormals
+from core.parallel import flush_denormals, with_denormals_flushed
 from core.plants.base import Plant
 from core.progress import ProgressCallback, ProgressTracker
 from core.state import ANGLES, INPUT_NAMES, STATE_NAMES
@@ -470,6 +470,7 @@ def _sleep_until(deadline: float) -> None:
         time.sleep(left)
 
 
+@with_denormals_flushed  # the controller steps on this thread (sync) or one it starts (async): core.parallel
 def run_closed_loop(
     plant: Plant,
     controller: Controller,
@@ -515,7 +516,6 @@ def run_closed_loop(
     """
     if mode not in ("simulated", "realtime"):
         raise ValueError(f"mode: {mode!r} is not 'simulated' or 'realtime'")
-    flush_denormals()  # the controller steps on this thread (sync) or one it starts (async): core.parallel
     if planning not in ("sync", "async"):
         raise ValueError(f"planning: {planning!r} is not 'sync' or 'async'")
     if planning == "async" and mode != "realtime":

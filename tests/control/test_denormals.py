@@ -89,6 +89,7 @@ def test_the_controller_steps_on_a_thread_that_flushes_subnormals(mode: str, pla
         try:
             box["res"] = run_closed_loop(RelaxPlant(), ctrl, StepReference([[0.2, 0.1]], hold_s=0.3),
                                          duration_s=0.3, control_dt=0.02, mode=mode, planning=planning)  # fmt: skip
+            box["after"] = _flushes()
         except BaseException as exc:  # surfaced below
             box["error"] = exc
 
@@ -97,6 +98,7 @@ def test_the_controller_steps_on_a_thread_that_flushes_subnormals(mode: str, pla
     t.join(120)
     assert "error" not in box, box.get("error")
     assert ctrl.seen and all(ctrl.seen), ctrl.seen
+    assert box["after"] is False  # the caller's thread is left as it was
     assert ctrl.threads == ({"caller"} if planning == "sync" else {"planner"}), ctrl.threads
 
 
