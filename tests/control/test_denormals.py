@@ -14,25 +14,15 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-import torch
 
 from core.experiments.references import StepReference
 from core.experiments.runner import run_closed_loop
+from core.parallel import flushing_denormals
 from tests.experiments.conftest import RelaxPlant
 
-SUBNORMAL = 1e-39  # below float32's smallest normal number, 1.18e-38
-
-
-def _flushes() -> bool:
-    """Whether subnormal float32 arithmetic on this thread gives 0 (a subnormal input read as zero)."""
-    return float((torch.tensor([SUBNORMAL], dtype=torch.float32) * 1.0).item()) == 0.0
-
-
 PROBE = """
-import json, threading, torch
-from core.parallel import flush_denormals
-def flushes():
-    return float((torch.tensor([1e-39], dtype=torch.float32) * 1.0).item()) == 0.0
+import json, threading
+from core.parallel import flush_denormals, flushing_denormals as flushes
 out = {"before": flushes()}
 seen = {}
 def child():
@@ -74,7 +64,7 @@ class ProbePlanner:
         self.seen.clear()
 
     def step(self, x_meas: np.ndarray, x_goal: np.ndarray) -> np.ndarray:
-        self.seen.append(_flushes())
+        self.seen.append(flushing_denormals())
         self.threads.add(threading.current_thread().name)
         time.sleep(0.002)
         return self.last_plan.u[0].copy()
@@ -89,7 +79,7 @@ def test_the_controller_steps_on_a_thread_that_flushes_subnormals(mode: str, pla
         try:
             box["res"] = run_closed_loop(RelaxPlant(), ctrl, StepReference([[0.2, 0.1]], hold_s=0.3),
                                          duration_s=0.3, control_dt=0.02, mode=mode, planning=planning)  # fmt: skip
-            box["after"] = _flushes()
+            box["after"] = flushing_denormals()
         except BaseException as exc:  # surfaced below
             box["error"] = exc
 
@@ -106,7 +96,7 @@ class ProbePlant(RelaxPlant):
     """RelaxPlant that says in its description whether the process describing it flushes subnormals."""
 
     def describe(self) -> dict[str, object]:
-        return {**super().describe(), "flushes_subnormals": _flushes()}
+        return {**super().describe(), "flushes_subnormals": flushing_denormals()}
 
 
 def test_a_plant_in_its_own_process_steps_with_subnormals_flushed() -> None:
