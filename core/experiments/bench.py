@@ -8,8 +8,8 @@ The GEMM rate is an honest limit for this model on this machine: the product at 
 shape, (P × H) @ (H × H) (P the population, H the widest layer's width: 1500 × 505 @ 505 × 505 for the paper's
 nets), and at the aligned width H' the fused path pads it to (H + 1 up to a multiple of 64: 512), in the run's
 dtype and threads, through the kernels torch offers on the CPU (``torch.mm`` → MKL; oneDNN with the weight
-packed once; and two oneDNN products side by side on half the threads each, as the fused path runs its two
-nets); the fastest of these (GFLOP/s of each product's own FLOP) is taken. It is timed in every repeat right after
+packed once; and two products of either side by side on half the threads each, as the fused path runs its
+two nets); the fastest of these (GFLOP/s of each product's own FLOP) is taken. It is timed in every repeat right after
 the generations (interleaved, so both see the same load), and the ratio is the median of the per-repeat ratios.
 Every FLOP of the model is charged at that rate, the skinny first and last layers too (which run slower in
 practice), so the limit is strict. The square 2048³ GEMM of earlier versions is kept as
@@ -74,8 +74,8 @@ class ShapeGemm:
 
     ``time()`` → {kernel: seconds per product} over ``calls`` back-to-back calls each (kernels: ``mm``; on a CPU
     with oneDNN ``onednn`` — the weight packed once, no bias, no post-op — and, on two or more threads,
-    ``onednn_pair``: two such products side by side on two Python threads with half the threads each, the way
-    the fused path runs its two nets). Operands are drawn from a generator seeded with 0.
+    ``onednn_pair`` and ``mm_pair``: two such products side by side on two Python threads with half the threads
+    each, the way the fused path runs its two nets). Operands are drawn from a generator seeded with 0.
     """
 
     def __init__(
@@ -122,6 +122,25 @@ class ShapeGemm:
                     onednn_pair()
                     self.kernels["onednn_pair"] = onednn_pair
                     self._per_call["onednn_pair"] = 2
+                    out2 = torch.empty_like(self.out)
+
+                    def mm_in_pool() -> None:
+                        if torch.get_num_threads() != half:
+                            torch.set_num_threads(half)
+                        torch.mm(self.a, self.b, out=out2)
+
+                    def mm_pair() -> None:
+                        torch.set_num_threads(half)
+                        try:
+                            other = pool.submit(mm_in_pool)
+                            torch.mm(self.a, self.b, out=self.out)
+                            other.result()
+                        finally:
+                            torch.set_num_threads(threads)
+
+                    mm_pair()
+                    self.kernels["mm_pair"] = mm_pair
+                    self._per_call["mm_pair"] = 2
             except (RuntimeError, AttributeError, NotImplementedError):
                 pass
         for fn in self.kernels.values():
@@ -279,6 +298,8 @@ def bench_nempc(
         "generation_ms_p90": float(np.percentile(times["main"], 90)) * 1e3,
         "generation_ms_range": [min(times["main"]) * 1e3, max(times["main"]) * 1e3],
         "fused": fused,
+        #: the fused packed path's hidden-product kernel that ran ("onednn" or "mm"; None: another path)
+        "fused_kernel": getattr(ctrl.rollout_model, "kernel_chosen", None) if fused else None,
         "unfused_generation_ms": statistics.median(times["unfused"]) * 1e3 if fused else None,
         "fused_speedup": statistics.median(times["unfused"]) / gen_s if fused else None,
         "model_gflop_per_generation": None if flop is None else flop / 1e9,

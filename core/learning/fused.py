@@ -17,7 +17,9 @@ On the CPU in float32 (no autocast, no gradient) the products go through oneDNN 
 (``torch.ops.mkldnn._reorder_linear_weight``, the blocked layout its kernels read, as inductor's CPU freezing
 does), the LeakyReLU **fused into the product** as a post-op and the second net's last layer **accumulated onto
 the first's**: six kernel calls per step, each over the whole population (one block), no separate activation
-pass, no copy of a sliced activation. With two nets and two or more threads the nets run **side by side**, each
+pass, no copy of a sliced activation. Which kernel is faster for the square hidden product, oneDNN's or MKL's
+``torch.mm`` (its activation then a separate in-place pass), differs between CPUs and even between VMs of one
+type; ``hidden_kernel="auto"`` times both once per process and batch size and keeps the faster. With two nets and two or more threads the nets run **side by side**, each
 on its own thread (half the threads each; the second on one worker thread per process), joined once per step;
 otherwise the skinny first and last products run on one thread and only the square hidden one on all
 (:mod:`core.parallel`). Both because on a loaded 2-core machine every parallel region costs a scheduling
@@ -37,6 +39,7 @@ from __future__ import annotations
 
 import os
 import threading
+import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Literal
@@ -87,7 +90,9 @@ class FusedPublicStep(nn.Module):
     :meth:`core.learning.networks.StepModel.step` does. Weights are folded in float64, then stored in the first
     net's dtype and device. ``chunk_rows`` > 0: the portable path takes the batch in blocks of that many rows
     (0: one block); ``packed``: the oneDNN packed-weight path on the CPU in float32 (None: wherever available;
-    False: never, the portable path).
+    False: never, the portable path); ``hidden_kernel``: the packed path's hidden product, ``"onednn"`` (packed
+    weight, activation fused), ``"mm"`` (``torch.mm``, MKL, activation after) or ``"auto"``: the faster of the two
+    here, timed once per process and batch size (``kernel_chosen`` says which ran).
     """
 
     dt: float
@@ -105,6 +110,7 @@ class FusedPublicStep(nn.Module):
         pad_to: int = 64,
         chunk_rows: int = 0,
         packed: bool | None = None,
+        hidden_kernel: str = "auto",
     ) -> None:
         super().__init__()
         if not nets:
@@ -146,8 +152,15 @@ class FusedPublicStep(nn.Module):
         self.negative_slope = float(negative_slope)
         self.guards = guards if guards is not None and getattr(guards, "enabled", False) else None
         self.packed = packed
-        #: the oneDNN-packed weights per net ((K1, K2, K3) each), made on first use; False: unavailable here
-        self._pack: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] | Literal[False] | None = None
+        if hidden_kernel not in ("auto", *HIDDEN_KERNELS):
+            raise ValueError(
+                f"hidden_kernel: one of auto, {', '.join(HIDDEN_KERNELS)}; got {hidden_kernel!r}"
+            )
+        self.hidden_kernel = hidden_kernel
+        #: the hidden product's kernel the packed path last ran ("onednn" or "mm"); None before its first call
+        self.kernel_chosen: str | None = None
+        #: the packed weights per net ((K1, K2, K3, W2) each), made on first use; False: unavailable here
+        self._pack: list[tuple[torch.Tensor, ...]] | Literal[False] | None = None
         #: the (B, 13) input buffer [u, x, 1] of the packed path, kept per batch size (no per-step allocation)
         self._z: torch.Tensor | None = None
 
@@ -174,9 +187,7 @@ class FusedPublicStep(nn.Module):
             out[i : i + self.chunk_rows] = self._delta(x[i : i + self.chunk_rows], u[i : i + self.chunk_rows])
         return out
 
-    def _packed_weights(
-        self, x: torch.Tensor, u: torch.Tensor
-    ) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] | None:
+    def _packed_weights(self, x: torch.Tensor, u: torch.Tensor) -> list[tuple[torch.Tensor, ...]] | None:
         """The packed weights where the packed path applies to this call (CPU, float32 weights and inputs, no
         autocast, no gradient wanted), else None. Packed once, on first use, and checked once against the
         portable path on a few rows (within float rounding); any failure there turns the packed path off."""
@@ -194,32 +205,61 @@ class FusedPublicStep(nn.Module):
             self._pack = self._make_packed()
         return self._pack if isinstance(self._pack, list) else None
 
-    def _make_packed(self) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] | Literal[False]:
+    def _make_packed(self) -> list[tuple[torch.Tensor, ...]] | Literal[False]:
         if not torch.backends.mkldnn.is_available():
             return False
         try:
             hp, rows = self.hidden, 1500  # the packing's batch hint: the paper's population
             reorder = torch.ops.mkldnn._reorder_linear_weight
-            pack = [
+            pack: list[tuple[torch.Tensor, ...]] = [
                 (
                     reorder(self.w1[:, i * hp : (i + 1) * hp].t().contiguous(), rows),  # (hp, 13) out × in
                     reorder(self.w2[i].t().contiguous(), rows),  # (hp, hp)
                     reorder(self.w3[i].t().contiguous(), rows),  # (8, hp)
+                    self.w2[i],  # (hp, hp) in × out: the hidden product through torch.mm (MKL)
                 )
                 for i in range(self.n_nets)
             ]
-            if not _packed_agrees(lambda x, u: self._delta_packed(pack, x, u), self._delta):
-                return False
+            for kernel in HIDDEN_KERNELS:
+                if not _packed_agrees(lambda x, u, k=kernel: self._delta_packed(pack, x, u, k), self._delta):
+                    return False
         except (RuntimeError, AttributeError, NotImplementedError):  # no oneDNN kernel for this build / CPU
             return False
         return pack
 
+    def _chosen_kernel(self, pack: list[tuple[torch.Tensor, ...]], n: int) -> str:
+        """The hidden product's kernel for a batch of ``n`` rows at this thread count: ``hidden_kernel`` where it
+        names one, else (``"auto"``) the faster of oneDNN and MKL timed once per process on a batch of that
+        size (:func:`_pick_kernel`), the same for every step after (kept in ``kernel_chosen``)."""
+        if self.hidden_kernel != "auto":
+            self.kernel_chosen = self.hidden_kernel
+            return self.hidden_kernel
+        key = (self.hidden, self.n_nets, n, torch.get_num_threads())
+        kernel = _KERNEL_CHOICE.get(key)
+        if kernel is None:
+            g = torch.Generator().manual_seed(0)
+            x = torch.randn(n, N_STATE, generator=g)
+            u = 8 + 392 * torch.rand(n, N_INPUT, generator=g)
+            kernel = _KERNEL_CHOICE.setdefault(
+                key,
+                _pick_kernel({k: (lambda k=k: self._delta_packed(pack, x, u, k)) for k in HIDDEN_KERNELS}),
+            )
+        self.kernel_chosen = kernel
+        return kernel
+
     def _delta_packed(
-        self, pack: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]], x: torch.Tensor, u: torch.Tensor
+        self,
+        pack: list[tuple[torch.Tensor, ...]],
+        x: torch.Tensor,
+        u: torch.Tensor,
+        kernel: str | None = None,
     ) -> torch.Tensor:
-        """Δx (B, 8) through oneDNN: per net act(z K1) → act(· K2) → · K3 (:func:`_net_chain`), the nets'
-        outputs summed (N_sim's + N_err's). Two nets on two or more threads run side by side, one per thread."""
+        """Δx (B, 8) through the packed weights: per net act(z K1) → act(· K2) → · K3 (:func:`_net_chain`), the
+        hidden product through ``kernel`` (None: :meth:`_chosen_kernel`), the nets' outputs summed (N_sim's +
+        N_err's). Two nets on two or more threads run side by side, one per thread."""
         n = x.shape[0]
+        if kernel is None:
+            kernel = self._chosen_kernel(pack, n)
         z = self._z
         if z is None or z.shape[0] != n:
             z = self._z = torch.empty(n, N_STATE + N_INPUT + 1)
@@ -227,22 +267,21 @@ class FusedPublicStep(nn.Module):
         z[:, :N_INPUT] = u
         z[:, N_INPUT : N_INPUT + N_STATE] = x
         threads = torch.get_num_threads()
+        slope = self.negative_slope
         if len(pack) == 2 and threads >= 2:
             # the two nets side by side, one per thread (half the threads each), joined once per step: on a
             # loaded machine one join costs what one barrier does, where the chains' six products cost six
             per_net = threads // 2
             with intra_op_threads(per_net):
-                second = _net_worker().submit(
-                    _in_worker, per_net, _net_chain, pack[1], z, self.negative_slope
-                )
+                second = _net_worker().submit(_in_worker, per_net, _net_chain, pack[1], z, slope, kernel)
                 try:
-                    out = _net_chain(pack[0], z, self.negative_slope)
+                    out = _net_chain(pack[0], z, slope, kernel)
                 finally:
                     other = second.result()
             return out.add_(other)  # Δ_sim + Δ_err
-        out = _net_chain(pack[0], z, self.negative_slope)
+        out = _net_chain(pack[0], z, slope, kernel)
         for p in pack[1:]:  # N = 1 or 2 nets (never a loop over members)
-            out = out.add_(_net_chain(p, z, self.negative_slope))
+            out = out.add_(_net_chain(p, z, slope, kernel))
         return out
 
     def _weights(self, device_type: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -285,20 +324,46 @@ class FusedPublicStep(nn.Module):
         return nxt
 
 
-def _net_chain(
-    pack: tuple[torch.Tensor, torch.Tensor, torch.Tensor], z: torch.Tensor, slope: float
-) -> torch.Tensor:
-    """One net's Δx (B, 8) through oneDNN from z = [u, x, 1] (B, 13): act(z K1) → act(· K2) → · K3, the activation
-    fused into each product. With more than one thread, the skinny first and last products (13 in, 8 out) run
-    on one and only the square hidden product on all (:mod:`core.parallel`): one parallel region, not three."""
+def _net_chain(pack: tuple[torch.Tensor, ...], z: torch.Tensor, slope: float, kernel: str) -> torch.Tensor:
+    """One net's Δx (B, 8) from z = [u, x, 1] (B, 13): act(z K1) → act(· K2) → · K3 through oneDNN, the activation
+    fused into each product; with ``kernel == "mm"`` the hidden product goes through ``torch.mm`` (MKL) and its
+    activation in place after it. With more than one thread, the skinny first and last products (13 in, 8 out)
+    run on one and only the square hidden product on all (:mod:`core.parallel`): one parallel region, not
+    three."""
     linear = torch.ops.mkldnn._linear_pointwise
-    k1, k2, k3 = pack
+    k1, k2, k3, w2 = pack
     serial = 1 if torch.get_num_threads() > 1 else None
     with intra_op_threads(serial):
         h = linear(z, k1, None, "leaky_relu", [slope], "")  # (B, hp)
-    h = linear(h, k2, None, "leaky_relu", [slope], "")  # (B, hp)
+    if kernel == "mm":
+        h = F.leaky_relu(torch.mm(h, w2), slope, inplace=True)  # (B, hp)
+    else:
+        h = linear(h, k2, None, "leaky_relu", [slope], "")  # (B, hp)
     with intra_op_threads(serial):
         return linear(h, k3, None, "none", [], "")  # (B, 8)
+
+
+#: the hidden product's kernels of the packed path: oneDNN (packed weight, fused activation) and torch.mm (MKL)
+HIDDEN_KERNELS = ("onednn", "mm")
+#: the kernel picked per (hidden width, nets, batch rows, threads), once per process (:func:`_pick_kernel`)
+_KERNEL_CHOICE: dict[tuple[int, int, int, int], str] = {}
+
+
+def _pick_kernel(candidates: dict[str, Any], rounds: int = 3, calls: int = 2) -> str:
+    """The name of the fastest of ``candidates`` (name → a zero-argument call): each warmed once, then timed in
+    ``rounds`` alternating blocks of ``calls`` calls; the fastest block of each is compared (the least disturbed
+    by the machine's other load). Which one wins differs between CPUs and even VMs of one type (MKL's or
+    oneDNN's blocking for this shape), never the result beyond float rounding (both are checked at packing)."""
+    best = dict.fromkeys(candidates, float("inf"))
+    for fn in candidates.values():
+        fn()
+    for _ in range(rounds):
+        for name, fn in candidates.items():
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                fn()
+            best[name] = min(best[name], time.perf_counter() - t0)
+    return min(best, key=best.__getitem__)
 
 
 _WORKER: tuple[int, ThreadPoolExecutor] | None = None

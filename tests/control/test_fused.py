@@ -54,21 +54,36 @@ def _batch(n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
     chunk=st.sampled_from([0, 1, 97, 512]),
     with_err=st.booleans(),
     packed=st.sampled_from([None, False]),
+    kernel=st.sampled_from(["auto", "onednn", "mm"]),
 )
 def test_fused_equals_the_nets_it_replaces(
-    seed: int, rows: int, hidden: int, pad_to: int, chunk: int, with_err: bool, packed: bool | None
+    seed: int,
+    rows: int,
+    hidden: int,
+    pad_to: int,
+    chunk: int,
+    with_err: bool,
+    packed: bool | None,
+    kernel: str,
 ) -> None:
     sim = _random_public(seed, hidden)
     err = _random_public(seed + 1, hidden) if with_err else None
     model = DlmpcModel(sim, err).eval()
     fused = FusedPublicStep(
-        [sim] + ([err] if err else []), dt=0.02, pad_to=pad_to, chunk_rows=chunk, packed=packed
+        [sim] + ([err] if err else []),
+        dt=0.02,
+        pad_to=pad_to,
+        chunk_rows=chunk,
+        packed=packed,
+        hidden_kernel=kernel,
     )
     x, u = _batch(rows, seed)
     want = model.step(x, u)
     got = fused.step(x, u)
     assert got.shape == (rows, 8)
     assert isinstance(fused._pack, list) == (packed is None and ONEDNN)  # the path this case took
+    if isinstance(fused._pack, list):  # the hidden kernel that ran: the one asked for, or one of the two
+        assert fused.kernel_chosen == kernel if kernel != "auto" else fused.kernel_chosen in ("onednn", "mm")
     torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-3)
     if pad_to > 1:
         assert fused.hidden % pad_to == 0 and fused.hidden >= hidden
@@ -157,6 +172,10 @@ def test_the_paper_networks_fused_match_within_float_rounding(dlmpc_dir: Path) -
     slack = 1e-9  # the float64 reference's own rounding, far below
     e_fused = (fused.step(x, u).double() - ref).abs()
     assert isinstance(fused._pack, list) == ONEDNN  # the packed oneDNN path where this torch has it
+    other_kernel = {"onednn": "mm", "mm": "onednn"}.get(fused.kernel_chosen or "", "mm")
+    fused_other = FusedPublicStep([model.sim, model.err], dt=model.dt, hidden_kernel=other_kernel)
+    e_other = (fused_other.step(x, u).double() - ref).abs()  # the hidden kernel "auto" did not pick
+    assert bool((e_other <= _fused_bound(fused_other, x64, u64) + slack).all())
     portable = FusedPublicStep([model.sim, model.err], dt=model.dt, packed=False)
     e_portable = (portable.step(x, u).double() - ref).abs()
     assert portable._pack is None
@@ -330,6 +349,7 @@ def test_two_nets_side_by_side_equal_one_after_the_other(monkeypatch: pytest.Mon
         assert torch.get_num_threads() == 2
         assert len(seen) == 2 and sum(n.startswith("fused-net") for n in seen) == 1
         torch.set_num_threads(1)
+        fused.step(x, u)  # the hidden kernel is chosen once per thread count ("auto" times both)
         seen.clear()
         serial = fused.step(x, u)
         assert len(seen) == 2 and not any(n.startswith("fused-net") for n in seen)
@@ -389,3 +409,20 @@ def test_a_mixed_pair_runs_its_two_nets_side_by_side() -> None:
     assert fuse_for_inference(StepModel(PaperNet(cfg), PaperNet(cfg)).train()) is None
     nempc = NEMPC(model, NEMPCConfig(population=16, horizon=3, seed=0))
     assert isinstance(nempc.rollout_model, SideBySideStep)
+
+
+def test_the_hidden_kernel_is_checked_and_auto_keeps_its_choice() -> None:
+    """A hidden kernel that is not one of auto / onednn / mm is refused by name; "auto" picks one of the two and
+    the same one for every later model of that shape in the process (one process, one rounding)."""
+    sim, err = _random_public(3, 40), _random_public(4, 40)
+    with pytest.raises(ValueError, match="hidden_kernel"):
+        FusedPublicStep([sim, err], dt=0.02, hidden_kernel="blas")
+    x, u = _batch(300, 5)
+    first = FusedPublicStep([sim, err], dt=0.02)
+    a = first.step(x, u)
+    if not isinstance(first._pack, list):
+        pytest.skip("no oneDNN in this torch: the portable path has no kernel to choose")
+    again = FusedPublicStep([sim, err], dt=0.02)
+    b = again.step(x, u)
+    assert first.kernel_chosen in ("onednn", "mm") and again.kernel_chosen == first.kernel_chosen
+    assert torch.equal(a, b)  # the same kernel: bit for bit the same step

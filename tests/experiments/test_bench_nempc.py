@@ -46,6 +46,9 @@ def test_the_json_names_the_cpu_and_skips_emulated_bfloat16(
     kernels = ["mm", "onednn"] if torch.backends.mkldnn.is_available() else ["mm"]
     assert sorted(r["gemm_gflops_by_kernel"]) == sorted(f"{k} {n}" for k in kernels for n in (505, 512))
     assert r["gemm_gflops"] >= max(r["gemm_gflops_by_kernel"].values()) * (1 - 1e-9)
+    # the fused path's hidden product: the kernel "auto" picked here (the packed path needs oneDNN)
+    assert r["fused"] is True
+    assert r["fused_kernel"] in (("onednn", "mm") if torch.backends.mkldnn.is_available() else (None,))
     lo, hi = r["roofline_ratio_range"]
     assert 0 < lo <= r["roofline_ratio"] <= hi
     assert r["gemm_gflops_square"] > 0
@@ -94,7 +97,7 @@ def test_the_gemm_is_timed_at_the_model_shape(dlmpc_dir: Path) -> None:
         # two threads: also two products side by side, one thread each, the way the fused path runs its nets
         torch.set_num_threads(2)
         pair = ShapeGemm(24, 505, 505, torch.device("cpu"), torch.float32, calls=1)
-        assert ("onednn_pair" in pair.kernels) == onednn
+        assert ("onednn_pair" in pair.kernels) == onednn and ("mm_pair" in pair.kernels) == onednn
         assert all(v > 0 for v in pair.time().values())
         assert torch.get_num_threads() == 2
     finally:
