@@ -16,6 +16,7 @@ and for each swap the next second's mean tracking error of the adaptive run besi
 
 from __future__ import annotations
 
+import itertools
 import json
 import time
 from pathlib import Path
@@ -324,6 +325,25 @@ def _run(role: str, spec: dict[str, Any], model: Any, ref: RandomStepsSpec, p: A
                           context=context, control=control)  # fmt: skip
 
 
+def drift_stretches(results: dict[str, Any], t_end: float, width_s: float = 12.0) -> dict[str, Any]:
+    """Mean tracking error (rad, true angles) of each run per stretch of ``width_s`` after the drift's end
+    ``t_end`` (s), and over the first and the second half of the time after it: ``{"edges": [s, …], role:
+    [mean per stretch], "first_half": {role: mean}, "second_half": {role: mean}, "half_s": s}``."""
+    t_last = min(float(results[r].t[-1]) for r in ROLES)
+    n = max(1, int(np.ceil((t_last - t_end) / width_s - 1e-9)))
+    edges = [t_end + i * width_s for i in range(n)] + [t_last + 1e-9]
+    half = t_end + (t_last - t_end) / 2.0
+    out: dict[str, Any] = {"edges": [round(e, 6) for e in edges], "half_s": half, "first_half": {},
+                           "second_half": {}}  # fmt: skip
+    for role in ROLES:
+        res = results[role]
+        err = np.linalg.norm(res.ref - res.q, axis=1)
+        out[role] = [float(err[(res.t >= a) & (res.t < b)].mean()) for a, b in itertools.pairwise(edges)]
+        out["first_half"][role] = float(err[(res.t >= t_end) & (res.t < half)].mean())
+        out["second_half"][role] = float(err[res.t >= half].mean())
+    return out
+
+
 def _summary(results: dict[str, Any], metrics: dict[str, Any], log: list[dict[str, Any]], d: DriftConfig,
              rc: RefitConfig) -> dict[str, Any]:  # fmt: skip
     """The goals' figures: after-drift ratios, swap times, each swap's next second against the frozen run."""
@@ -342,8 +362,15 @@ def _summary(results: dict[str, Any], metrics: dict[str, Any], log: list[dict[st
         swaps.append({"t": ts, "step": ev["step"], "candidate": ev.get("candidate"), "model_version":
                       ev.get("model_version"), "next_second_adaptive": a, "next_second_frozen": f,
                       "next_second_ratio": a / f if f > 0 else float("nan")})  # fmt: skip
+    stretches = drift_stretches(results, d.end_s())
+    late = {r: stretches["second_half"][r] for r in ROLES}
     return {
         "after_drift": after,
+        "stretches": stretches,
+        "second_half_adaptive_vs_offline": late["adaptive"] / late["offline"] if late["offline"] > 0 else
+        float("nan"),
+        "second_half_adaptive_vs_frozen_reduction": 1.0 - late["adaptive"] / late["frozen"] if late["frozen"] > 0
+        else float("nan"),
         "adaptive_vs_offline": after["adaptive"] / after["offline"] if after["offline"] > 0 else float("nan"),
         "adaptive_vs_frozen_reduction": 1.0 - after["adaptive"] / after["frozen"] if after["frozen"] > 0 else
         float("nan"),
@@ -384,6 +411,26 @@ def adapt_markdown(r: dict[str, Any]) -> str:
         f"Refit candidates: {r['candidates']}, accepted: {r['accepted']}; worst next-second tracking after a swap, "
         f"adaptive / frozen: {r['worst_next_second_ratio']:.2f}.",
         "",
+    ]
+    st = r.get("stretches")
+    if st:
+        edges = st["edges"]
+        lines += [
+            f"Mean error per stretch after the drift (rad); second half (t ≥ {st['half_s']:.0f} s): adaptive / "
+            f"offline = {r['second_half_adaptive_vs_offline']:.2f}, adaptive vs frozen "
+            f"{100 * r['second_half_adaptive_vs_frozen_reduction']:.0f} % lower.",
+            "",
+            "| model | "
+            + " | ".join(f"{a:.0f}–{b:.0f} s" for a, b in itertools.pairwise(edges))
+            + " | first half | "
+            "second half |",
+            "|---|" + "---|" * (len(edges) + 1),
+        ]
+        for role in ROLES:
+            lines.append(f"| {role} | " + " | ".join(f"{v:.3f}" for v in st[role]) + f" | "
+                         f"{st['first_half'][role]:.3f} | {st['second_half'][role]:.3f} |")  # fmt: skip
+        lines.append("")
+    lines += [
         "| candidate | requested at (s) | answered at (s) | recent 2 s error: candidate / current (rad) | "
         "original-set error (bound) | decision | swap at (s) | next second adaptive / frozen (rad) |",
         "|---|---|---|---|---|---|---|---|",

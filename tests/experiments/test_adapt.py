@@ -15,6 +15,7 @@ from core.experiments.adapt import (
     _summary,
     adapt_markdown,
     after_drift_errors,
+    drift_stretches,
 )
 from core.experiments.references import RandomStepsSpec, make_reference
 from core.experiments.runner import ExperimentResult
@@ -68,6 +69,27 @@ def test_the_summary_compares_each_swap_s_next_second_with_the_frozen_run() -> N
     assert s["adaptive_vs_offline"] == pytest.approx(metrics["adaptive"]["mean_error_after_drift"] / 0.2)
 
 
+def test_the_stretches_after_the_drift_and_its_two_halves() -> None:
+    """12 s stretches from the drift's end (4 s) to the runs' end (t < 40 s), and the two halves of that time:
+    each run's own mean per stretch (its error set per stretch here), the last stretch cut at the end."""
+    t = np.arange(2000) * 0.02  # 0 … 39.98 s
+    err = np.select([t < 4.0, t < 16.0, t < 28.0], [9.0, 0.3, 0.2], 0.1)
+    results = {"frozen": _result(np.full(2000, 0.4)), "adaptive": _result(err), "offline": _result(err / 2)}
+    st = drift_stretches(results, DRIFT.end_s())
+    assert st["edges"][:3] == [4.0, 16.0, 28.0] and st["edges"][-1] == pytest.approx(39.98, abs=1e-6)
+    assert st["adaptive"] == pytest.approx([0.3, 0.2, 0.1]) and st["frozen"] == pytest.approx([0.4] * 3)
+    assert st["half_s"] == pytest.approx(4.0 + (39.98 - 4.0) / 2)
+    second = err[t >= st["half_s"]].mean()
+    assert st["second_half"]["adaptive"] == pytest.approx(second)
+    assert st["second_half"]["offline"] == pytest.approx(second / 2)
+    assert st["first_half"]["adaptive"] == pytest.approx(err[(t >= 4.0) & (t < st["half_s"])].mean())
+    metrics = {r: {"mean_error_after_drift": after_drift_errors(v, DRIFT)["mean_error_after_drift"]}
+               for r, v in results.items()}  # fmt: skip
+    s = _summary(results, metrics, [], DRIFT, DEFAULT_REFIT)
+    assert s["second_half_adaptive_vs_offline"] == pytest.approx(2.0)
+    assert s["second_half_adaptive_vs_frozen_reduction"] == pytest.approx(1 - second / 0.4)
+
+
 def test_the_report_lists_every_candidate_and_the_swap() -> None:
     m = {k: 0.1 for k in ("itae", "mean_error", "median_error", "std_error", "mean_error_before_drift",
                           "mean_error_during_drift", "mean_error_after_drift")}  # fmt: skip
@@ -83,6 +105,15 @@ def test_the_report_lists_every_candidate_and_the_swap() -> None:
     assert (
         "| 1 | 10.0 | 13.0 | 0.0500 / 0.0800 | 0.1000 (0.3000) | accepted | 13.02 | 0.1000 / 0.2000 |" in md
     )
+    assert "per stretch" not in md  # an older result without stretches: no such table
+    r["stretches"] = {"edges": [4.0, 16.0, 20.0], "half_s": 12.0, "frozen": [0.4, 0.4], "adaptive": [0.3, 0.2],
+                      "offline": [0.2, 0.1], "first_half": {"frozen": 0.4, "adaptive": 0.3, "offline": 0.2},
+                      "second_half": {"frozen": 0.4, "adaptive": 0.25, "offline": 0.15}}  # fmt: skip
+    r["second_half_adaptive_vs_offline"], r["second_half_adaptive_vs_frozen_reduction"] = 0.25 / 0.15, 0.375
+    md = adapt_markdown(r)
+    assert "second half (t ≥ 12 s): adaptive / offline = 1.67, adaptive vs frozen 38 % lower" in md
+    assert "| model | 4–16 s | 16–20 s | first half | second half |" in md
+    assert "| adaptive | 0.300 | 0.200 | 0.300 | 0.250 |" in md
     assert "refit online" in md and "retrained offline" in md
 
 
