@@ -336,7 +336,7 @@ def register(cli: typer.Typer) -> None:
         refit: str | None = typer.Option(None, help="--adapt: the online refit, RefitConfig JSON."),
         steps: str | None = typer.Option(
             None,
-            help='--adapt: the step reference, RandomStepsSpec fields JSON (default {"n": 15, "hold_s": 4.0, '
+            help='--adapt: the step reference, RandomStepsSpec fields JSON (default {"n": 30, "hold_s": 4.0, '
             '"bound": 0.8}).',
         ),
         combined: Path | None = typer.Option(

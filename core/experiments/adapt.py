@@ -52,8 +52,9 @@ DEFAULT_REFIT = RefitConfig(
     original_bound=3.0, lr=2e-3, windows_per_epoch=3072,
     stages=(Stage(horizon=5, epochs=4), Stage(horizon=10, epochs=4), Stage(horizon=20, epochs=4)),
 )  # fmt: skip
-#: Reference of the three runs: 15 random steps held 4 s (60 s: 48 s after the drift), targets in ±0.8 rad.
-DEFAULT_STEPS: dict[str, Any] = {"n": 15, "hold_s": 4.0, "bound": 0.8}
+#: Reference of the three runs: 30 random steps held 4 s (120 s: 108 s after the drift), targets in ±0.8 rad. Its
+#: first 15 steps are the 60 s reference of the earlier default (the same seed draws the same prefix).
+DEFAULT_STEPS: dict[str, Any] = {"n": 30, "hold_s": 4.0, "bound": 0.8}
 ROLES = ("frozen", "adaptive", "offline")
 
 

@@ -119,7 +119,7 @@ def test_the_report_lists_every_candidate_and_the_swap() -> None:
 
 def test_the_documented_profile_fits_its_reference() -> None:
     length = make_reference(RandomStepsSpec(**DEFAULT_STEPS, seed=0)).duration
-    assert DEFAULT_DRIFT.end_s() == 12.0 and length == 60.0
+    assert DEFAULT_DRIFT.end_s() == 12.0 and length == 120.0
     assert DEFAULT_REFIT.min_data_s < DEFAULT_DRIFT.end_s() < length - 2 * DEFAULT_REFIT.every_s
     settled = DEFAULT_DRIFT.settled()
     assert settled.end_s() == 0.0 and settled.stiffness is not None and settled.stiffness.scale == 1.6

@@ -23,7 +23,7 @@ def _nempc_only() -> list[PlannerName]:
 
 class AdaptSteps(BaseModel):
     """The adaptation runs' reference: ``n`` random steps held ``hold_s`` each, targets in ±``bound`` rad (the
-    documented default: 15 × 4 s in ±0.8 rad); seeded with the pipeline's seed."""
+    documented default: 30 × 4 s in ±0.8 rad); seeded with the pipeline's seed."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
