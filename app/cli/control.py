@@ -324,6 +324,10 @@ def register(cli: typer.Typer) -> None:
             False,
             help="realtime, async: plan from the state predicted at the plan's first tick (docs/realtime.md).",
         ),
+        precision: str | None = typer.Option(
+            None,
+            help="The planner's model precision: float32 | bfloat16 | auto (default: the preset's, float32).",
+        ),
         adapt: bool = typer.Option(
             False,
             "--adapt",
@@ -385,6 +389,8 @@ def register(cli: typer.Typer) -> None:
             fail("--max-plan-age-s: a bound in (0, 10] s, with --mode realtime --planning async")
         if delay_compensation and planning != "async":
             fail("--delay-compensation: only with --mode realtime --planning async")
+        if precision is not None and precision not in ("float32", "bfloat16", "auto"):
+            fail(f"--precision: {precision!r} is not float32, bfloat16 or auto")
         if combined is not None and surrogate is None:
             fail("--combined: needs --surrogate (the N_sim bundle the N_err was trained on)")
         from app.db.recording import record
@@ -393,7 +399,8 @@ def register(cli: typer.Typer) -> None:
         params = {"preset": preset, "seed": seed, "device": device, "rig": rig_over, "hybrid": hybrid,
                   "error_history": error_history, "surrogate": str(surrogate) if surrogate else None,
                   "combined": str(combined) if combined else None, "only": only, "planners": list(planner_list), "mode": mode, "planning": planning,
-                  "max_plan_age_s": max_plan_age_s, "delay_compensation": delay_compensation}  # fmt: skip
+                  "max_plan_age_s": max_plan_age_s, "delay_compensation": delay_compensation,
+                  "precision": precision}  # fmt: skip
         with record("pipeline", params=params, seed=seed, data_dir=data_dir, artifact_dir=out,
                     name=f"reproduce-{preset}-seed{seed}") as rec:  # fmt: skip
             with _progress_bar(f"reproduce {preset}") as cb:
@@ -418,6 +425,7 @@ def register(cli: typer.Typer) -> None:
                         planning=planning,
                         max_plan_age_s=max_plan_age_s,
                         delay_compensation=delay_compensation,
+                        precision=precision,
                     )
                 except ValidationError as exc:
                     fail(f"--rig: {_first_error(exc)}")

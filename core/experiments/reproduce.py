@@ -186,7 +186,9 @@ def run_experiments(
             save_plan(res.plan, Path(out) / "timeseries", f"{name}.plan.npy")  # for the MCAP export
         results[name] = res
         experiments[name] = {**res.metrics, "wall_s": time.perf_counter() - t0, "preview": preview,
-                             "planner": (planner or _controller_config(p, seed)).planner}  # fmt: skip
+                             "planner": (planner or _controller_config(p, seed)).planner,
+                             # the model arithmetic that ran ("auto" resolved by the planner)
+                             "precision": (res.meta.get("controller") or {}).get("precision")}  # fmt: skip
         if loop is not None:  # real time: how much of the reference ran, and why a run ended early
             dt = float(res.meta.get("control_dt", p.control_dt))
             duration = float(res.meta.get("duration_s", make_reference(ref).duration))
@@ -470,6 +472,7 @@ def reproduce(
     combined_bundle: str | Path | None = None,
     max_plan_age_s: float | None = None,
     delay_compensation: bool = False,
+    precision: str | None = None,
 ) -> dict[str, Any]:
     """Run the pipeline (module docstring) and return the content of ``out/results.json``.
 
@@ -485,6 +488,9 @@ def reproduce(
     ``realtime`` against plants stepping on the wall clock, ``sync`` or ``async`` (docs/realtime.md);
     max_plan_age_s: the asynchronous loop's stale-plan bound (s; default: the planner's horizon);
     delay_compensation: its planner plans from the state predicted at the plan's first tick (default: the measured).
+    precision: the planner's model precision for every experiment (``float32``, ``bfloat16``, ``auto``;
+    :class:`~core.control.config.NEMPCConfig`; None: the preset's, float32), recorded with each experiment's
+    controller (issue 14: Table 2 in bfloat16 beside float32's seed-to-seed spread).
     With several planners, ``figures/planner_compute.png`` and ``planner_compute.json`` (quality against compute,
     :mod:`core.experiments.planner_figures`) at the preset's budget; ``planner_budgets``: also at these rollout
     budgets, with the combined model on the rig (4 planners × budgets more experiments).
@@ -511,6 +517,8 @@ def reproduce(
     elif max_plan_age_s is not None:
         raise ValueError("max_plan_age_s: only in real time (mode = realtime, planning = async)")
     p = get_preset(preset)
+    if precision is not None:  # validated by NEMPCConfig (a bad value names the field)
+        p = p.with_(planner={**p.planner.model_dump(), "precision": precision})
     if hybrid is not None:
         p = p.with_(hybrid=hybrid)
     if error_history is not None:

@@ -29,6 +29,7 @@ runner = CliRunner()
             "--max-plan-age-s",
         ),
         (["reproduce", "--combined", "/tmp/x"], "--combined"),  # without its --surrogate
+        (["reproduce", "--precision", "float16"], "--precision"),
         (["reproduce", "--rig", "{bad"], "--rig"),
         (["reproduce", "--error-history", "0"], "--error-history"),
         (["reproduce", "--error-history", "11", "--seeds", "0,1"], "--error-history"),

@@ -139,6 +139,23 @@ def test_reusing_both_models_reruns_the_same_experiment_without_training(
             )
     with pytest.raises(ValueError, match="combined_bundle"):
         reproduce("smoke", tmp_path / "bad", combined_bundle=models / "combined")
+    assert again["experiments"]["rig_combined"]["precision"] == "float32"
+
+
+def test_the_planner_s_precision_is_the_one_asked_for_and_recorded(
+    smoke: tuple[Path, dict], tmp_path: Path
+) -> None:
+    """``precision``: every experiment's planner runs its model in that precision (bfloat16 here, forced even where
+    the CPU emulates it), recorded per experiment and in the controller; a bad value names the field."""
+    out, result = smoke
+    bf16 = reproduce("smoke", tmp_path / "bf16", seed=3, figures=False, hybrid=False, error_history=1,
+                     surrogate_bundle=out / "models" / "surrogate", combined_bundle=out / "models" / "combined",
+                     experiments=("rig_combined",), precision="bfloat16")  # fmt: skip
+    assert bf16["experiments"]["rig_combined"]["precision"] == "bfloat16"
+    assert bf16["controller"]["precision"] == "bfloat16"
+    assert bf16["experiments"]["rig_combined"]["n_steps"] == result["experiments"]["rig_combined"]["n_steps"]
+    with pytest.raises(ValueError, match="precision"):
+        reproduce("smoke", tmp_path / "bad", precision="float16")
 
 
 def test_table2_in_real_time_reports_the_timing_and_how_much_of_each_run_ran(

@@ -158,6 +158,7 @@ HUGE = list(range(50_000))  # ≈ 340 kB: under the body limit, over every list 
         ("/experiments", {"reference": {"kind": "steps", "targets": [[9, 9]]}}, "targets"),
         ("/experiments", {"nempc": {"q": HUGE}}, "q"),
         ("/pipelines", {"preset": "enormous"}, "preset"),
+        ("/pipelines", {"preset": "smoke", "precision": "float16"}, "precision"),
         ("/jobs", {"kind": "sleep", "seconds": 10**6}, "seconds"),
     ],
 )

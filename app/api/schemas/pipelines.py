@@ -92,6 +92,11 @@ class PipelineCreate(RecordMeta):
         description="realtime, async: the planner plans from the state predicted at its plan's first tick "
         "(docs/realtime.md); false (default): from the measured state",
     )
+    precision: Literal["float32", "bfloat16", "auto"] | None = Field(
+        None,
+        description="The planner's model precision in every experiment (null: the preset's, float32; bfloat16 is "
+        "forced even where the CPU emulates it; auto: bfloat16 only where native and faster)",
+    )
     adapt: PipelineAdapt | None = Field(
         None,
         description="Run the adaptation experiment instead (a drifting rig; the combined model frozen, refit "

@@ -48,6 +48,7 @@ def run_pipeline(ctx: JobContext) -> dict[str, Any]:
             mode=str(p.get("mode", "simulated")),
             planning=str(p.get("planning", "sync")),
             delay_compensation=bool(p.get("delay_compensation", False)),
+            precision=p.get("precision"),
         )
         board(ProgressEvent(1.0, RECORDING))
         link_pipeline_children(ctx, results, children=children)
