@@ -69,6 +69,28 @@ def hidden_shape(model: Any) -> tuple[int, int] | None:
     return best
 
 
+def _side_by_side(pool: ThreadPoolExecutor, threads: int, here: Any, there: Any) -> Any:
+    """A call running ``here()`` on the caller's thread and ``there()`` on ``pool``'s one thread at once, each on
+    half of ``threads`` torch threads; the caller's thread count is restored after."""
+    half = threads // 2
+
+    def in_pool() -> None:
+        if torch.get_num_threads() != half:
+            torch.set_num_threads(half)
+        there()
+
+    def pair() -> None:
+        torch.set_num_threads(half)
+        try:
+            other = pool.submit(in_pool)
+            here()
+            other.result()
+        finally:
+            torch.set_num_threads(threads)
+
+    return pair
+
+
 class ShapeGemm:
     """The GEMM (rows × k) @ (k × n) in ``dtype`` on ``device``, through each kernel available there.
 
@@ -103,44 +125,18 @@ class ShapeGemm:
                 threads = torch.get_num_threads()
                 if threads >= 2:  # two products side by side, half the threads each (as the fused path runs)
                     pool = ThreadPoolExecutor(1, thread_name_prefix="gemm-pair")
-                    half = threads // 2
-
-                    def in_pool() -> None:
-                        if torch.get_num_threads() != half:
-                            torch.set_num_threads(half)
-                        onednn()
-
-                    def onednn_pair() -> None:
-                        torch.set_num_threads(half)
-                        try:
-                            other = pool.submit(in_pool)
-                            onednn()
-                            other.result()
-                        finally:
-                            torch.set_num_threads(threads)
-
-                    onednn_pair()
-                    self.kernels["onednn_pair"] = onednn_pair
-                    self._per_call["onednn_pair"] = 2
                     out2 = torch.empty_like(self.out)
-
-                    def mm_in_pool() -> None:
-                        if torch.get_num_threads() != half:
-                            torch.set_num_threads(half)
-                        torch.mm(self.a, self.b, out=out2)
-
-                    def mm_pair() -> None:
-                        torch.set_num_threads(half)
-                        try:
-                            other = pool.submit(mm_in_pool)
-                            torch.mm(self.a, self.b, out=self.out)
-                            other.result()
-                        finally:
-                            torch.set_num_threads(threads)
-
-                    mm_pair()
-                    self.kernels["mm_pair"] = mm_pair
-                    self._per_call["mm_pair"] = 2
+                    pairs = {
+                        "onednn_pair": (onednn, onednn),
+                        "mm_pair": (
+                            lambda: torch.mm(self.a, self.b, out=self.out),
+                            lambda: torch.mm(self.a, self.b, out=out2),
+                        ),
+                    }
+                    for name, (here, there) in pairs.items():
+                        self.kernels[name] = _side_by_side(pool, threads, here, there)
+                        self.kernels[name]()
+                        self._per_call[name] = 2
             except (RuntimeError, AttributeError, NotImplementedError):
                 pass
         for fn in self.kernels.values():
