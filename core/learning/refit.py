@@ -10,7 +10,8 @@ The pieces, in the order the data flows:
   trained by the same rollout loss and loop as Algorithm 2 (:func:`core.learning.train.fit`) on the recent
   window (all but its newest ``holdout_s``) plus a replay of the original training runs (``replay_ratio`` × the
   recent data's length, drawn with the request's seed), N_sim frozen; ``RefitConfig.trainable``
-  ``"last_layer"`` trains only N_err's output layer (the rest of N_err frozen too).
+  ``"last_layer"`` trains only N_err's output layer (the rest of N_err frozen too); ``RefitConfig.step_size``
+  s < 1 takes the candidate only part of the way, θ_current + s (θ_refit − θ_current) (weight interpolation).
 - :func:`gate`: the **validation gate**. The open-loop 2 s angle MAE (:func:`core.learning.evaluate.
   rollout_angle_mae`, measured states) of the candidate and the current model on the held-out newest
   ``holdout_s`` of data, and on the original validation runs. Accepted only if the candidate beats the current
@@ -89,6 +90,13 @@ class RefitConfig(BaseModel):
         "all",
         description="What a refit trains of N_err: all its weights, or only its output layer (the features the "
         "offline training learned kept: fewer parameters to fit on a few seconds of closed-loop data)",
+    )
+    step_size: float = Field(
+        1.0,
+        gt=0,
+        le=1,
+        description="The share of the way from the current N_err's weights to the refit ones that a candidate "
+        "takes (a linear interpolation of the trained weights, as a model soup of the two; 1: the refit weights)",
     )
     probation: bool = Field(
         False,
@@ -231,6 +239,14 @@ def refit_error(
     t0 = time.perf_counter()
     history, speed = fit(model, trained, WindowSet(sp.train), WindowSet(sp.val), tc, rng,
                          torch.device("cpu"), None)  # fmt: skip
+    if (
+        cfg.step_size < 1.0
+    ):  # part of the way only: θ = θ_current + s (θ_refit − θ_current), trained weights only
+        with torch.no_grad():
+            start = dict(current.err.named_parameters())
+            for name, p in err.named_parameters():
+                if p.requires_grad:
+                    p.lerp_(start[name].detach().to(p.device, p.dtype), 1.0 - cfg.step_size)
     model.eval()
     info = {"epochs": len(history), "train_seconds": time.perf_counter() - t0,
             "val_loss": history[-1].get("best_val_loss", history[-1]["val_loss"]) if history else None,
