@@ -51,6 +51,7 @@ DEFAULT_REFIT = RefitConfig(
     window_s=25.0, holdout_s=5.0, min_data_s=10.0, every_s=5.0, latency_s=3.0, replay_ratio=0.25,
     original_bound=3.0, lr=2e-3, windows_per_epoch=3072,
     stages=(Stage(horizon=5, epochs=4), Stage(horizon=10, epochs=4), Stage(horizon=20, epochs=4)),
+    step_size=0.5,  # half-way candidates: better on both rigs measured, and safer swaps (docs/learning.md)
 )  # fmt: skip
 #: Reference of the three runs: 30 random steps held 4 s (120 s: 108 s after the drift), targets in ±0.8 rad. Its
 #: first 15 steps are the 60 s reference of the earlier default (the same seed draws the same prefix).
