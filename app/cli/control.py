@@ -7,7 +7,7 @@ import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args
 
 import typer
 from pydantic import ValidationError
@@ -389,8 +389,10 @@ def register(cli: typer.Typer) -> None:
             fail("--max-plan-age-s: a bound in (0, 10] s, with --mode realtime --planning async")
         if delay_compensation and planning != "async":
             fail("--delay-compensation: only with --mode realtime --planning async")
-        if precision is not None and precision not in ("float32", "bfloat16", "auto"):
-            fail(f"--precision: {precision!r} is not float32, bfloat16 or auto")
+        from core.control.config import Precision
+
+        if precision is not None and precision not in get_args(Precision):
+            fail(f"--precision: {precision!r} is not {', '.join(get_args(Precision))}")
         if combined is not None and surrogate is None:
             fail("--combined: needs --surrogate (the N_sim bundle the N_err was trained on)")
         from app.db.recording import record

@@ -9,6 +9,9 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from core.state import DT_MODEL, P_MAX, P_MIN
 
+#: A planner's model arithmetic (``NEMPCConfig.precision``).
+Precision = Literal["float32", "bfloat16", "auto"]
+
 #: The paper's weights on the state error (pressures 0, velocities light, angles heavy), see nempc.md.
 DEFAULT_Q: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.1, 0.1, 50.0, 50.0)
 
@@ -44,7 +47,7 @@ class SamplingConfig(BaseModel):
     )
     velocity_limit: float = Field(30.0, gt=0, le=1e3, description="State bound |u̇|, |v̇| (rad/s), a penalty.")
     bound_weight: float = Field(1e3, ge=0, le=1e9, description="Weight of the squared state-bound violation.")
-    precision: Literal["float32", "bfloat16", "auto"] = Field(
+    precision: Precision = Field(
         "float32",
         description="Model arithmetic; bfloat16 runs the model under autocast, state in float32; auto picks "
         "bfloat16 only where it is native (AMX / AVX512-BF16 CPU, CUDA with bf16) and faster in a short probe at "

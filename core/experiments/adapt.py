@@ -365,7 +365,7 @@ def _summary(results: dict[str, Any], metrics: dict[str, Any], log: list[dict[st
                       ev.get("model_version"), "next_second_adaptive": a, "next_second_frozen": f,
                       "next_second_ratio": a / f if f > 0 else float("nan")})  # fmt: skip
     stretches = drift_stretches(results, d.end_s())
-    late = {r: stretches["second_half"][r] for r in ROLES}
+    late = stretches["second_half"]
     return {
         "after_drift": after,
         "stretches": stretches,

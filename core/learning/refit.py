@@ -239,9 +239,8 @@ def refit_error(
     t0 = time.perf_counter()
     history, speed = fit(model, trained, WindowSet(sp.train), WindowSet(sp.val), tc, rng,
                          torch.device("cpu"), None)  # fmt: skip
-    if (
-        cfg.step_size < 1.0
-    ):  # part of the way only: θ = θ_current + s (θ_refit − θ_current), trained weights only
+    if cfg.step_size < 1.0:
+        # part of the way only: θ = θ_current + s (θ_refit − θ_current), for the trained weights
         with torch.no_grad():
             start = dict(current.err.named_parameters())
             for name, p in err.named_parameters():

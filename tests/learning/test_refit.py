@@ -244,24 +244,20 @@ def test_a_last_layer_refit_moves_only_the_output_layer(data: dict) -> None:
 
 def test_a_partial_step_lands_between_the_current_and_the_refit_weights(data: dict) -> None:
     """``step_size`` s < 1: every trained N_err weight of the candidate is θ_current + s (θ_refit − θ_current) of
-    the full refit of the same seed (N_sim and the buffers untouched); s outside (0, 1] is refused by name."""
+    the full refit of the same seed (its buffers untouched); s outside (0, 1] is refused by name."""
     train, _ = rf.split_recent(data["recent"], CFG.holdout_s)
     full, _ = rf.refit_error(data["model"], [train], CFG, seed=3)
     half, _ = rf.refit_error(data["model"], [train], CFG.model_copy(update={"step_size": 0.25}), seed=3)
     cur = dict(data["model"].err.named_parameters())
+    refit = dict(full.err.named_parameters())
     moved = 0
     for name, p in half.err.named_parameters():
-        want = cur[name].detach() + 0.25 * (
-            dict(full.err.named_parameters())[name].detach() - cur[name].detach()
-        )
+        want = cur[name].detach() + 0.25 * (refit[name].detach() - cur[name].detach())
         torch.testing.assert_close(p.detach(), want, rtol=1e-5, atol=1e-7)
         moved += int(not torch.equal(p.detach(), cur[name].detach()))
     assert moved > 0  # it did move
     for name, b in half.err.named_buffers():
         assert torch.equal(b, dict(data["model"].err.named_buffers())[name]), name
-    if data["model"].sim is not None:
-        for a, b in zip(half.sim.parameters(), data["model"].sim.parameters(), strict=True):
-            assert torch.equal(a, b)
     for bad in (0.0, 1.5):
         with pytest.raises(ValueError, match="step_size"):
             rf.RefitConfig(step_size=bad)

@@ -8,6 +8,7 @@ from pydantic import BaseModel, ConfigDict, Field, StrictInt, field_validator, m
 
 from app.api.schemas.common import Preset, RecordMeta, RecordPublic, Seed
 from app.api.schemas.legacy import legacy_plant
+from core.control.config import Precision
 from core.experiments.adapt import DEFAULT_STEPS
 from core.experiments.references import MAX_TARGETS, Hold
 from core.experiments.spec import BundleModelRef, HardwarePlantSpec, LearnedPlantSpec, RigPlantSpec
@@ -92,7 +93,7 @@ class PipelineCreate(RecordMeta):
         description="realtime, async: the planner plans from the state predicted at its plan's first tick "
         "(docs/realtime.md); false (default): from the measured state",
     )
-    precision: Literal["float32", "bfloat16", "auto"] | None = Field(
+    precision: Precision | None = Field(
         None,
         description="The planner's model precision in every experiment (null: the preset's, float32; bfloat16 is "
         "forced even where the CPU emulates it; auto: bfloat16 only where native and faster)",
