@@ -261,7 +261,6 @@ class PlannerFolder:
         with self._lock:
             if eid != self.experiment:
                 return
-            self.state = state
             cfg = state.get("planner") or {}
             kind = str(cfg.get("planner", "nempc"))
             # programmatic assignments: their update events carry no client and post nothing
@@ -296,6 +295,7 @@ class PlannerFolder:
                 + (" · **paused**" if state.get("paused") else "")
                 + (f" · paced {float(rtf):g}×" if rtf is not None else "")
             )
+            self.state = state  # last: a reader that sees the state sees the controls showing it
 
     def _set_enabled(self, on: bool) -> None:
         for handle in self._controls:
