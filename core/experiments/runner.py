@@ -343,8 +343,14 @@ def _versions(controller: Controller) -> tuple[int, int, str]:
     )
 
 
-#: The asynchronous loop's clock starts with a plan of this generation or later (the ones before are the warm-up).
+#: The asynchronous loop's clock starts with a plan of this generation or later (the ones before are the warm-up),
+#: and only once this many generations in a row each took at most WARMUP_AGE_SHARE of the stale-plan bound.
 WARMUP_GENERATIONS = 3
+#: The share of the stale-plan bound a warm generation may take, from taking its state to publishing its plan. The
+#: first generations of a model are slow and uneven (oneDNN primitives, a kernel timed, a worker thread's first
+#: products: 50–160 ms against 16–25 ms warm for the quick preset's combined model on 2 threads); a clock started on
+#: one plan just under the bound stopped at its first tick when the next generation was slow again.
+WARMUP_AGE_SHARE = 0.5
 
 
 class _Planner:
@@ -380,7 +386,8 @@ class _Planner:
         self.plan: TimedPlan | None = (
             None  # one reference, swapped whole: the actuation loop reads it lock-free
         )
-        self.first = threading.Event()
+        #: set at each publication (and when the thread ends); the start waits on it (cleared before each check)
+        self.published = threading.Event()
         self.error: BaseException | None = None
         self.generations = 0
         self.want_elites = False
@@ -388,6 +395,12 @@ class _Planner:
         #: warm start by the time that actually passed (s), where the controller can (every sampling planner)
         self.set_shift: Callable[[float], None] | None = fn if callable(fn) else None
         self.thread = threading.Thread(target=self._run, name="planner", daemon=True)
+
+    def warm(self, bound_s: float) -> bool:
+        """Whether the last :data:`WARMUP_GENERATIONS` generations each took at most ``bound_s`` (s) from taking
+        their state to publishing their plan."""
+        last = list(self._gen_s)[-WARMUP_GENERATIONS:]
+        return len(last) == WARMUP_GENERATIONS and max(last) <= bound_s
 
     def _elites(self) -> np.ndarray | None:
         # gathered here, on the planner's thread, only while frames are wanted: the actuation loop does no tensor work
@@ -454,14 +467,14 @@ class _Planner:
                     lead,
                 )
                 self._gen_s.append(time.monotonic() - picked)
-                self.first.set()
+                self.published.set()
                 last, last_lead = m, lead
         except SafetyStop:
             pass  # the actuation loop sees the stop on its next send
         except BaseException as exc:  # surfaced by the actuation loop
             self.error = exc
         finally:
-            self.first.set()
+            self.published.set()
 
 
 def _sleep_until(deadline: float) -> None:
@@ -933,27 +946,34 @@ def _async_wall_loop(
     skipped = tick = 0
     try:
         # the first generations are the warm-up (allocation, oneDNN primitives, a worker thread's first products):
-        # the clock starts with the first plan fresh enough to be used (younger than the stale bound) from the
-        # WARMUP_GENERATIONS-th generation on
+        # the clock starts once WARMUP_GENERATIONS generations in a row each took at most WARMUP_AGE_SHARE of the
+        # stale bound, with the first plan then younger than that share of the bound
+        warm_s = WARMUP_AGE_SHARE * max_age
         end = time.monotonic() + first_timeout
         while True:
+            # cleared before the check, waited on after it: a plan published in between is seen either way, and the
+            # wait sleeps (a poll that returned at once spun this thread at 100 %, holding the interpreter lock and
+            # a core, and the warm-up generations on 2 cores took 50–230 ms instead of 16–25)
+            planner.published.clear()
             plan0 = planner.plan
             if planner.error is not None:
                 raise planner.error
             if (
                 plan0 is not None
                 and plan0.generation >= WARMUP_GENERATIONS
-                and time.monotonic() - plan0.t_recv <= max_age
+                and planner.warm(warm_s)
+                and time.monotonic() - plan0.t_recv <= warm_s
             ):
                 break
             if time.monotonic() > end or not planner.thread.is_alive():
                 plant.latest()  # a stopped hardware plant raises SafetyStop here
                 took = "none" if plan0 is None else f"the last took {plan0.compute_s:.3g} s"
                 raise RuntimeError(
-                    f"first_plan_timeout_s: the planner published no plan younger than max_plan_age_s = "
-                    f"{max_age:g} s within {first_timeout:g} s ({took})"
+                    f"first_plan_timeout_s: within {first_timeout:g} s the planner did not run "
+                    f"{WARMUP_GENERATIONS} generations in a row of at most {WARMUP_AGE_SHARE:g} × max_plan_age_s = "
+                    f"{warm_s:g} s each ({took})"
                 )
-            planner.first.wait(0.001)
+            planner.published.wait(min(0.05, max(0.0, end - time.monotonic())))
         tick0 = time.monotonic()
         planner.tick0 = tick0  # delay compensation aims at this grid's ticks
         # the reference starts with the clock: the warm-up (the plant holding what reset commanded) is not

@@ -216,6 +216,42 @@ def test_a_stale_plan_stops_the_run_holding_the_last_input() -> None:
     assert len(res.t) + res.metrics["ticks_skipped"] == res.metrics["control_ticks"]  # a stop keeps the count
 
 
+class UnevenWarmup(RampPlanner):
+    """A RampPlanner whose first generations take the given times (s), then ``sleep_s`` each: a model warming up."""
+
+    def __init__(self, first: list[float], sleep_s: float) -> None:
+        super().__init__(sleep_s)
+        self.first = first
+
+    def step(self, x_meas: np.ndarray, x_goal: np.ndarray) -> np.ndarray:
+        self.calls += 1
+        time.sleep(self.first[self.calls - 1] if self.calls <= len(self.first) else self.sleep_s)
+        return self.last_plan.u[0].copy()
+
+
+def test_the_clock_starts_only_after_warm_generations_in_a_row() -> None:
+    """Slow, uneven first generations (the third just under the stale bound, the fifth over it) do not start the
+    clock: it waits for WARMUP_GENERATIONS in a row within WARMUP_AGE_SHARE of the bound, and the run completes."""
+    from core.experiments.runner import WARMUP_AGE_SHARE
+
+    max_age = 0.3
+    ctrl = UnevenWarmup([0.01, 0.2, 0.24, 0.01, 0.4, 0.01], sleep_s=0.01)
+    res = run_closed_loop(
+        RelaxPlant(),
+        ctrl,
+        REF,
+        duration_s=0.4,
+        control_dt=0.02,
+        mode="realtime",
+        planning="async",
+        max_plan_age_s=max_age,
+    )
+    assert "safety_stop" not in res.meta
+    # the first tick applied a plan of a warm generation (after the fifth's 0.4 s), never the 0.24 s one
+    assert res.step_time_s[0] <= WARMUP_AGE_SHARE * max_age
+    assert len(res.t) == round(0.4 / 0.02) and ctrl.calls >= len(ctrl.first) + WARMUP_GENERATIONS
+
+
 def test_async_nempc_tracks_and_its_warm_start_shifts_by_the_elapsed_time() -> None:
     cfg = NEMPCConfig(population=64, knots=3, control_dt=0.01, seed=0)
     ctrl = NEMPC(RelaxModel(), cfg)
