@@ -49,6 +49,16 @@ class Settings(BaseSettings):
         default_factory=lambda: os.cpu_count() or 1, ge=1, le=64, description="Concurrent jobs"
     )
     live: bool = Field(True, description="Start the viser live view with the service")
+    foxglove_port: int | None = Field(
+        None,
+        ge=0,
+        le=65535,
+        description="Also serve the live view as a Foxglove WebSocket stream on this port (0: any free port; "
+        "unset: off; needs live). No authentication: see docs/live-view.md",
+    )
+    foxglove_host: str = Field(
+        "127.0.0.1", max_length=255, description="Bind address of the Foxglove WebSocket stream"
+    )
     migrate_on_start: bool = Field(True, description="Upgrade the database schema to head at start")
     heartbeat_s: float = Field(2.0, gt=0, le=60, description="Worker heartbeat period (s)")
     lease_s: float = Field(15.0, gt=0, le=600, description="A job whose heartbeat is older than this is lost")
@@ -83,6 +93,10 @@ class Settings(BaseSettings):
         if self.host not in LOOPBACK and self.api_token and len(self.api_token) < MIN_TOKEN_LENGTH:
             raise ValueError(
                 f"SOFTMPC_API_TOKEN must be at least {MIN_TOKEN_LENGTH} characters when binding to {self.host!r}"
+            )
+        if self.foxglove_port is not None and not self.live:
+            raise ValueError(
+                "SOFTMPC_FOXGLOVE_PORT: the Foxglove stream is fed by the live view (SOFTMPC_LIVE=1)"
             )
         return self
 

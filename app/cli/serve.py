@@ -23,6 +23,11 @@ def serve(
     data_dir: Path | None = typer.Option(
         None, help="Database and artifacts [env SOFTMPC_DATA_DIR, default ./var]"
     ),
+    foxglove_port: int | None = typer.Option(
+        None,
+        help="Also stream the live view to Foxglove on this WebSocket port (0: any free port) "
+        "[env SOFTMPC_FOXGLOVE_PORT, default off; docs/live-view.md]",
+    ),
 ) -> None:
     """Start the lab: REST API and dashboard, the job supervisor and the live view. Ctrl-C stops it cleanly."""
     import uvicorn
@@ -34,7 +39,13 @@ def serve(
 
     overrides: dict[str, Any] = {
         k: v
-        for k, v in {"host": host, "port": port, "viser_port": viser_port, "data_dir": data_dir}.items()
+        for k, v in {
+            "host": host,
+            "port": port,
+            "viser_port": viser_port,
+            "data_dir": data_dir,
+            "foxglove_port": foxglove_port,
+        }.items()
         if v is not None
     }
     try:

@@ -12,18 +12,22 @@ cannot make a run appear in the view or alter one.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import socket
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from app.live.publisher import ENV_SECRET, MAC_BYTES, MAC_PREFIX, verify
+
+log = logging.getLogger(__name__)
 
 #: A stream with no datagram for this long (s) is listed as "stale" rather than "running".
 STALE_AFTER_S = 10.0
@@ -138,6 +142,10 @@ class FrameReceiver:
         self._changed = threading.Condition(self._lock)
         self.datagrams = 0
         self.bad = 0
+        #: called on the receiving thread after each frame is applied, with the stream and the frame (outside the
+        #: lock; keep it quick: the Foxglove live stream, app/live/foxglove_ws.py); an exception is logged, once
+        self.listeners: list[Callable[[LiveStream, dict[str, Any]], None]] = []
+        self._listener_failed = False
         self._thread = threading.Thread(target=self._run, name="live-receiver", daemon=True)
         self._thread.start()
 
@@ -220,6 +228,7 @@ class FrameReceiver:
         eid = str(msg["experiment_id"])
         kind = msg.get("kind")
         now = time.time()
+        applied: tuple[LiveStream, dict[str, Any]] | None = None
         with self._changed:
             s = self._streams.get(eid)
             if s is None or (s.ended and kind == "hello"):
@@ -243,10 +252,19 @@ class FrameReceiver:
                     s.history.clear()  # a rerun restarted the clock
                 s.history.append((t, u, v, ur, vr))
                 s.rows.append(plot_row(s.version, frame))
+                applied = (s, frame)
             elif kind == "end":
                 s.ended = True
                 s.status = str(msg.get("status") or "finished")
             self._changed.notify_all()
+        if applied is not None:
+            for listener in list(self.listeners):
+                try:
+                    listener(*applied)
+                except Exception:  # a viewer's failure never stops the receiver
+                    if not self._listener_failed:
+                        self._listener_failed = True
+                        log.exception("live receiver: a frame listener failed (logged once)")
 
     def _forget_old(self) -> None:
         now = time.time()

@@ -74,6 +74,7 @@ def register(app: FastAPI) -> None:
     """Add the relay routes and the live view's start-up / shutdown hooks to ``app``."""
     app.include_router(router)
     app.state.live = None
+    app.state.foxglove = None
     if app.state.settings.live:
         if not hasattr(app.state, "readiness_checks"):
             app.state.readiness_checks = {}
@@ -107,8 +108,17 @@ def register(app: FastAPI) -> None:
         app.state.live = view
         os.environ[ENV_ADDRESS] = view.receiver_address
         log.info("live view: viser on 127.0.0.1:%d, frames on udp %s", view.port, view.receiver_address)
+        if settings.foxglove_port is not None and view.receiver is not None:
+            from app.live.foxglove_ws import FoxgloveLive
+
+            bridge = FoxgloveLive(view.receiver, settings.foxglove_host, settings.foxglove_port)
+            app.state.foxglove = await asyncio.to_thread(bridge.start)
 
     async def stop_live(app: FastAPI) -> None:
+        bridge = getattr(app.state, "foxglove", None)
+        if bridge is not None:
+            app.state.foxglove = None
+            await asyncio.to_thread(bridge.stop)
         view: LiveView | None = app.state.live
         if view is None:
             return

@@ -481,9 +481,10 @@ def _col(cols: dict[str, np.ndarray], name: str, n: int) -> list[float]:
 
 
 def _experiment_messages(
-    exp: RecordedExperiment, prefix: str, epoch_ns: int
+    exp: RecordedExperiment, prefix: str, epoch_ns: int, *, summary: bool = True
 ) -> Iterator[tuple[str, int, Any]]:
-    """(topic, log time ns, message dict) of one experiment, in time order."""
+    """(topic, log time ns, message dict) of one experiment, in time order; ``summary``: end with
+    ``/metrics/summary``."""
     cols = exp.columns
     n = exp.steps
     if n == 0:
@@ -601,9 +602,83 @@ def _experiment_messages(
             ns_e = epoch_ns + round(float(ev["t"]) * 1e9)
             yield f"{prefix}/events", ns_e, {"timestamp": _stamp(ns_e), "t": float(ev["t"]),
                                              "kind": str(ev.get("kind", "event")), "detail": ev}  # fmt: skip
+    if not summary:
+        return
     metrics = {k: (_finite(float(v)) if isinstance(v, int | float) else v) for k, v in exp.metrics.items()}
     yield f"{prefix}/metrics/summary", times[-1], {"timestamp": _stamp(times[-1]), "t": float(t[-1]),
                                                    "metrics": metrics}  # fmt: skip
+
+
+#: A live frame's metrics (``core.experiments.runner``'s ``on_frame``) that go on /timing, converted ms → s.
+_FRAME_TIMING_MS = {"plan_age_ms": "plan_age_s", "latency_ms": "latency_s"}
+
+
+def _vector(value: Any, n: int) -> np.ndarray | None:
+    try:
+        a = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        return None
+    return a if a.shape == (n,) else None
+
+
+def frame_messages(frame: dict[str, Any], log_ns: int, prefix: str = "") -> list[tuple[str, int, Any]]:
+    """(topic, log time ns, message dict) of one live frame of a run — the dicts ``run_closed_loop``'s
+    ``on_frame`` receives (``t`` s, ``x_meas`` / ``x_true`` (8,), ``ref`` (2,) rad, ``u`` (4,) kPa, ``plan``
+    (T+1, 2) rad, ``metrics``) — on the topics and with the schemas of an exported experiment (:data:`TOPICS`,
+    without ``/metrics/summary``), so one Foxglove layout shows a file and a live stream. ``log_ns``: the frame's
+    log time (ns); ``metrics`` ``mean_error`` is the run's running mean as the frame has it, ``plan_age_ms`` and
+    ``latency_ms`` go on /timing in s, and the other numeric metrics (``deadline_misses``, the run's count so far,
+    ``control_dt_ms``, …) on /extra. A frame without ``t`` or a state (8,) gives no message."""
+    t = frame.get("t")
+    meas = _vector(frame.get("x_meas"), len(STATE_NAMES))
+    if not isinstance(t, int | float) or not math.isfinite(float(t)) or meas is None:
+        return []
+    true = _vector(frame.get("x_true"), len(STATE_NAMES))
+    ref = _vector(frame.get("ref"), 2)
+    cmd = _vector(frame.get("u"), len(INPUT_NAMES))
+    m = frame.get("metrics")
+    metrics: dict[str, Any] = m if isinstance(m, dict) else {}
+
+    def num(v: Any) -> float:
+        return float(v) if isinstance(v, int | float) and not isinstance(v, bool) else math.nan
+
+    cols: dict[str, np.ndarray] = {"t": np.array([float(t)])}
+    for i, s in enumerate(STATE_NAMES):
+        cols[f"{s}_meas"] = meas[i : i + 1]
+        if true is not None:
+            cols[f"true_{s}"] = true[i : i + 1]
+    scored = true if true is not None else meas
+    cols["u"], cols["v"] = scored[6:7], scored[7:8]
+    if ref is not None:
+        cols["ref_u"], cols["ref_v"] = ref[0:1], ref[1:2]
+    for i, name in enumerate(INPUT_NAMES):
+        cols[name] = np.array([cmd[i] if cmd is not None else math.nan])
+    for key in ("cost", "step_time_ms", *MODEL_COLUMNS):
+        if key in metrics:
+            cols[key] = np.array([num(metrics[key])])
+    for key, col in _FRAME_TIMING_MS.items():
+        if key in metrics:
+            cols[col] = np.array([num(metrics[key]) / 1e3])
+    skip = {"mean_error", "step", "cost", "step_time_ms", *MODEL_COLUMNS, *_FRAME_TIMING_MS}
+    for key, v in metrics.items():
+        if key not in skip and isinstance(v, int | float) and not isinstance(v, bool):
+            cols[key] = np.array([float(v)])
+    plan = None
+    try:
+        p = np.asarray(frame.get("plan"), dtype=float)
+        if p.ndim == 2 and p.shape[1] == 2 and len(p):
+            plan = p[None]
+    except (TypeError, ValueError):
+        plan = None
+    exp = RecordedExperiment("live", cols, plan=plan)
+    epoch_ns = log_ns - round(float(t) * 1e9)
+    out = []
+    mean_error = _finite(num(metrics.get("mean_error")))
+    for topic, ns, msg in _experiment_messages(exp, prefix, epoch_ns, summary=False):
+        if topic == f"{prefix}/metrics":
+            msg["mean_error"] = mean_error  # the run's running mean, not this one frame's
+        out.append((topic, ns, msg))
+    return out
 
 
 # --------------------------------------------------------------------------------------------- writing
