@@ -187,8 +187,10 @@ def run_experiments(
         results[name] = res
         experiments[name] = {**res.metrics, "wall_s": time.perf_counter() - t0, "preview": preview,
                              "planner": (planner or _controller_config(p, seed)).planner,
-                             # the model arithmetic that ran ("auto" resolved by the planner)
-                             "precision": (res.meta.get("controller") or {}).get("precision")}  # fmt: skip
+                             # the model arithmetic that ran ("auto" resolved by the planner), the rollout
+                             # model and its products' kernel (core.learning.fused)
+                             "precision": (res.meta.get("controller") or {}).get("precision"),
+                             "rollout_model": res.meta.get("rollout_model")}  # fmt: skip
         if loop is not None:  # real time: how much of the reference ran, and why a run ended early
             dt = float(res.meta.get("control_dt", p.control_dt))
             duration = float(res.meta.get("duration_s", make_reference(ref).duration))

@@ -726,6 +726,14 @@ def run_closed_loop(
         "wall_s": time.perf_counter() - wall0,
         "code_revision": code_revision(),
     }
+    rollout = getattr(controller, "rollout_model", None)
+    if (
+        rollout is not None
+    ):  # the model the planner rolled out (a fused path, and its products' kernel where chosen)
+        result.meta["rollout_model"] = {
+            "kind": type(rollout).__name__,
+            "kernel": getattr(rollout, "kernel_chosen", None),
+        }
     if mode == "realtime":
         result.meta["deadline_slack_s"] = slack
         result.meta["gil_switch_interval_s"] = min(switch_s, REALTIME_SWITCH_S)

@@ -426,3 +426,26 @@ def test_the_hidden_kernel_is_checked_and_auto_keeps_its_choice() -> None:
     b = again.step(x, u)
     assert first.kernel_chosen in ("onednn", "mm") and again.kernel_chosen == first.kernel_chosen
     assert torch.equal(a, b)  # the same kernel: bit for bit the same step
+
+
+def test_a_run_records_the_rollout_model_and_its_kernel() -> None:
+    """What ran is recorded: the experiment's meta names the planner's rollout model (the fused path) and the
+    kernel its packed products took (None where none was chosen: no oneDNN, or a model without a choice)."""
+    from core.experiments.references import StepReference
+    from core.experiments.runner import run_closed_loop
+    from core.physics.params import JointParams
+    from core.plants.analytical import AnalyticalPlant
+
+    sim, err = _random_public(21, 40), _random_public(22, 40)
+    nempc = NEMPC(DlmpcModel(sim, err).eval(), NEMPCConfig(population=64, horizon=3, seed=0))
+    res = run_closed_loop(
+        AnalyticalPlant(JointParams()), nempc, StepReference([[0.2, -0.1]], hold_s=0.06), duration_s=0.06
+    )
+    rec = res.meta["rollout_model"]
+    assert rec["kind"] == type(nempc.rollout_model).__name__ == "FusedPublicStep"
+    assert rec["kernel"] == nempc.rollout_model.kernel_chosen
+    assert rec["kernel"] in (("onednn", "mm") if isinstance(nempc.rollout_model._pack, list) else (None,))
+    plain = NEMPC(AnalyticalStepModel(JointParams()), NEMPCConfig(population=16, horizon=3, seed=0))
+    res = run_closed_loop(AnalyticalPlant(JointParams()), plain, StepReference([[0.2, -0.1]], hold_s=0.04),
+                          duration_s=0.04)  # fmt: skip
+    assert res.meta["rollout_model"] == {"kind": "AnalyticalStepModel", "kernel": None}
