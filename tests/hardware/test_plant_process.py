@@ -21,7 +21,9 @@ def test_the_rig_steps_in_its_own_process_and_follows_the_commands_sent() -> Non
         pid = plant.pid
         assert pid is not None and pid != os.getpid()
         m0 = plant.latest()
-        assert m0.seq >= 1 and m0.truth is not None and np.allclose(m0.x, first.x)
+        # the reset's state, or (a loaded machine: the receiver runs from the reset on) a newer one already
+        assert m0.seq >= 1 and m0.truth is not None and m0.t >= first.t
+        assert m0.t > first.t or np.allclose(m0.x, first.x)
         # the child publishes on its own: newer states arrive without anything sent
         m1 = plant.wait_newer(m0.seq, timeout=10.0)
         assert m1 is not None and m1.seq > m0.seq and m1.t > m0.t and m1.t_recv >= m0.t_recv
