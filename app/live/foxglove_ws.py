@@ -31,7 +31,7 @@ from typing import Any
 
 from app.live.receiver import FrameReceiver, LiveStream
 from app.settings import LOOPBACK
-from core.data.mcap import SCHEMAS, TOPICS, frame_messages
+from core.data.mcap import SCHEMAS, TOPICS, frame_messages, stamp
 
 log = logging.getLogger(__name__)
 
@@ -114,7 +114,7 @@ class FoxgloveLive:
                 self.following = stream.experiment_id
                 t = frame.get("t")
                 self._log("/events", log_ns, {
-                    "timestamp": {"sec": log_ns // 1_000_000_000, "nsec": log_ns % 1_000_000_000},
+                    "timestamp": stamp(log_ns),
                     "t": float(t) if isinstance(t, int | float) else 0.0, "kind": "follow",
                     "detail": {"experiment_id": stream.experiment_id, "job_id": stream.job_id,
                                "label": stream.label}})  # fmt: skip

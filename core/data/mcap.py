@@ -418,7 +418,8 @@ def _finite(v: float) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def _stamp(ns: int) -> dict[str, int]:
+def stamp(ns: int) -> dict[str, int]:
+    """A log time (ns) as the ``timestamp`` every message carries: {``sec``, ``nsec``}."""
     return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
 
 
@@ -548,7 +549,7 @@ def _experiment_messages(
 
     for k in range(n):
         ns_k = times[k]
-        st = _stamp(ns_k)
+        st = stamp(ns_k)
         tk = float(t[k])
         state: dict[str, Any] = {
             "timestamp": st,
@@ -600,12 +601,12 @@ def _experiment_messages(
     for ev in exp.meta.get("events") or []:  # events recorded in result.json: {"t": s, "kind": ..., ...}
         if isinstance(ev, dict) and isinstance(ev.get("t"), int | float):
             ns_e = epoch_ns + round(float(ev["t"]) * 1e9)
-            yield f"{prefix}/events", ns_e, {"timestamp": _stamp(ns_e), "t": float(ev["t"]),
+            yield f"{prefix}/events", ns_e, {"timestamp": stamp(ns_e), "t": float(ev["t"]),
                                              "kind": str(ev.get("kind", "event")), "detail": ev}  # fmt: skip
     if not summary:
         return
     metrics = {k: (_finite(float(v)) if isinstance(v, int | float) else v) for k, v in exp.metrics.items()}
-    yield f"{prefix}/metrics/summary", times[-1], {"timestamp": _stamp(times[-1]), "t": float(t[-1]),
+    yield f"{prefix}/metrics/summary", times[-1], {"timestamp": stamp(times[-1]), "t": float(t[-1]),
                                                    "metrics": metrics}  # fmt: skip
 
 
@@ -669,7 +670,7 @@ def frame_messages(frame: dict[str, Any], log_ns: int, prefix: str = "") -> list
         if p.ndim == 2 and p.shape[1] == 2 and len(p):
             plan = p[None]
     except (TypeError, ValueError):
-        plan = None
+        pass
     exp = RecordedExperiment("live", cols, plan=plan)
     epoch_ns = log_ns - round(float(t) * 1e9)
     out = []

@@ -726,10 +726,9 @@ def run_closed_loop(
         "wall_s": time.perf_counter() - wall0,
         "code_revision": code_revision(),
     }
+    # the model the planner rolled out (a fused path, and its products' kernel where chosen)
     rollout = getattr(controller, "rollout_model", None)
-    if (
-        rollout is not None
-    ):  # the model the planner rolled out (a fused path, and its products' kernel where chosen)
+    if rollout is not None:
         result.meta["rollout_model"] = {
             "kind": type(rollout).__name__,
             "kernel": getattr(rollout, "kernel_chosen", None),
