@@ -210,7 +210,6 @@ class PlannerFolder:
                 status, answer = self._call(eid, body)
             except Exception as exc:
                 status, answer = 0, {"detail": f"the service did not answer: {exc}"}
-            self.answers.append({"status": status, "body": answer, "request": body})
             if status == 200:
                 self._show_state(eid, answer)
                 self.answer_md.content = (
@@ -222,6 +221,8 @@ class PlannerFolder:
                         handle.hint = None
             else:
                 self._show_refusal(body, answer, status)
+            # last: an answer on record has been shown (its text, hints and the run's values)
+            self.answers.append({"status": status, "body": answer, "request": body})
 
     def _show_refusal(self, body: dict[str, Any], answer: dict[str, Any], status: int) -> None:
         errors = answer.get("errors") or []
