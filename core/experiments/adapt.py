@@ -200,7 +200,7 @@ def adapt(
         runs = list(ds_r.runs)
         sp = split_runs(runs, p.error.val_fraction, mode=p.error.split, seed=seed)
         orig_train, orig_val = _views(sp.train), _views(sp.val)
-        first = first_original_error(frozen, orig_val)
+        first = first_original_error(frozen, orig_val, rc.gate_horizon_s)
 
         # 2. the three runs on the drifting rig
         ref = RandomStepsSpec(**{**DEFAULT_STEPS, **(steps or {}), "seed": seed})

@@ -98,6 +98,14 @@ class RefitConfig(BaseModel):
         description="The share of the way from the current N_err's weights to the refit ones that a candidate "
         "takes (a linear interpolation of the trained weights, as a model soup of the two; 1: the refit weights)",
     )
+    gate_horizon_s: float = Field(
+        GATE_HORIZON_S,
+        ge=0.02,
+        le=10.0,
+        description="Open-loop horizon of the gate's angle error (s; every 0.02 s model step of it averaged): 2, "
+        "the paper's open-loop measure; the planner's own horizon (T·dt, 0.1 s at the presets) scores the "
+        "predictions the controller acts on",
+    )
     probation: bool = Field(
         False,
         description="After a swap, the next request waits until holdout_s of data were measured under the new "
@@ -270,11 +278,15 @@ class GateDecision:
         return dict(self.__dict__)
 
 
-def gate_error(model: Any, runs: list[Run]) -> float:
-    """The gate's measure: open-loop 2 s angle MAE (rad, measured states, every 10th start) on ``runs``."""
+def gate_error(model: Any, runs: list[Run], horizon_s: float = GATE_HORIZON_S) -> float:
+    """The gate's measure: open-loop angle MAE over ``horizon_s`` (rad, measured states; from every 10th start,
+    every start of a horizon shorter than that) on ``runs``."""
     from core.learning.evaluate import rollout_angle_mae
 
-    return rollout_angle_mae(model, runs, GATE_HORIZON_S, truth=False, stride=10) if runs else float("nan")
+    if not runs:
+        return float("nan")
+    stride = max(1, min(10, round(horizon_s / DT_MODEL)))
+    return rollout_angle_mae(model, runs, horizon_s, truth=False, stride=stride)
 
 
 def gate(
@@ -283,8 +295,9 @@ def gate(
 ) -> GateDecision:  # fmt: skip
     """The validation gate (module docstring). ``first_original``: the first model's error on ``original_val``
     (default: the current model's)."""
-    c_rec, k_rec = gate_error(candidate, holdout), gate_error(current, holdout)
-    c_org, k_org = gate_error(candidate, original_val), gate_error(current, original_val)
+    h = cfg.gate_horizon_s
+    c_rec, k_rec = gate_error(candidate, holdout, h), gate_error(current, holdout, h)
+    c_org, k_org = gate_error(candidate, original_val, h), gate_error(current, original_val, h)
     ref = k_org if first_original is None else first_original
     bound = cfg.original_bound * ref if np.isfinite(ref) else float("inf")
     better = c_rec <= (1.0 - cfg.margin) * k_rec
@@ -344,7 +357,9 @@ def run_refit(req: RefitRequest) -> RefitAnswer:
     train_part, holdout = split_recent(req.recent, cfg.holdout_s)
     base, rollback, probation = req.model, False, None
     if req.previous is not None:  # probation: the newest data ran under req.model, unseen by both models
-        now_err, prev_err = (gate_error(m, [holdout]) for m in (req.model, req.previous))
+        now_err, prev_err = (
+            gate_error(m, [holdout], cfg.gate_horizon_s) for m in (req.model, req.previous)
+        )
         probation = {"current": now_err, "previous": prev_err}
         rollback = bool(prev_err <= (1.0 - cfg.margin) * now_err)
         if rollback:
@@ -382,11 +397,12 @@ class RefitWorker:
         self._pool.shutdown(wait=True, cancel_futures=True)
 
 
-def first_original_error(model: Any, original_val: list[Run]) -> float:
-    """The first model's open-loop 2 s angle MAE (rad, measured states) on the original validation runs."""
-    from core.learning.evaluate import rollout_angle_mae
-
-    return rollout_angle_mae(model, original_val, GATE_HORIZON_S, truth=False, stride=10)
+def first_original_error(
+    model: Any, original_val: list[Run], horizon_s: float = GATE_HORIZON_S
+) -> float:
+    """The first model's gate error (:func:`gate_error`: open-loop angle MAE over ``horizon_s``, rad, measured
+    states) on the original validation runs."""
+    return gate_error(model, original_val, horizon_s)
 
 
 # -------------------------------------------------------------------------------------------------- the schedule

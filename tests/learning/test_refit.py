@@ -261,3 +261,27 @@ def test_a_partial_step_lands_between_the_current_and_the_refit_weights(data: di
     for bad in (0.0, 1.5):
         with pytest.raises(ValueError, match="step_size"):
             rf.RefitConfig(step_size=bad)
+
+
+def test_the_gate_scores_at_its_configured_horizon(data: dict) -> None:
+    """``gate_horizon_s`` sets the open-loop horizon of every gate error (recent, original, the first model's);
+    a constant wrong drift grows with the horizon, so the short gate sees a smaller error than the 2 s one."""
+    cur = data["model"]
+    worse = copy.deepcopy(cur)
+    with torch.no_grad():
+        last_layer(worse.err).bias[4:8] = 1.0
+    _, hold = rf.split_recent(data["recent"], CFG.holdout_s)
+    short = CFG.model_copy(update={"gate_horizon_s": 0.1})
+    dec = rf.gate(worse, cur, [hold], data["original"], short)
+    assert dec.candidate_recent == pytest.approx(rf.gate_error(worse, [hold], 0.1))
+    assert dec.current_recent == pytest.approx(rf.gate_error(cur, [hold], 0.1))
+    assert dec.candidate_original == pytest.approx(rf.gate_error(worse, data["original"], 0.1))
+    assert not dec.accepted
+    default = rf.gate(worse, cur, [hold], data["original"], CFG)
+    assert CFG.gate_horizon_s == rf.GATE_HORIZON_S == 2.0
+    assert dec.candidate_recent < default.candidate_recent
+    assert rf.first_original_error(cur, data["original"], 0.1) == pytest.approx(
+        rf.gate_error(cur, data["original"], 0.1)
+    )
+    with pytest.raises(ValueError, match="gate_horizon_s"):
+        rf.RefitConfig(gate_horizon_s=0.0)

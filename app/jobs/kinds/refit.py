@@ -100,7 +100,7 @@ class ExperimentAdaptation:
         ctx.progress(
             ProgressEvent(0.0, "online refit: the first model's error on its original validation runs")
         )
-        self.first_original = first_original_error(self.model, orig_val)
+        self.first_original = first_original_error(self.model, orig_val, cfg.gate_horizon_s)
         self.worker = RefitWorker(
             orig_train, orig_val, cfg, base_config=tc, first_original=self.first_original
         )
