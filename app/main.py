@@ -65,6 +65,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lifespan=lifespan,
     )
     app.state.settings = settings
+    for warning in settings.warnings:
+        logging.getLogger("softmpc").warning("settings: %s", warning)
     app.state.startup_hooks = []
     app.state.shutdown_hooks = []
     register_api(app)  # every REST router, records, jobs (app/api, app/db, app/jobs)

@@ -36,7 +36,7 @@ class Settings(BaseSettings):
     api_token: str | None = Field(
         None,
         max_length=4096,
-        description=f"Bearer token; required (at least {MIN_TOKEN_LENGTH} characters) when binding beyond loopback",
+        description=f"Bearer token; required when binding beyond loopback (under {MIN_TOKEN_LENGTH} characters: a warning)",
     )
     allowed_hosts: str = Field(
         "",
@@ -90,15 +90,25 @@ class Settings(BaseSettings):
             raise ValueError(
                 f"SOFTMPC_API_TOKEN is required when binding to {self.host!r} (anything but loopback)"
             )
-        if self.host not in LOOPBACK and self.api_token and len(self.api_token) < MIN_TOKEN_LENGTH:
-            raise ValueError(
-                f"SOFTMPC_API_TOKEN must be at least {MIN_TOKEN_LENGTH} characters when binding to {self.host!r}"
-            )
         if self.foxglove_port is not None and not self.live:
             raise ValueError(
                 "SOFTMPC_FOXGLOVE_PORT: the Foxglove stream is fed by the live view (SOFTMPC_LIVE=1)"
             )
         return self
+
+    @property
+    def warnings(self) -> list[str]:
+        """What the settings allow but should not (logged at start-up and listed by ``/readyz``): a token shorter
+        than :data:`MIN_TOKEN_LENGTH` characters on a bind beyond loopback. It is served (a lab's short test
+        token keeps working, and wrong tokens are rate limited per client), not refused."""
+        out = []
+        if self.host not in LOOPBACK and self.api_token and len(self.api_token) < MIN_TOKEN_LENGTH:
+            out.append(
+                f"SOFTMPC_API_TOKEN is {len(self.api_token)} characters, under {MIN_TOKEN_LENGTH}, while binding "
+                f"to {self.host!r}: anyone who reaches the port can guess it; use a long random token (python -c "
+                "'import secrets; print(secrets.token_urlsafe(24))')"
+            )
+        return out
 
     @property
     def host_names(self) -> set[str] | None:

@@ -357,9 +357,7 @@ def run_refit(req: RefitRequest) -> RefitAnswer:
     train_part, holdout = split_recent(req.recent, cfg.holdout_s)
     base, rollback, probation = req.model, False, None
     if req.previous is not None:  # probation: the newest data ran under req.model, unseen by both models
-        now_err, prev_err = (
-            gate_error(m, [holdout], cfg.gate_horizon_s) for m in (req.model, req.previous)
-        )
+        now_err, prev_err = (gate_error(m, [holdout], cfg.gate_horizon_s) for m in (req.model, req.previous))
         probation = {"current": now_err, "previous": prev_err}
         rollback = bool(prev_err <= (1.0 - cfg.margin) * now_err)
         if rollback:
@@ -397,9 +395,7 @@ class RefitWorker:
         self._pool.shutdown(wait=True, cancel_futures=True)
 
 
-def first_original_error(
-    model: Any, original_val: list[Run], horizon_s: float = GATE_HORIZON_S
-) -> float:
+def first_original_error(model: Any, original_val: list[Run], horizon_s: float = GATE_HORIZON_S) -> float:
     """The first model's gate error (:func:`gate_error`: open-loop angle MAE over ``horizon_s``, rad, measured
     states) on the original validation runs."""
     return gate_error(model, original_val, horizon_s)

@@ -105,10 +105,28 @@ def test_rig_simulation_cost_is_bounded(open_server: Server) -> None:
         assert r.status_code == 200 and len(r.json()["x"]) == 11
 
 
-def test_short_tokens_are_refused_beyond_loopback(tmp_path: Path) -> None:
-    with pytest.raises(ValidationError, match=f"at least {MIN_TOKEN_LENGTH} characters"):
-        Settings(host="0.0.0.0", api_token="s3cret", data_dir=tmp_path)
-    assert Settings(host="0.0.0.0", api_token=LONG_TOKEN, data_dir=tmp_path).api_token == LONG_TOKEN
+def test_short_tokens_beyond_loopback_are_served_with_a_warning(tmp_path: Path) -> None:
+    """A token under MIN_TOKEN_LENGTH on a public bind is a warning (the start-up log and /readyz), not a refusal:
+    the lab's Docker check serves with SOFTMPC_API_TOKEN=test on 0.0.0.0. No token beyond loopback is refused."""
+    short = Settings(host="0.0.0.0", api_token="s3cret", data_dir=tmp_path)
+    assert len(short.warnings) == 1
+    assert "SOFTMPC_API_TOKEN" in short.warnings[0] and f"under {MIN_TOKEN_LENGTH}" in short.warnings[0]
+    assert Settings(host="0.0.0.0", api_token=LONG_TOKEN, data_dir=tmp_path).warnings == []
+    assert Settings(host="127.0.0.1", api_token="s3cret", data_dir=tmp_path).warnings == []
+    with pytest.raises(ValidationError, match="SOFTMPC_API_TOKEN is required"):
+        Settings(host="0.0.0.0", api_token=None, data_dir=tmp_path)
+    srv = Server(tmp_path / "short", api_token="test", host="0.0.0.0", jobs_paused="true").start()
+    try:
+        ready = httpx.get(f"{srv.url}/readyz", timeout=30).json()
+        assert ready["status"] == "ok" and len(ready["warnings"]) == 1
+        assert "SOFTMPC_API_TOKEN is 4 characters" in ready["warnings"][0]
+        assert "settings: SOFTMPC_API_TOKEN is 4 characters" in srv.log.read_text()
+        bad = httpx.get(f"{srv.url}/api/v1/jobs", headers={"Authorization": "Bearer tesT"}, timeout=30)
+        assert bad.status_code == 401
+        ok = httpx.get(f"{srv.url}/api/v1/jobs", headers={"Authorization": "Bearer test"}, timeout=30)
+        assert ok.status_code == 200
+    finally:
+        srv.stop()
 
 
 @pytest.fixture(scope="module")

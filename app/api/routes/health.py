@@ -18,7 +18,8 @@ def healthz() -> dict[str, str]:
 
 @router.get("/readyz")
 def readyz(request: Request) -> JSONResponse:
-    """Ready: every registered readiness check passes (database reachable, schema at head, supervisor alive)."""
+    """Ready: every registered readiness check passes (database reachable, schema at head, supervisor alive);
+    ``warnings``: what the settings allow but should not (e.g. a short token beyond loopback)."""
     checks: dict[str, Any] = {}
     ok = True
     for name, check in getattr(request.app.state, "readiness_checks", {}).items():
@@ -29,6 +30,9 @@ def readyz(request: Request) -> JSONResponse:
             ok = False
         else:
             ok = ok and checks[name] in (True, "ok")
+    settings = getattr(request.app.state, "settings", None)
+    warnings = list(getattr(settings, "warnings", []))  # served, but not as it should be (Settings.warnings)
     return JSONResponse(
-        {"status": "ok" if ok else "unavailable", "checks": checks}, status_code=200 if ok else 503
+        {"status": "ok" if ok else "unavailable", "checks": checks, "warnings": warnings},
+        status_code=200 if ok else 503,
     )
