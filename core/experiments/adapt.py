@@ -29,7 +29,7 @@ from core.experiments.parts import json_default
 from core.experiments.presets import get_preset
 from core.experiments.references import RandomStepsSpec
 from core.learning.config import Stage
-from core.learning.refit import RefitConfig
+from core.learning.refit import GATE_HORIZON_S, RefitConfig
 from core.plants.registry import PlantContext
 from core.plants.rig.drift import DriftConfig
 from core.progress import ProgressCallback, ProgressEvent, sub_callback
@@ -386,6 +386,7 @@ def _summary(results: dict[str, Any], metrics: dict[str, Any], log: list[dict[st
 def adapt_markdown(r: dict[str, Any]) -> str:
     """Table 2 for the three models, the goals and the refits, in Markdown."""
     ex = r["experiments"]
+    gate_s = float(r.get("refit", {}).get("gate_horizon_s", GATE_HORIZON_S))  # the gate's open-loop horizon
     lines = [
         f"# Adaptation on a drifting rig (preset {r['preset']}, seed {r['seed']}, rig "
         f"`{json.dumps({k: v for k, v in r['rig'].items() if v not in (None, {}, True) and k != 'dt_sim'})}`)",
@@ -433,7 +434,7 @@ def adapt_markdown(r: dict[str, Any]) -> str:
                          f"{st['first_half'][role]:.3f} | {st['second_half'][role]:.3f} |")  # fmt: skip
         lines.append("")
     lines += [
-        "| candidate | requested at (s) | answered at (s) | recent 2 s error: candidate / current (rad) | "
+        f"| candidate | requested at (s) | answered at (s) | recent {gate_s:g} s error: candidate / current (rad) | "
         "original-set error (bound) | decision | swap at (s) | next second adaptive / frozen (rad) |",
         "|---|---|---|---|---|---|---|---|",
     ]

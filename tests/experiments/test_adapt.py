@@ -115,6 +115,9 @@ def test_the_report_lists_every_candidate_and_the_swap() -> None:
     assert "| model | 4–16 s | 16–20 s | first half | second half |" in md
     assert "| adaptive | 0.300 | 0.200 | 0.300 | 0.250 |" in md
     assert "refit online" in md and "retrained offline" in md
+    assert "recent 2 s error" in md  # the gate's horizon: the default (an older result records no refit)
+    r["refit"] = {"gate_horizon_s": 0.1}
+    assert "recent 0.1 s error: candidate / current" in adapt_markdown(r)
 
 
 def test_the_documented_profile_fits_its_reference() -> None:
