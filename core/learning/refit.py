@@ -279,8 +279,8 @@ class GateDecision:
 
 
 def gate_error(model: Any, runs: list[Run], horizon_s: float = GATE_HORIZON_S) -> float:
-    """The gate's measure: open-loop angle MAE over ``horizon_s`` (rad, measured states; from every 10th start,
-    every start of a horizon shorter than that) on ``runs``."""
+    """The gate's measure: open-loop angle MAE over ``horizon_s`` (rad, measured states) on ``runs``, from every
+    min(10, n)-th start for a horizon of n model steps."""
     from core.learning.evaluate import rollout_angle_mae
 
     if not runs:
