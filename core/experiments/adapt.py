@@ -53,9 +53,10 @@ DEFAULT_REFIT = RefitConfig(
     stages=(Stage(horizon=5, epochs=4), Stage(horizon=10, epochs=4), Stage(horizon=20, epochs=4)),
     step_size=0.5,  # half-way candidates: better on both rigs measured, and safer swaps (docs/learning.md)
 )  # fmt: skip
-#: Reference of the three runs: 30 random steps held 4 s (120 s: 108 s after the drift), targets in ±0.8 rad. Its
-#: first 15 steps are the 60 s reference of the earlier default (the same seed draws the same prefix).
-DEFAULT_STEPS: dict[str, Any] = {"n": 30, "hold_s": 4.0, "bound": 0.8}
+#: Reference of the three runs: 60 random steps held 2 s (120 s: 108 s after the drift), targets in ±0.8 rad; twice
+#: the steps of the earlier 30 × 4 s, so each refit window holds twice the transients (docs/learning.md, 24 Dec:
+#: the offline and reduction goals met on two seeds × two rigs with it, missed on the 30 × 4 s reference).
+DEFAULT_STEPS: dict[str, Any] = {"n": 60, "hold_s": 2.0, "bound": 0.8}
 ROLES = ("frozen", "adaptive", "offline")
 
 

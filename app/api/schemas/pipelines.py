@@ -24,7 +24,7 @@ def _nempc_only() -> list[PlannerName]:
 
 class AdaptSteps(BaseModel):
     """The adaptation runs' reference: ``n`` random steps held ``hold_s`` each, targets in ±``bound`` rad (the
-    documented default: 30 × 4 s in ±0.8 rad); seeded with the pipeline's seed."""
+    documented default: 60 × 2 s in ±0.8 rad); seeded with the pipeline's seed."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
@@ -36,7 +36,7 @@ class AdaptSteps(BaseModel):
 class PipelineAdapt(BaseModel):
     """The adaptation experiment instead of Table 2 (core.experiments.adapt, docs/learning.md): the combined
     model frozen, refit online and retrained offline on a drifting rig. Each part left out is the documented
-    default (``DEFAULT_DRIFT``, ``DEFAULT_REFIT``, 15 steps × 4 s)."""
+    default (``DEFAULT_DRIFT``, ``DEFAULT_REFIT``, ``DEFAULT_STEPS``: 60 steps × 2 s)."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
