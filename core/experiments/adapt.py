@@ -55,7 +55,7 @@ DEFAULT_REFIT = RefitConfig(
 )  # fmt: skip
 #: Reference of the three runs: 60 random steps held 2 s (120 s: 108 s after the drift), targets in ±0.8 rad; twice
 #: the steps of the earlier 30 × 4 s, so each refit window holds twice the transients (docs/learning.md, 24 Dec:
-#: the offline and reduction goals met on two seeds × two rigs with it, missed on the 30 × 4 s reference).
+#: the offline and reduction goals met in five of six runs, three seeds × two rigs, with it; mostly missed on 30 × 4 s).
 DEFAULT_STEPS: dict[str, Any] = {"n": 60, "hold_s": 2.0, "bound": 0.8}
 ROLES = ("frozen", "adaptive", "offline")
 
