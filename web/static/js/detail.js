@@ -229,7 +229,9 @@ let stoppedAt = null;
 function setBar(fraction, status) {
   const stopped = status && TERMINAL.has(status) && status !== "succeeded";
   let f = Math.min(Math.max(Number(fraction) || 0, 0), 1);
-  if (stopped && f >= 1) f = stoppedAt ?? reached;
+  if (status === "succeeded") f = 1; // done is all of it: the job record's stored progress may lag the stream
+  else if (stopped && f >= 1) f = stoppedAt ?? reached;
+  else if (!stopped) f = Math.max(f, reached); // never backwards while it runs (a stored value may lag)
   const pct = Math.round(f * 100);
   const bar = document.getElementById("progress");
   bar.setAttribute("aria-valuenow", String(pct));
