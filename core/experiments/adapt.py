@@ -208,6 +208,7 @@ def adapt(
         results: dict[str, Any] = {}
         metrics: dict[str, Any] = {}
         adapter_log: list[dict[str, Any]] = []
+        forks: list[dict[str, Any]] = []
         pids: dict[str, int] = {}
         spans = {"frozen": (0.55, 0.68), "adaptive": (0.68, 0.87), "offline": (0.87, 0.99)}
         if parallel:  # in the order they are announced (the progress never goes back)
@@ -232,7 +233,7 @@ def adapt(
                 else:
                     res = _one(role, spec_drifting, frozen if role != "offline" else offline, ref, p, seed,
                                device, bundles[role], context, sub_callback(progress, *spans[role]), orig_train,
-                               orig_val, rc, first, out, comb_path, wall, adapter_log, pids)  # fmt: skip
+                               orig_val, rc, first, out, comb_path, wall, adapter_log, pids, forks)  # fmt: skip
                     wall_role = time.perf_counter() - t1
                 res.write_csv(out / "timeseries" / f"adapt_{role}.csv")
                 from core.data.mcap import save_plan
@@ -247,7 +248,7 @@ def adapt(
         finally:
             if pool is not None:
                 pool.shutdown(wait=True, cancel_futures=True)
-        summary = _summary(results, metrics, adapter_log, d, rc)
+        summary = _summary(results, metrics, adapter_log, d, rc, forks)
         result = {
             "preset": preset, "seed": seed, "device": device, "rig": spec0, "drift": d.model_dump(mode="json"),
             "drift_starts": d.resolved_starts(), "drift_end_s": d.end_s(), "refit": rc.model_dump(mode="json"),
@@ -266,8 +267,9 @@ def adapt(
 def _one(role: str, spec: dict[str, Any], model: Any, ref: RandomStepsSpec, p: Any, seed: int, device: str,
          bundle: Path, context: PlantContext | None, progress: ProgressCallback | None, orig_train: list[Run],
          orig_val: list[Run], rc: RefitConfig, first: float, out: Path, comb_path: Path, wall: dict[str, float],
-         adapter_log: list[dict[str, Any]], pids: dict[str, int]) -> Any:  # fmt: skip
-    """One of the three runs in this process (the adaptive one with its refit worker and adapter)."""
+         adapter_log: list[dict[str, Any]], pids: dict[str, int], forks: list[dict[str, Any]]) -> Any:  # fmt: skip
+    """One of the three runs in this process (the adaptive one with its refit worker and adapter, and each swap's
+    paired next second appended to ``forks``: :func:`paired_next_second`)."""
     import os
 
     from core.experiments.parts import _experiment
@@ -282,6 +284,7 @@ def _one(role: str, spec: dict[str, Any], model: Any, ref: RandomStepsSpec, p: A
     worker = RefitWorker(orig_train, orig_val, rc, base_config=p.error, first_original=first)
     adapter = OnlineAdapter(control, model, worker, rc, p.control_dt)
     control.add_row_sink(adapter.on_row)
+    control.add_fork_sink(lambda point: forks.append(paired_next_second(point, model)))
     try:
         res = _run(role, spec, model, ref, p, seed, device, bundle, context, progress, _experiment, control)
     finally:
@@ -294,6 +297,26 @@ def _one(role: str, spec: dict[str, Any], model: Any, ref: RandomStepsSpec, p: A
                         {"kind": "combined", "parent": str(comb_path), "refit": h})  # fmt: skip
     wall["adaptive_waited_s"] = adapter.waited_s
     return res
+
+
+#: Seconds after a swap that the swap goal scores (the run's and the branches').
+NEXT_S = 1.0
+
+
+def paired_next_second(point: Any, frozen: Any, seconds: float = NEXT_S) -> dict[str, Any]:
+    """The swap goal from the same state: the next ``seconds`` (s) after a swap's step, stepped three times from
+    copies of the run just before it (:class:`~core.experiments.control.ForkPoint`: the same plant state, sensor
+    noise and planner draws) — with the model swapped in (``swap``, which must repeat the run itself), with the
+    model it replaces (``kept``), and with the run's first model ``frozen`` (``frozen``). Returns ``{"step", "t",
+    "model_version", "swap", "kept", "frozen"}``, each branch's mean tracking error (rad, true angles) over those
+    seconds."""
+    from core.experiments.control import run_branch
+
+    out: dict[str, Any] = {"step": point.k, "t": point.t, "model_version": point.version}
+    for name, model in (("swap", point.model), ("kept", None), ("frozen", frozen)):
+        b = run_branch(point, model, seconds)
+        out[name] = float(np.linalg.norm(b["ref"] - b["q"], axis=1).mean())
+    return out
 
 
 def _role_process(role: str, spec: dict[str, Any], bundle: str, ref: dict[str, Any], preset: str, seed: int,
@@ -347,9 +370,42 @@ def drift_stretches(results: dict[str, Any], t_end: float, width_s: float = 12.0
     return out
 
 
+def _worst(swaps: list[dict[str, Any]], key: str) -> float:
+    return max((float(s[key]) for s in swaps if key in s), default=float("nan"))
+
+
+def base_rate(
+    results: dict[str, Any], t_end: float, margin: float, seconds: float = NEXT_S, every_s: float = 0.25
+) -> dict[str, Any]:
+    """How often *any* second after the drift tracks worse than the frozen run's same second by more than
+    ``margin`` — in the adaptive and in the offline-retrained run, whether a swap came before it or not: the chance
+    level the swap goal's literal reading (a swap's next second against the frozen run's) is read against. Every
+    ``every_s`` (s) a window of ``seconds`` from ``t_end`` (s) on. Returns ``{role: {"fraction", "worst"}}``."""
+    fr = results["frozen"]
+    err_f = np.linalg.norm(fr.ref - fr.q, axis=1)
+    t_last = min(float(results[r].t[-1]) for r in ROLES)
+    starts = np.arange(t_end, t_last - seconds + 1e-9, every_s)
+    out: dict[str, Any] = {"seconds": seconds, "every_s": every_s, "margin": margin}
+    for role in ("adaptive", "offline"):
+        res = results[role]
+        err = np.linalg.norm(res.ref - res.q, axis=1)
+        ratios = []
+        for s0 in starts:
+            a = err[(res.t >= s0 - 1e-9) & (res.t < s0 + seconds - 1e-9)]
+            f = err_f[(fr.t >= s0 - 1e-9) & (fr.t < s0 + seconds - 1e-9)]
+            if len(a) and len(f) and f.mean() > 0:
+                ratios.append(float(a.mean() / f.mean()))
+        r = np.array(ratios)
+        out[role] = {"fraction": float((r > 1.0 + margin).mean()) if len(r) else float("nan"),
+                     "worst": float(r.max()) if len(r) else float("nan"), "windows": len(r)}  # fmt: skip
+    return out
+
+
 def _summary(results: dict[str, Any], metrics: dict[str, Any], log: list[dict[str, Any]], d: DriftConfig,
-             rc: RefitConfig) -> dict[str, Any]:  # fmt: skip
-    """The goals' figures: after-drift ratios, swap times, each swap's next second against the frozen run."""
+             rc: RefitConfig, forks: list[dict[str, Any]] | None = None) -> dict[str, Any]:  # fmt: skip
+    """The goals' figures: after-drift ratios, swap times, each swap's next second against the frozen run, and
+    against the branches from the swap's own state (``forks``: :func:`paired_next_second`)."""
+    by_step = {f["step"]: f for f in forks or []}
     after = {r: metrics[r]["mean_error_after_drift"] for r in ROLES}
     ad, fr = results["adaptive"], results["frozen"]
     err_a = np.linalg.norm(ad.ref - ad.q, axis=1)
@@ -359,12 +415,19 @@ def _summary(results: dict[str, Any], metrics: dict[str, Any], log: list[dict[st
         if ev.get("kind") != "model" or ev.get("step") is None:
             continue
         ts = float(ev["t"])
-        sel_a = (ad.t >= ts) & (ad.t < ts + 1.0)
-        sel_f = (fr.t >= ts) & (fr.t < ts + 1.0)
+        sel_a = (ad.t >= ts - 1e-9) & (ad.t < ts + NEXT_S - 1e-9)
+        sel_f = (fr.t >= ts - 1e-9) & (fr.t < ts + NEXT_S - 1e-9)
         a, f = float(err_a[sel_a].mean()), float(err_f[sel_f].mean())
-        swaps.append({"t": ts, "step": ev["step"], "candidate": ev.get("candidate"), "model_version":
-                      ev.get("model_version"), "next_second_adaptive": a, "next_second_frozen": f,
-                      "next_second_ratio": a / f if f > 0 else float("nan")})  # fmt: skip
+        sw = {"t": ts, "step": ev["step"], "candidate": ev.get("candidate"), "model_version":
+              ev.get("model_version"), "next_second_adaptive": a, "next_second_frozen": f,
+              "next_second_ratio": a / f if f > 0 else float("nan")}  # fmt: skip
+        fk = by_step.get(ev["step"])
+        if fk is not None:
+            sw["paired"] = {k: fk[k] for k in ("swap", "kept", "frozen")}
+            sw["paired_ratio"] = fk["swap"] / fk["frozen"] if fk["frozen"] > 0 else float("nan")
+            sw["paired_vs_kept"] = fk["swap"] / fk["kept"] if fk["kept"] > 0 else float("nan")
+            sw["paired_check"] = abs(fk["swap"] - a)  # the swap branch repeats the run: 0 up to rounding
+        swaps.append(sw)
     stretches = drift_stretches(results, d.end_s())
     late = stretches["second_half"]
     return {
@@ -379,6 +442,9 @@ def _summary(results: dict[str, Any], metrics: dict[str, Any], log: list[dict[st
         float("nan"),
         "swaps": swaps,
         "worst_next_second_ratio": max((s["next_second_ratio"] for s in swaps), default=float("nan")),
+        "worst_paired_ratio": _worst(swaps, "paired_ratio"),
+        "worst_paired_vs_kept": _worst(swaps, "paired_vs_kept"),
+        "base_rate": base_rate(results, d.end_s(), rc.margin),
         "candidates": len(log),
         "accepted": sum(1 for h in log if h["decision"]["accepted"]),
     }  # fmt: skip
@@ -414,8 +480,24 @@ def adapt_markdown(r: dict[str, Any]) -> str:
         f"frozen: **{100 * r['adaptive_vs_frozen_reduction']:.0f} %** lower (goal ≥ 30 %).",
         f"Refit candidates: {r['candidates']}, accepted: {r['accepted']}; worst next-second tracking after a swap, "
         f"adaptive / frozen: {r['worst_next_second_ratio']:.2f}.",
-        "",
     ]
+    br = r.get("base_rate") or {}
+    if br:
+        lines.append(
+            f"Chance level: of all {br['seconds']:g} s windows after the drift (every {br['every_s']:g} s), "
+            f"{100 * br['adaptive']['fraction']:.0f} % of the adaptive run's and "
+            f"{100 * br['offline']['fraction']:.0f} % of the offline-retrained run's tracked worse than the frozen "
+            f"run's same window by more than the gate's {100 * br['margin']:.0f} % margin (worst "
+            f"{br['adaptive']['worst']:.2f} and {br['offline']['worst']:.2f} ×)."
+        )
+    if any("paired_ratio" in s for s in r["swaps"]):
+        lines.append(
+            f"From each swap's own state (paired branches: the same plant state, noise and planner draws), the "
+            f"worst next second with the swapped-in model / with the frozen model: **{r['worst_paired_ratio']:.2f}**"
+            f" (goal ≤ {1 + float(r.get('refit', {}).get('margin', 0.05)):.2f}); / with the model it replaced: "
+            f"{r['worst_paired_vs_kept']:.2f}."
+        )
+    lines.append("")
     st = r.get("stretches")
     if st:
         edges = st["edges"]
@@ -436,8 +518,9 @@ def adapt_markdown(r: dict[str, Any]) -> str:
         lines.append("")
     lines += [
         f"| candidate | requested at (s) | answered at (s) | recent {gate_s:g} s error: candidate / current (rad) | "
-        "original-set error (bound) | decision | swap at (s) | next second adaptive / frozen (rad) |",
-        "|---|---|---|---|---|---|---|---|",
+        "original-set error (bound) | decision | swap at (s) | next second adaptive / frozen run (rad) | "
+        "from the swap's state: swapped in / replaced / frozen model (rad) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     swaps = {s["candidate"]: s for s in r["swaps"]}
     for h in r["refits"]:
@@ -445,6 +528,8 @@ def adapt_markdown(r: dict[str, Any]) -> str:
         sw = swaps.get(h["number"])
         at = "" if sw is None else f"{sw['t']:.2f}"
         nxt = "" if sw is None else f"{sw['next_second_adaptive']:.4f} / {sw['next_second_frozen']:.4f}"
+        pr_ = (sw or {}).get("paired")
+        paired = "" if not pr_ else f"{pr_['swap']:.4f} / {pr_['kept']:.4f} / {pr_['frozen']:.4f}"
         verdict = "accepted" if dd["accepted"] else "rejected"
         if h.get("rollback"):
             pr = h.get("probation") or {}
@@ -453,6 +538,6 @@ def adapt_markdown(r: dict[str, Any]) -> str:
         lines.append(
             f"| {h['number']} | {h['t_request']:.1f} | {h['t_answer']:.1f} | {dd['candidate_recent']:.4f} / "
             f"{dd['current_recent']:.4f} | {dd['candidate_original']:.4f} ({dd['original_bound']:.4f}) | "
-            f"{verdict} | {at} | {nxt} |"
+            f"{verdict} | {at} | {nxt} | {paired} |"
         )
     return "\n".join(lines) + "\n"

@@ -18,6 +18,13 @@ lost and none runs half-changed:
 
 The runner records, per row, the ``settings_version``, ``model_version`` and ``planner`` the step ran with, and
 every applied change as an event (``ExperimentResult.meta["events"]``: step, t, kind, versions, what changed).
+
+**Counterfactual branches** (simulated time only): a sink added with :meth:`RunControl.add_fork_sink` is called
+before a step that applies a queued model swap, with a :class:`ForkPoint` — deep copies of the plant and of the
+planner as they are then, before the step's measurement. :func:`run_branch` steps such a copy on with any model
+(the swapped-in one, the one it replaces, the run's first one) exactly as the runner steps the run itself, so
+the same seconds can be compared from the same state, with the same noise and planner draws: what the swap did,
+not what a different trajectory did (the adaptation experiment's paired swap check, docs/learning.md).
 """
 
 from __future__ import annotations
@@ -64,6 +71,8 @@ class RunControl:
         self._bound = False
         #: Called by the runner once per logged row: ``fn(t, x_meas, u, truth)`` (an online refit's buffer).
         self.row_sinks: list[Any] = []
+        #: Called by a simulated run before a step that applies a model swap: ``fn(ForkPoint)`` (module docstring).
+        self.fork_sinks: list[Any] = []
 
     # ------------------------------------------------------------------ asked from any thread
     @property
@@ -136,6 +145,19 @@ class RunControl:
     def add_row_sink(self, fn: Any) -> None:
         """Have ``fn(t, x_meas, u, truth)`` called on the loop's thread after each logged row (keep it O(1))."""
         self.row_sinks.append(fn)
+
+    def add_fork_sink(self, fn: Any) -> None:
+        """Have ``fn(point)`` called on the loop's thread with a :class:`ForkPoint` before each step of a simulated run
+        that applies a model swap (the plant and the planner copied; the run itself is not touched)."""
+        self.fork_sinks.append(fn)
+
+    def pending_model(self) -> tuple[Any, int] | None:
+        """(model, version) of the newest model swap queued for the next step, or None."""
+        with self._lock:
+            for change in reversed(self._pending):
+                if change.kind == "model":
+                    return change.model, change.version
+        return None
 
     def pause(self) -> None:
         """Hold a simulated run between two steps until :meth:`resume` (a stop still ends it)."""
@@ -231,11 +253,7 @@ class LiveController:
         c = self._control
         old = self._planner
         if change.kind == "model":
-            swap = getattr(old, "swap_model", None)
-            if callable(swap):
-                swap(change.model)
-            else:
-                self._rebuild(old.config, change.model, x_meas)
+            self._planner = with_model(old, change.model, x_meas, self._device)
             self._model = change.model
             c.model_version = change.version
         else:
@@ -258,12 +276,77 @@ class LiveController:
         )
 
     def _rebuild(self, config: Any, model: Any, x_meas: np.ndarray) -> None:
-        old = self._planner
-        new = make_planner(config, model, self._device if self._device is not None else old.device)
-        new.reset(x_meas)
-        u_prev = getattr(old, "u_prev", None)
-        if u_prev is not None and hasattr(new, "u_prev"):
-            new.u_prev = u_prev.clone().clamp(
-                config.u_min, config.u_max
-            )  # the last applied input carries over
-        self._planner = new
+        self._planner = rebuilt(self._planner, config, model, x_meas, self._device)
+
+
+def rebuilt(old: Any, config: Any, model: Any, x_meas: np.ndarray, device: Any = None) -> Any:
+    """A new planner of ``config`` on ``model``, reset at ``x_meas``, with ``old``'s last applied input."""
+    new = make_planner(config, model, device if device is not None else old.device)
+    new.reset(x_meas)
+    u_prev = getattr(old, "u_prev", None)
+    if u_prev is not None and hasattr(new, "u_prev"):
+        new.u_prev = u_prev.clone().clamp(config.u_min, config.u_max)  # the last applied input carries over
+    return new
+
+
+def with_model(planner: Any, model: Any, x_meas: np.ndarray, device: Any = None) -> Any:
+    """``planner`` rolling out ``model`` from its next step: swapped in place (warm start kept) where the planner
+    can, else a rebuilt planner (:func:`rebuilt`). Returns the planner to step."""
+    swap = getattr(planner, "swap_model", None)
+    if callable(swap):
+        swap(model)
+        return planner
+    return rebuilt(planner, planner.config, model, x_meas, device)
+
+
+@dataclass
+class ForkPoint:
+    """A simulated run just before the step that applies a model swap (copies: stepping them changes nothing of
+    the run). plant / planner: deep copies, the plant before the step's measurement; model: the model the step
+    swaps in, version its model version; k: the row, t: run time (s) of the step; the rest as the runner steps:
+    reference, control_dt (s), horizon (model steps), model_dt (s), preview, t_start (the plant time of t = 0)."""
+
+    plant: Any
+    planner: Any
+    model: Any
+    version: int
+    k: int
+    t: float
+    reference: Any
+    control_dt: float
+    horizon: int
+    model_dt: float
+    preview: bool
+    t_start: float
+
+
+def run_branch(point: ForkPoint, model: Any | None, seconds: float) -> dict[str, np.ndarray]:
+    """Step a copy of the forked run on for ``seconds`` (s) of run time, the planner rolling out ``model`` (None:
+    the model the planner had before the swap), as the simulated runner steps (measure, plan, step the plant by
+    control_dt). Copies the point's plant and planner again, so one point serves several branches. Returns
+    ``{"t": (n,) s, "ref": (n, 2) rad, "q": (n, 2) rad (true angles where the plant has them, else measured),
+    "u": (n, 4) kPa}``."""
+    import copy
+
+    from core.state import ANGLES
+
+    plant = copy.deepcopy(point.plant)
+    planner = copy.deepcopy(point.planner)
+    n = max(1, round(seconds / point.control_dt))
+    ts, refs, qs, us = [], [], [], []
+    for i in range(n):
+        t = plant.t - point.t_start
+        x_meas = np.asarray(plant.measure().x, dtype=float)
+        if i == 0 and model is not None:
+            planner = with_model(planner, model, x_meas)
+        goal = point.reference.goal(t, point.horizon, point.model_dt, preview=point.preview)
+        u = np.asarray(planner.step(x_meas, goal), dtype=float)
+        truth = plant.ground_truth()
+        q = (truth if truth is not None else x_meas)[ANGLES]
+        ts.append(t)
+        refs.append(point.reference.angles(np.array([t]))[0])
+        qs.append(np.asarray(q, dtype=float))
+        us.append(u)
+        plant.step(u, point.control_dt)
+        plant.drain_samples()
+    return {"t": np.array(ts), "ref": np.array(refs), "q": np.array(qs), "u": np.array(us)}

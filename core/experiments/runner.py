@@ -798,6 +798,10 @@ def _stepped_loop(
                 ahead = pace_wall + (t - pace_t) / pace_rtf - time.perf_counter()
                 if ahead > 0:
                     time.sleep(ahead)
+        if control is not None and control.fork_sinks and not realtime:
+            _fork(
+                control, plant, controller, reference, k, t, t_start, control_dt, horizon, model_dt, preview
+            )
         x_meas = np.asarray(plant.measure().x, dtype=float)
         goal = reference.goal(t, horizon, model_dt, preview=preview)
         if mark is not None:
@@ -843,6 +847,35 @@ def _stepped_loop(
         k += 1
         report(k, t)
     return {"ticks": float(k + skipped), "ticks_skipped": float(skipped)} if realtime else {}
+
+
+def _fork(
+    control: RunControl,
+    plant: Plant,
+    controller: Controller,
+    reference: Reference,
+    k: int,
+    t: float,
+    t_start: float,
+    control_dt: float,
+    horizon: int,
+    model_dt: float,
+    preview: bool,
+) -> None:
+    """Hand the fork sinks a :class:`~core.experiments.control.ForkPoint` if this step applies a model swap."""
+    pending = control.pending_model()
+    if pending is None:
+        return
+    import copy
+
+    from core.experiments.control import ForkPoint
+
+    planner = getattr(controller, "planner", controller)
+    point = ForkPoint(plant=copy.deepcopy(plant), planner=copy.deepcopy(planner), model=pending[0],
+                      version=pending[1], k=k, t=t, reference=reference, control_dt=control_dt, horizon=horizon,
+                      model_dt=model_dt, preview=preview, t_start=t_start)  # fmt: skip
+    for sink in control.fork_sinks:
+        sink(point)
 
 
 def _sync_wall_loop(

@@ -11,7 +11,7 @@ import pytest
 
 from core.control import NEMPC, NEMPCConfig
 from core.control.mppi import MPPIConfig
-from core.experiments.control import RunControl
+from core.experiments.control import ForkPoint, RunControl, run_branch
 from core.experiments.references import StepReference
 from core.experiments.runner import run_closed_loop
 from tests.experiments.conftest import RelaxModel, RelaxPlant
@@ -111,6 +111,46 @@ def test_a_model_swap_keeps_the_planner_and_its_warm_start() -> None:
     assert planner.model is other and isinstance(planner, NEMPC)
     (ev,) = res.meta["events"]
     assert ev["kind"] == "model" and ev["step"] == 12 and ev["model"] == "model 2" and ev["record_id"] == 2
+
+
+def test_a_fork_at_a_swap_branches_from_the_run_s_own_state_and_changes_nothing_of_it() -> None:
+    """The paired swap check's basis: a branch with the swapped-in model repeats the run step for step, a branch
+    with the model it replaced repeats a run without the swap, and forking leaves the run as it was."""
+    other = RelaxModel(gain=0.006)
+
+    def run(swap: bool, fork: bool) -> tuple:
+        control = RunControl()
+        points: list[ForkPoint] = []
+        if fork:
+            control.add_fork_sink(points.append)
+        act = (lambda: control.swap_model(other, label="model 2")) if swap else None
+        res, _ = _run(control, TriggerPlant({12: act}))
+        return res, points
+
+    forked, points = run(swap=True, fork=True)
+    plain, _ = run(swap=True, fork=False)
+    unswapped, _ = run(swap=False, fork=False)
+    (pt,) = points  # one swap, one fork, before the step that applies it
+    assert pt.k == 12 and pt.t == pytest.approx(0.24) and pt.model is other and pt.version == 1
+    np.testing.assert_array_equal(forked.u, plain.u)  # forking changed nothing of the run
+    np.testing.assert_array_equal(forked.q, plain.q)
+    with_swap = run_branch(pt, other, 0.2)
+    assert with_swap["t"] == pytest.approx(forked.t[12:22])
+    np.testing.assert_allclose(with_swap["u"], forked.u[12:22], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(with_swap["q"], forked.q[12:22], rtol=0, atol=1e-12)
+    kept = run_branch(pt, None, 0.2)  # the same point again: each branch starts from its own copies
+    np.testing.assert_allclose(kept["u"], unswapped.u[12:22], rtol=0, atol=1e-9)
+    assert np.abs(kept["u"] - with_swap["u"]).max() > 1.0  # the models differ, and so do the commands (kPa)
+    np.testing.assert_allclose(run_branch(pt, other, 0.2)["u"], with_swap["u"], rtol=0, atol=0)
+
+
+def test_a_run_without_a_swap_hands_the_fork_sink_nothing() -> None:
+    control = RunControl()
+    points: list[ForkPoint] = []
+    control.add_fork_sink(points.append)
+    q = (0.0, 0.0, 0.0, 0.0, 0.2, 0.2, 80.0, 80.0)
+    res, _ = _run(control, TriggerPlant({5: lambda: control.update_planner({"q": q})}))
+    assert points == [] and [e["kind"] for e in res.meta["events"]] == ["settings"]  # a settings change: no fork
 
 
 def test_a_swap_to_a_model_of_another_step_is_refused_at_once() -> None:
