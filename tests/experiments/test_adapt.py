@@ -15,6 +15,7 @@ from core.experiments.adapt import (
     _summary,
     adapt_markdown,
     after_drift_errors,
+    base_rate,
     drift_stretches,
 )
 from core.experiments.references import RandomStepsSpec, make_reference
@@ -67,6 +68,48 @@ def test_the_summary_compares_each_swap_s_next_second_with_the_frozen_run() -> N
         1 - metrics["adaptive"]["mean_error_after_drift"] / 0.4
     )
     assert s["adaptive_vs_offline"] == pytest.approx(metrics["adaptive"]["mean_error_after_drift"] / 0.2)
+
+
+def test_the_summary_joins_each_swap_with_its_branches_from_the_same_state() -> None:
+    """The paired reading: the swap's next second against the branch with the frozen model and with the model it
+    replaced, both from the swap's own state; and the check that the swap branch repeated the run."""
+    n = 400
+    err = np.full(n, 0.4)
+    err[250:300] = 0.3
+    swap = {"kind": "model", "step": 250, "t": 5.0, "candidate": 2, "model_version": 1}
+    results = {"frozen": _result(np.full(n, 0.2)), "adaptive": _result(err, [swap]),
+               "offline": _result(np.full(n, 0.2))}  # fmt: skip
+    metrics = {r: {"mean_error_after_drift": 0.3} for r in results}
+    forks = [{"step": 250, "t": 5.0, "model_version": 1, "swap": 0.3, "kept": 0.25, "frozen": 0.32},
+             {"step": 99, "t": 1.98, "model_version": 9, "swap": 1.0, "kept": 1.0, "frozen": 1.0}]  # fmt: skip
+    s = _summary(results, metrics, [], DRIFT, DEFAULT_REFIT, forks)
+    (sw,) = s["swaps"]
+    assert sw["next_second_ratio"] == pytest.approx(1.5)  # against the frozen *run*: 0.3 / 0.2
+    assert sw["paired"] == {"swap": 0.3, "kept": 0.25, "frozen": 0.32}
+    assert sw["paired_ratio"] == pytest.approx(0.3 / 0.32) and sw["paired_vs_kept"] == pytest.approx(1.2)
+    assert sw["paired_check"] == pytest.approx(0.0, abs=1e-12)
+    assert s["worst_paired_ratio"] == pytest.approx(0.3 / 0.32) and s[
+        "worst_paired_vs_kept"
+    ] == pytest.approx(1.2)
+    assert np.isnan(_summary(results, metrics, [], DRIFT, DEFAULT_REFIT)["worst_paired_ratio"])  # no branches
+    assert "paired" not in _summary(results, metrics, [], DRIFT, DEFAULT_REFIT)["swaps"][0]
+
+
+def test_the_chance_level_counts_every_window_after_the_drift() -> None:
+    """Every 0.25 s a 1 s window from the drift's end (4 s) on; a window is over the margin when the run's mean
+    error in it exceeds (1 + margin) × the frozen run's."""
+    t = np.arange(1000) * 0.02  # 0 … 19.98 s
+    frozen = _result(np.full(1000, 0.2))
+    adaptive = _result(np.where((t >= 10.0) & (t < 11.0), 0.3, 0.1))  # one bad second, 1.5 ×
+    offline = _result(np.full(1000, 0.205))  # 2.5 % worse everywhere: under a 5 % margin
+    br = base_rate({"frozen": frozen, "adaptive": adaptive, "offline": offline}, 4.0, 0.05)
+    assert br["adaptive"]["windows"] == br["offline"]["windows"] == len(np.arange(4.0, 18.98 + 1e-9, 0.25))
+    # windows overlapping [10, 11) by more than ~1/4 of a second: starts 9.25 … 10.75
+    ratios = [(0.1 * (1 - f) + 0.3 * f) / 0.2 for f in
+              [max(0.0, min(s0 + 1, 11) - max(s0, 10)) for s0 in np.arange(4.0, 18.98 + 1e-9, 0.25)]]  # fmt: skip
+    assert br["adaptive"]["fraction"] == pytest.approx(np.mean(np.array(ratios) > 1.05 + 1e-9), abs=1e-9)
+    assert br["adaptive"]["worst"] == pytest.approx(1.5)
+    assert br["offline"]["fraction"] == 0.0 and br["offline"]["worst"] == pytest.approx(1.025)
 
 
 def test_the_stretches_after_the_drift_and_its_two_halves() -> None:

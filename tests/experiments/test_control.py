@@ -150,7 +150,9 @@ def test_a_run_without_a_swap_hands_the_fork_sink_nothing() -> None:
     control.add_fork_sink(points.append)
     q = (0.0, 0.0, 0.0, 0.0, 0.2, 0.2, 80.0, 80.0)
     res, _ = _run(control, TriggerPlant({5: lambda: control.update_planner({"q": q})}))
-    assert points == [] and [e["kind"] for e in res.meta["events"]] == ["settings"]  # a settings change: no fork
+    assert points == [] and [e["kind"] for e in res.meta["events"]] == [
+        "settings"
+    ]  # a settings change: no fork
 
 
 def test_a_swap_to_a_model_of_another_step_is_refused_at_once() -> None:
