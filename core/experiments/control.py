@@ -73,6 +73,8 @@ class RunControl:
         self.row_sinks: list[Any] = []
         #: Called by a simulated run before a step that applies a model swap: ``fn(ForkPoint)`` (module docstring).
         self.fork_sinks: list[Any] = []
+        self._model_now: Any = None
+        self._model_info: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ asked from any thread
     @property
@@ -146,6 +148,12 @@ class RunControl:
         """Have ``fn(t, x_meas, u, truth)`` called on the loop's thread after each logged row (keep it O(1))."""
         self.row_sinks.append(fn)
 
+    def current_model(self) -> tuple[Any, int, dict[str, Any]]:
+        """(model, model_version, what put it in: the swap's ``source``, ``model`` label and its other info) of
+        the steps now: the run's first model (version 0, info {}) until a swap is applied."""
+        with self._lock:
+            return self._model_now, self.model_version, dict(self._model_info)
+
     def add_fork_sink(self, fn: Any) -> None:
         """Have ``fn(point)`` called on the loop's thread with a :class:`ForkPoint` before each step of a simulated run
         that applies a model swap (the plant and the planner copied; the run itself is not touched)."""
@@ -184,6 +192,7 @@ class RunControl:
                 raise RuntimeError("RunControl: already bound to a run")
             self._bound = True
             self._config = getattr(controller, "config", None)
+            self._model_now = model
         return LiveController(self, controller, model=model, device=device)
 
     def _take(self) -> list[_Change]:
@@ -255,7 +264,9 @@ class LiveController:
         if change.kind == "model":
             self._planner = with_model(old, change.model, x_meas, self._device)
             self._model = change.model
-            c.model_version = change.version
+            with c._lock:
+                c.model_version = change.version
+                c._model_now, c._model_info = change.model, dict(change.info)
         else:
             taken = getattr(old, "apply_settings", None)
             in_place = bool(callable(taken) and taken(change.config))

@@ -407,7 +407,14 @@ class OnlineAdapter:
 
     control: the run's :class:`~core.experiments.control.RunControl`; model: the model the run starts with;
     on_answer: called on the loop's thread with (the history entry, the candidate) after each answer was recorded
-    and, if accepted, queued for the swap (keep it O(1): e.g. hand an accepted candidate to a recorder thread)."""
+    and, if accepted, queued for the swap (keep it O(1): e.g. hand an accepted candidate to a recorder thread);
+    on_follow: called on the loop's thread with the entry of :attr:`followed` when the adapter takes up a swap it
+    did not ask for.
+
+    A model swapped in by anyone else (an operator's hot swap over the API or the live view) is followed: from
+    the first row it ran, the next refit starts from, and is gated against, that model (a ``followed`` event and
+    entry), and a refit already under way from the model it replaced is answered but never swapped in (its
+    decision ``superseded``): the run does not go back behind the operator's choice."""
 
     def __init__(
         self,
@@ -417,9 +424,14 @@ class OnlineAdapter:
         cfg: RefitConfig,
         control_dt: float,
         on_answer: Any = None,
+        on_follow: Any = None,
     ) -> None:
         self.control, self.model, self.worker, self.cfg = control, model, worker, cfg
-        self.on_answer = on_answer
+        self.on_answer, self.on_follow = on_answer, on_follow
+        self._own: set[int] = set()  # the model versions of this adapter's own swaps
+        self._seen = 0
+        #: One dict per swap by someone else that the adapter took up: t, model_version, source, model label, ….
+        self.followed: list[dict[str, Any]] = []
         self.buffer = RollingBuffer(cfg.window_s, control_dt)
         self._pending: tuple[RefitRequest, Future[RefitAnswer]] | None = None
         #: on probation: the model the current one replaced (sent with the next request, then forgotten)
@@ -438,6 +450,8 @@ class OnlineAdapter:
             self._t0 = float(t)
         rel = float(t) - self._t0
         self.buffer.append(t, x_meas, u)
+        if self.control.model_version != self._seen:
+            self._follow(rel)
         if self._pending is not None:
             req, fut = self._pending
             due = self.cfg.latency_s is not None and rel >= req.t_request + self.cfg.latency_s - 1e-9
@@ -460,12 +474,32 @@ class OnlineAdapter:
             self._pending = (req, self.worker.submit(req))
             self._next_t = rel + self.cfg.every_s
 
+    def _follow(self, rel: float) -> None:
+        """Take up the model the steps run with now if this adapter did not swap it in (class docstring)."""
+        model, version, info = self.control.current_model()
+        self._seen = version
+        if version in self._own or model is None or model is self.model:
+            return
+        self.model, self._previous = model, None
+        entry = {"t": rel, "model_version": version, **info}
+        self.followed.append(entry)
+        self.control.record_event("followed", step=self.buffer.total - 1, t=rel,
+                                  **{k: v for k, v in entry.items() if k not in ("t", "model_version")})  # fmt: skip
+        if self.on_follow is not None:
+            self.on_follow(entry)
+
     def _take(self, req: RefitRequest, ans: RefitAnswer, rel: float, step: int) -> None:
+        decision = ans.decision.to_dict()
+        superseded = req.model is not self.model  # the run's model changed while this candidate was refit
+        if superseded:
+            decision.update(accepted=False, gate_accepted=ans.decision.accepted,
+                            reason=f"superseded: the run's model changed to version {self._seen} during the refit "
+                                   f"(gate: {ans.decision.reason})")  # fmt: skip
         rec: dict[str, Any] = {"number": ans.number, "t_request": ans.t_request, "t_answer": rel,
-                               "decision": ans.decision.to_dict(), "info": ans.info, "pid": ans.pid}  # fmt: skip
+                               "decision": decision, "info": ans.info, "pid": ans.pid}  # fmt: skip
         rec.update(rollback=ans.rollback, probation=ans.probation)
-        self.control.record_event("refit", step=step, t=rel, candidate=ans.number, accepted=ans.decision.accepted,
-                                  reason=ans.decision.reason, t_request=ans.t_request,
+        self.control.record_event("refit", step=step, t=rel, candidate=ans.number, accepted=decision["accepted"],
+                                  reason=decision["reason"], t_request=ans.t_request,
                                   recent_error=ans.decision.candidate_recent,
                                   current_recent_error=ans.decision.current_recent,
                                   original_error=ans.decision.candidate_original, pid=ans.pid,
@@ -473,11 +507,14 @@ class OnlineAdapter:
         self.candidates.append(ans.candidate)
         # the candidate was refit from, and gated against, the current model — or after a rollback the one before
         replaced = req.previous if ans.rollback else self.model
-        if ans.decision.accepted:
+        if superseded:
+            rec["superseded"] = True
+        elif ans.decision.accepted:
             rec["model_version"] = self.control.swap_model(
                 ans.candidate, label=f"refit {ans.number}", source="refit", candidate=ans.number,
                 t_request=ans.t_request, rollback=ans.rollback,
             )  # fmt: skip
+            self._own.add(rec["model_version"])
             self.model = ans.candidate
             if self.cfg.probation:  # on probation: the next request once holdout_s ran under it
                 self._previous = replaced
@@ -487,6 +524,7 @@ class OnlineAdapter:
                 replaced, label=f"rollback (refit {ans.number})", source="rollback", candidate=ans.number,
                 t_request=ans.t_request, rollback=True,
             )  # fmt: skip
+            self._own.add(rec["model_version"])
             self.model = replaced
         self.history.append(rec)
         if self.on_answer is not None:

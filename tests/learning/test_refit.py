@@ -226,6 +226,47 @@ def test_the_adapter_puts_a_swapped_model_on_probation_and_swaps_a_rolled_back_o
     assert plain.model is cand and plain._previous is None and plain._next_t == 7.0
 
 
+def test_the_adapter_follows_an_operator_s_swap_and_never_swaps_a_refit_of_the_replaced_model_in(
+    data: dict,
+) -> None:
+    """A model swapped in by someone else is taken up from its first row (a ``followed`` event); a candidate that
+    was refit from the model it replaced is answered but superseded; the next one, refit from the operator's
+    model, is swapped in as usual (and is not mistaken for another swap to follow)."""
+    control = RunControl()
+    good = data["model"]
+    operator, cand = copy.deepcopy(good), copy.deepcopy(good)
+    adapter = rf.OnlineAdapter(control, good, worker=None, cfg=CFG, control_dt=0.02)  # type: ignore[arg-type]
+    ctrl = control.wrap(NEMPC(good, PLANNER), model=good)
+    x, goal = np.zeros(8), REF.goal(0.0, PLANNER.horizon, PLANNER.dt)
+    ctrl.step(x, goal)
+    adapter.on_row(0.0, x, np.zeros(4))
+    assert adapter.followed == [] and control.current_model() == (good, 0, {})
+    control.swap_model(operator, label="model 7", source="user", record_id=7)
+    ctrl.step(x, goal)  # the swap takes effect at this step …
+    adapter.on_row(0.02, x, np.zeros(4))  # … and the adapter takes it up with the step's row
+    assert adapter.model is operator and ctrl.planner.model is operator
+    assert adapter.followed == [{"t": pytest.approx(0.02), "model_version": 1, "source": "user", "model": "model 7",
+                                 "record_id": 7}]  # fmt: skip
+    (ev,) = [e for e in control.events if e["kind"] == "followed"]
+    assert ev["step"] == 1 and ev["model_version"] == 1 and ev["record_id"] == 7
+
+    def answer(n: int) -> rf.RefitAnswer:
+        dec = rf.GateDecision(True, "accepted", 0.1, 0.2, 0.1, 0.1, 1.0, 0.05)
+        return rf.RefitAnswer(n, 5.0, cand, dec, {}, 1, False, None)
+
+    adapter._take(rf.RefitRequest(1, 0.0, good, data["recent"], 1), answer(1), 3.0, 150)  # refit from `good`
+    assert control._take() == [] and adapter.model is operator  # nothing swapped
+    h = adapter.history[-1]
+    assert h["superseded"] and not h["decision"]["accepted"] and h["decision"]["gate_accepted"]
+    assert h["decision"]["reason"].startswith("superseded: the run's model changed to version 1")
+    assert [e["accepted"] for e in control.events if e["kind"] == "refit"] == [False]
+    adapter._take(rf.RefitRequest(2, 3.0, operator, data["recent"], 2), answer(2), 6.0, 300)  # from the operator's
+    assert adapter.model is cand and adapter.history[-1]["model_version"] == 2
+    ctrl.step(x, goal)
+    adapter.on_row(0.04, x, np.zeros(4))
+    assert ctrl.planner.model is cand and len(adapter.followed) == 1  # its own swap: nothing more to follow
+
+
 def test_a_last_layer_refit_moves_only_the_output_layer(data: dict) -> None:
     """``trainable: "last_layer"``: the candidate's N_err differs from the current one in its output layer only
     (N_x, N_u and N_out's hidden layers bit-identical, the normalisation kept); an unknown choice is refused."""

@@ -15,7 +15,11 @@ The experiment job (:mod:`app.jobs.kinds.experiment`) builds an :class:`Experime
   its bundle under ``<data>/artifacts/models/<id>/`` and the record (kind ``combined``; ``params.parent_model_id``
   the model it replaced, ``params.experiment_id`` the run that made it; ``base_model_id`` and ``dataset_id`` its
   first ancestor's: the N_sim under it and the original data it replayed; ``metrics`` the gate's figures and the
-  refit's own) in one transaction fenced by the job's attempt, as the pipeline job records its children.
+  refit's own) in one transaction fenced by the job's attempt, as the pipeline job records its children;
+- a model an operator swaps in while the run adapts (``POST /experiments/{id}/control`` with ``model_id``) is
+  followed (core's ``followed`` event): the next candidate is refit from it and its record's
+  ``params.parent_model_id`` is that model's id; a refit already under way from the model it replaced is
+  answered but not swapped in (decision ``superseded``).
 
 :meth:`ExperimentAdaptation.summary` is the experiment record's ``metrics["adaptation"]``: the number of
 candidates and of accepted ones, each decision, each swap (row, run time s, candidate, model version, model id).
@@ -105,7 +109,7 @@ class ExperimentAdaptation:
             orig_train, orig_val, cfg, base_config=tc, first_original=self.first_original
         )
         self.adapter = OnlineAdapter(control, self.model, self.worker, cfg, buffer_control_dt(spec),
-                                     on_answer=self._on_answer)  # fmt: skip
+                                     on_answer=self._on_answer, on_follow=self._on_follow)  # fmt: skip
         control.add_row_sink(self.adapter.on_row)
         #: Candidate number → the model record made of it (accepted candidates only).
         self.recorded: dict[int, int] = {}
@@ -121,10 +125,17 @@ class ExperimentAdaptation:
         if entry["decision"]["accepted"] or entry.get("rollback"):
             self._queue.put((entry, candidate))
 
+    def _on_follow(self, entry: dict[str, Any]) -> None:
+        self._queue.put(({"followed": True, **entry}, None))
+
     # ------------------------------------------------------------------------------ the recorder thread
     def _recorder(self) -> None:
         while (item := self._queue.get()) is not None:
             entry, candidate = item
+            if entry.get("followed"):  # an operator's swap: that model is the parent of the next candidate
+                rid = entry.get("record_id")
+                self._parents.append(int(rid) if rid is not None else self._parents[-1])
+                continue
             if entry.get("rollback") and len(self._parents) > 1:
                 self._parents.pop()  # the model on probation was swapped out: the one before it is the parent
             if not entry["decision"]["accepted"]:
@@ -214,8 +225,15 @@ class ExperimentAdaptation:
             "decisions": decisions,
             "swaps": swaps,
             "model_ids": [self.recorded[k] for k in sorted(self.recorded)],
+            "followed": [_followed(f) for f in self.adapter.followed],
             "waited_s": self.adapter.waited_s,
         }
         if self.unrecorded:
             out["unrecorded"] = {str(k): v for k, v in self.unrecorded.items()}
         return json_safe(out)  # type: ignore[no-any-return]
+
+
+def _followed(entry: dict[str, Any]) -> dict[str, Any]:
+    """A swap by someone else the adapter took up, as ``metrics["adaptation"]["followed"]`` lists it."""
+    keys = ("t", "model_version", "source")
+    return {**{k: entry.get(k) for k in keys}, "model_id": entry.get("record_id")}
