@@ -233,7 +233,8 @@ def adapt(
                 else:
                     res = _one(role, spec_drifting, frozen if role != "offline" else offline, ref, p, seed,
                                device, bundles[role], context, sub_callback(progress, *spans[role]), orig_train,
-                               orig_val, rc, first, out, comb_path, wall, adapter_log, pids, forks)  # fmt: skip
+                               orig_val, rc, first, out, comb_path, wall, adapter_log, pids, forks,
+                               offline)  # fmt: skip
                     wall_role = time.perf_counter() - t1
                 res.write_csv(out / "timeseries" / f"adapt_{role}.csv")
                 from core.data.mcap import save_plan
@@ -267,7 +268,8 @@ def adapt(
 def _one(role: str, spec: dict[str, Any], model: Any, ref: RandomStepsSpec, p: Any, seed: int, device: str,
          bundle: Path, context: PlantContext | None, progress: ProgressCallback | None, orig_train: list[Run],
          orig_val: list[Run], rc: RefitConfig, first: float, out: Path, comb_path: Path, wall: dict[str, float],
-         adapter_log: list[dict[str, Any]], pids: dict[str, int], forks: list[dict[str, Any]]) -> Any:  # fmt: skip
+         adapter_log: list[dict[str, Any]], pids: dict[str, int], forks: list[dict[str, Any]],
+         offline: Any = None) -> Any:  # fmt: skip
     """One of the three runs in this process (the adaptive one with its refit worker and adapter, and each swap's
     paired next second appended to ``forks``: :func:`paired_next_second`)."""
     import os
@@ -284,7 +286,7 @@ def _one(role: str, spec: dict[str, Any], model: Any, ref: RandomStepsSpec, p: A
     worker = RefitWorker(orig_train, orig_val, rc, base_config=p.error, first_original=first)
     adapter = OnlineAdapter(control, model, worker, rc, p.control_dt)
     control.add_row_sink(adapter.on_row)
-    control.add_fork_sink(lambda point: forks.append(paired_next_second(point, model)))
+    control.add_fork_sink(lambda point: forks.append(paired_next_second(point, model, offline)))
     try:
         res = _run(role, spec, model, ref, p, seed, device, bundle, context, progress, _experiment, control)
     finally:
@@ -303,18 +305,31 @@ def _one(role: str, spec: dict[str, Any], model: Any, ref: RandomStepsSpec, p: A
 NEXT_S = 1.0
 
 
-def paired_next_second(point: Any, frozen: Any, seconds: float = NEXT_S) -> dict[str, Any]:
-    """The swap goal from the same state: the next ``seconds`` (s) after a swap's step, stepped three times from
-    copies of the run just before it (:class:`~core.experiments.control.ForkPoint`: the same plant state, sensor
-    noise and planner draws) — with the model swapped in (``swap``, which must repeat the run itself), with the
-    model it replaces (``kept``), and with the run's first model ``frozen`` (``frozen``). Returns ``{"step", "t",
-    "model_version", "swap", "kept", "frozen"}``, each branch's mean tracking error (rad, true angles) over those
-    seconds."""
+#: Seed of the ``frozen_reseeded`` branch's planner draws: this + the swap's row.
+RESEED = 1_000_003
+
+
+def paired_next_second(
+    point: Any, frozen: Any, offline: Any = None, seconds: float = NEXT_S
+) -> dict[str, Any]:
+    """The swap goal from the same state: the next ``seconds`` (s) after a swap's step, stepped from copies of the
+    run just before it (:class:`~core.experiments.control.ForkPoint`: the same plant state, sensor noise and
+    planner draws) — with the model swapped in (``swap``, which must repeat the run itself), with the model it
+    replaces (``kept``), with the run's first model ``frozen`` (``frozen``), with ``frozen`` again but other
+    planner draws (``frozen_reseeded``, seed :data:`RESEED` + the row: how far two runs of one model part in a
+    second from one state) and, if given, with the model retrained offline on the drifted rig (``offline``).
+    Returns ``{"step", "t", "model_version", <branch>: mean tracking error (rad, true angles) over those
+    seconds}``."""
     from core.experiments.control import run_branch
 
     out: dict[str, Any] = {"step": point.k, "t": point.t, "model_version": point.version}
-    for name, model in (("swap", point.model), ("kept", None), ("frozen", frozen)):
-        b = run_branch(point, model, seconds)
+    branches: list[tuple[str, Any, int | None]] = [("swap", point.model, None), ("kept", None, None),
+                                                   ("frozen", frozen, None), ("frozen_reseeded", frozen,
+                                                                               RESEED + point.k)]  # fmt: skip
+    if offline is not None:
+        branches.append(("offline", offline, None))
+    for name, model, reseed in branches:
+        b = run_branch(point, model, seconds, reseed=reseed)
         out[name] = float(np.linalg.norm(b["ref"] - b["q"], axis=1).mean())
     return out
 
@@ -370,6 +385,10 @@ def drift_stretches(results: dict[str, Any], t_end: float, width_s: float = 12.0
     return out
 
 
+def _ratio(a: float, b: float) -> float:
+    return a / b if b > 0 else float("nan")
+
+
 def _worst(swaps: list[dict[str, Any]], key: str) -> float:
     return max((float(s[key]) for s in swaps if key in s), default=float("nan"))
 
@@ -423,9 +442,15 @@ def _summary(results: dict[str, Any], metrics: dict[str, Any], log: list[dict[st
               "next_second_ratio": a / f if f > 0 else float("nan")}  # fmt: skip
         fk = by_step.get(ev["step"])
         if fk is not None:
-            sw["paired"] = {k: fk[k] for k in ("swap", "kept", "frozen")}
-            sw["paired_ratio"] = fk["swap"] / fk["frozen"] if fk["frozen"] > 0 else float("nan")
-            sw["paired_vs_kept"] = fk["swap"] / fk["kept"] if fk["kept"] > 0 else float("nan")
+            sw["paired"] = {
+                k: fk[k] for k in ("swap", "kept", "frozen", "frozen_reseeded", "offline") if k in fk
+            }
+            sw["paired_ratio"] = _ratio(fk["swap"], fk["frozen"])
+            sw["paired_vs_kept"] = _ratio(fk["swap"], fk["kept"])
+            if "frozen_reseeded" in fk:  # the closed loop's own spread: the frozen model, other planner draws
+                sw["paired_spread"] = _ratio(fk["frozen_reseeded"], fk["frozen"])
+            if "offline" in fk:  # what the model retrained offline on the drifted rig does in that second
+                sw["paired_offline_ratio"] = _ratio(fk["offline"], fk["frozen"])
             sw["paired_check"] = abs(fk["swap"] - a)  # the swap branch repeats the run: 0 up to rounding
         swaps.append(sw)
     stretches = drift_stretches(results, d.end_s())
@@ -444,6 +469,9 @@ def _summary(results: dict[str, Any], metrics: dict[str, Any], log: list[dict[st
         "worst_next_second_ratio": max((s["next_second_ratio"] for s in swaps), default=float("nan")),
         "worst_paired_ratio": _worst(swaps, "paired_ratio"),
         "worst_paired_vs_kept": _worst(swaps, "paired_vs_kept"),
+        "paired_over_margin": sum(1 for s in swaps if s.get("paired_ratio", 0.0) > 1.0 + rc.margin),
+        "paired_spread_over_margin": sum(1 for s in swaps if s.get("paired_spread", 0.0) > 1.0 + rc.margin),
+        "paired_offline_over_margin": sum(1 for s in swaps if s.get("paired_offline_ratio", 0.0) > 1.0 + rc.margin),
         "base_rate": base_rate(results, d.end_s(), rc.margin),
         "candidates": len(log),
         "accepted": sum(1 for h in log if h["decision"]["accepted"]),
@@ -495,7 +523,11 @@ def adapt_markdown(r: dict[str, Any]) -> str:
             f"From each swap's own state (paired branches: the same plant state, noise and planner draws), the "
             f"worst next second with the swapped-in model / with the frozen model: **{r['worst_paired_ratio']:.2f}**"
             f" (goal ≤ {1 + float(r.get('refit', {}).get('margin', 0.05)):.2f}); / with the model it replaced: "
-            f"{r['worst_paired_vs_kept']:.2f}."
+            f"{r['worst_paired_vs_kept']:.2f}. Swaps whose next second, from their own state, was worse than the "
+            f"frozen model's by more than the margin: {r.get('paired_over_margin', 'n/a')} of {len(r['swaps'])}; "
+            f"seconds in which the frozen model itself, with other planner draws, was: "
+            f"{r.get('paired_spread_over_margin', 'n/a')}; in which the offline-retrained model was: "
+            f"{r.get('paired_offline_over_margin', 'n/a')}."
         )
     lines.append("")
     st = r.get("stretches")
@@ -519,7 +551,7 @@ def adapt_markdown(r: dict[str, Any]) -> str:
     lines += [
         f"| candidate | requested at (s) | answered at (s) | recent {gate_s:g} s error: candidate / current (rad) | "
         "original-set error (bound) | decision | swap at (s) | next second adaptive / frozen run (rad) | "
-        "from the swap's state: swapped in / replaced / frozen model (rad) |",
+        "from the swap's state: swapped in / replaced / frozen / frozen, other draws / offline model (rad) |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     swaps = {s["candidate"]: s for s in r["swaps"]}
@@ -529,7 +561,14 @@ def adapt_markdown(r: dict[str, Any]) -> str:
         at = "" if sw is None else f"{sw['t']:.2f}"
         nxt = "" if sw is None else f"{sw['next_second_adaptive']:.4f} / {sw['next_second_frozen']:.4f}"
         pr_ = (sw or {}).get("paired")
-        paired = "" if not pr_ else f"{pr_['swap']:.4f} / {pr_['kept']:.4f} / {pr_['frozen']:.4f}"
+        paired = (
+            ""
+            if not pr_
+            else " / ".join(
+                f"{pr_[k]:.4f}" if k in pr_ else "–"
+                for k in ("swap", "kept", "frozen", "frozen_reseeded", "offline")
+            )
+        )
         verdict = "accepted" if dd["accepted"] else "rejected"
         if h.get("rollback"):
             pr = h.get("probation") or {}

@@ -331,10 +331,14 @@ class ForkPoint:
     t_start: float
 
 
-def run_branch(point: ForkPoint, model: Any | None, seconds: float) -> dict[str, np.ndarray]:
+def run_branch(
+    point: ForkPoint, model: Any | None, seconds: float, *, reseed: int | None = None
+) -> dict[str, np.ndarray]:
     """Step a copy of the forked run on for ``seconds`` (s) of run time, the planner rolling out ``model`` (None:
     the model the planner had before the swap), as the simulated runner steps (measure, plan, step the plant by
-    control_dt). Copies the point's plant and planner again, so one point serves several branches. Returns
+    control_dt). Copies the point's plant and planner again, so one point serves several branches. reseed: draw
+    the planner's random numbers from this seed instead of the run's (the same state and sensor noise, other
+    planner draws: the spread of the closed loop itself); the planner must have a ``generator``. Returns
     ``{"t": (n,) s, "ref": (n, 2) rad, "q": (n, 2) rad (true angles where the plant has them, else measured),
     "u": (n, 4) kPa}``."""
     import copy
@@ -343,6 +347,13 @@ def run_branch(point: ForkPoint, model: Any | None, seconds: float) -> dict[str,
 
     plant = copy.deepcopy(point.plant)
     planner = copy.deepcopy(point.planner)
+    if reseed is not None:
+        gen = getattr(planner, "generator", None)
+        if gen is None or not callable(getattr(gen, "manual_seed", None)):
+            raise ValueError(
+                f"reseed: the planner {type(planner).__name__} has no random generator to reseed"
+            )
+        gen.manual_seed(int(reseed))
     n = max(1, round(seconds / point.control_dt))
     ts, refs, qs, us = [], [], [], []
     for i in range(n):

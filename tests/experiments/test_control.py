@@ -144,6 +144,31 @@ def test_a_fork_at_a_swap_branches_from_the_run_s_own_state_and_changes_nothing_
     np.testing.assert_allclose(run_branch(pt, other, 0.2)["u"], with_swap["u"], rtol=0, atol=0)
 
 
+def test_a_reseeded_branch_starts_from_the_same_state_with_other_planner_draws() -> None:
+    """``reseed`` draws the planner's random numbers from another seed: the same state, other commands; the same
+    seed twice gives the same branch; a planner without a generator is refused naming ``reseed``."""
+    other = RelaxModel(gain=0.006)
+    control = RunControl()
+    points: list[ForkPoint] = []
+    control.add_fork_sink(points.append)
+    _run(control, TriggerPlant({12: lambda: control.swap_model(other, label="model 2")}))
+    (pt,) = points
+    same = run_branch(pt, other, 0.2)
+    a = run_branch(pt, other, 0.2, reseed=7)
+    b = run_branch(pt, other, 0.2, reseed=7)
+    c = run_branch(pt, other, 0.2, reseed=8)
+    np.testing.assert_array_equal(a["u"], b["u"])
+    assert np.abs(a["u"] - same["u"]).max() > 0 and np.abs(a["u"] - c["u"]).max() > 0
+    np.testing.assert_array_equal(a["t"], same["t"])
+    np.testing.assert_array_equal(run_branch(pt, other, 0.2)["u"], same["u"])  # reseeding touched no copy
+
+    class NoGenerator:
+        pass
+
+    with pytest.raises(ValueError, match="reseed"):
+        run_branch(ForkPoint(**{**pt.__dict__, "planner": NoGenerator()}), other, 0.2, reseed=1)
+
+
 def test_a_run_without_a_swap_hands_the_fork_sink_nothing() -> None:
     control = RunControl()
     points: list[ForkPoint] = []

@@ -260,7 +260,9 @@ def test_the_adapter_follows_an_operator_s_swap_and_never_swaps_a_refit_of_the_r
     assert h["superseded"] and not h["decision"]["accepted"] and h["decision"]["gate_accepted"]
     assert h["decision"]["reason"].startswith("superseded: the run's model changed to version 1")
     assert [e["accepted"] for e in control.events if e["kind"] == "refit"] == [False]
-    adapter._take(rf.RefitRequest(2, 3.0, operator, data["recent"], 2), answer(2), 6.0, 300)  # from the operator's
+    adapter._take(
+        rf.RefitRequest(2, 3.0, operator, data["recent"], 2), answer(2), 6.0, 300
+    )  # from the operator's
     assert adapter.model is cand and adapter.history[-1]["model_version"] == 2
     ctrl.step(x, goal)
     adapter.on_row(0.04, x, np.zeros(4))
