@@ -15,7 +15,7 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.service.conftest import Server, wait_job
+from tests.service.conftest import Server, wait_for, wait_job
 
 #: A loaded 2-core machine: datasets and smoke trainings take seconds each, the run below about a minute.
 JOB_S = 600.0
@@ -127,6 +127,46 @@ def test_an_experiment_with_adapt_refits_in_a_worker_swaps_and_records_the_accep
     # an accepted model is a model like any other: an experiment runs with it
     again = _post(api, "/experiments", {**_experiment(ad["model_ids"][-1]), "duration_s": 1.0})
     _done(api, again)
+
+
+def test_an_operator_s_hot_swap_during_an_adapting_run_is_followed_and_parents_the_next_candidates(
+    api: httpx.Client, models: dict[str, int]
+) -> None:
+    """An operator swaps another combined model in over ``POST /experiments/{id}/control`` before the first refit
+    request (6 s): the adapter takes it up (``metrics.adaptation.followed``), the refits start from it, and the
+    first accepted candidate's record names it as its parent; the candidates that follow chain on from there."""
+    other = _post(api, "/models", {"kind": "combined", "dataset_id": models["rig_dataset"],
+                                   "base_model_id": models["surrogate"], "preset": "smoke", "seed": 5})  # fmt: skip
+    _done(api, other)
+    body = _post(api, "/experiments", _experiment(models["combined"], adapt=ADAPT))
+    exp = body["id"]
+    wait_job(api, body["job_id"], {"running"}, timeout=JOB_S)
+    wait_for(lambda: (s := api.get(f"/experiments/{exp}/control")).status_code == 200 and s.json().get("planner"),
+             timeout=JOB_S, what="the control state")  # fmt: skip
+    r = api.post(f"/experiments/{exp}/control", json={"paused": True})
+    assert r.status_code == 200, r.text
+    r = api.post(f"/experiments/{exp}/control", json={"model_id": other["id"], "paused": False})
+    assert r.status_code == 200 and r.json()["requested_model_version"] == 1, r.text
+    _done(api, body)
+
+    ad = api.get(f"/experiments/{exp}").json()["metrics"]["adaptation"]
+    (followed,) = ad["followed"]
+    assert followed["model_id"] == other["id"] and followed["model_version"] == 1
+    assert followed["source"] == "api" and followed["t"] < 6.0, followed  # before the first refit request
+    result = json.loads(api.get(f"/experiments/{exp}/artifacts/result.json").content)
+    events = result["meta"]["events"]
+    (op,) = [e for e in events if e["kind"] == "model" and e["source"] == "api"]
+    (fe,) = [e for e in events if e["kind"] == "followed"]
+    assert fe["step"] >= op["step"] and fe["record_id"] == other["id"]
+    # every candidate was refit from the operator's model or a refit of it: none was superseded
+    assert ad["candidates"] == 3 and not any(d["reason"].startswith("superseded") for d in ad["decisions"])
+    assert ad["accepted"] >= 1, [d["reason"] for d in ad["decisions"]]
+    assert [s["model_version"] for s in ad["swaps"]] == list(range(2, 2 + len(ad["swaps"])))
+    parent = other["id"]
+    for mid in ad["model_ids"]:
+        m = api.get(f"/models/{mid}").json()
+        assert m["params"]["parent_model_id"] == parent and m["params"]["experiment_id"] == exp
+        parent = mid
 
 
 @pytest.mark.parametrize(
