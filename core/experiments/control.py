@@ -315,7 +315,8 @@ class ForkPoint:
     """A simulated run just before the step that applies a model swap (copies: stepping them changes nothing of
     the run). plant / planner: deep copies, the plant before the step's measurement; model: the model the step
     swaps in, version its model version; k: the row, t: run time (s) of the step; the rest as the runner steps:
-    reference, control_dt (s), horizon (model steps), model_dt (s), preview, t_start (the plant time of t = 0)."""
+    reference, control_dt (s), horizon (model steps), model_dt (s), preview, t_start (the plant time of t = 0),
+    duration (s: the run's length; a branch ends where the run would)."""
 
     plant: Any
     planner: Any
@@ -329,6 +330,7 @@ class ForkPoint:
     model_dt: float
     preview: bool
     t_start: float
+    duration: float = float("inf")
 
 
 def run_branch(
@@ -336,7 +338,7 @@ def run_branch(
 ) -> dict[str, np.ndarray]:
     """Step a copy of the forked run on for ``seconds`` (s) of run time, the planner rolling out ``model`` (None:
     the model the planner had before the swap), as the simulated runner steps (measure, plan, step the plant by
-    control_dt). Copies the point's plant and planner again, so one point serves several branches. reseed: draw
+    control_dt; no further than the run's ``duration``, as the run itself would). Copies the point's plant and planner again, so one point serves several branches. reseed: draw
     the planner's random numbers from this seed instead of the run's (the same state and sensor noise, other
     planner draws: the spread of the closed loop itself); the planner must have a ``generator``. Returns
     ``{"t": (n,) s, "ref": (n, 2) rad, "q": (n, 2) rad (true angles where the plant has them, else measured),
@@ -358,6 +360,8 @@ def run_branch(
     ts, refs, qs, us = [], [], [], []
     for i in range(n):
         t = plant.t - point.t_start
+        if i > 0 and t > point.duration - point.control_dt / 2:  # the runner's own end-of-run test
+            break
         x_meas = np.asarray(plant.measure().x, dtype=float)
         if i == 0 and model is not None:
             planner = with_model(planner, model, x_meas)

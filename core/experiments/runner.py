@@ -799,9 +799,8 @@ def _stepped_loop(
                 if ahead > 0:
                     time.sleep(ahead)
         if control is not None and control.fork_sinks and not realtime:
-            _fork(
-                control, plant, controller, reference, k, t, t_start, control_dt, horizon, model_dt, preview
-            )
+            _fork(control, plant, controller, reference, k, t, t_start, control_dt, horizon, model_dt, preview,
+                  duration)  # fmt: skip
         x_meas = np.asarray(plant.measure().x, dtype=float)
         goal = reference.goal(t, horizon, model_dt, preview=preview)
         if mark is not None:
@@ -861,6 +860,7 @@ def _fork(
     horizon: int,
     model_dt: float,
     preview: bool,
+    duration: float = float("inf"),
 ) -> None:
     """Hand the fork sinks a :class:`~core.experiments.control.ForkPoint` if this step applies a model swap."""
     pending = control.pending_model()
@@ -873,7 +873,8 @@ def _fork(
     planner = getattr(controller, "planner", controller)
     point = ForkPoint(plant=copy.deepcopy(plant), planner=copy.deepcopy(planner), model=pending[0],
                       version=pending[1], k=k, t=t, reference=reference, control_dt=control_dt, horizon=horizon,
-                      model_dt=model_dt, preview=preview, t_start=t_start)  # fmt: skip
+                      model_dt=model_dt, preview=preview, t_start=t_start,
+                      duration=duration)  # fmt: skip
     for sink in control.fork_sinks:
         sink(point)
 

@@ -142,6 +142,9 @@ def test_a_fork_at_a_swap_branches_from_the_run_s_own_state_and_changes_nothing_
     np.testing.assert_allclose(kept["u"], unswapped.u[12:22], rtol=0, atol=1e-9)
     assert np.abs(kept["u"] - with_swap["u"]).max() > 1.0  # the models differ, and so do the commands (kPa)
     np.testing.assert_allclose(run_branch(pt, other, 0.2)["u"], with_swap["u"], rtol=0, atol=0)
+    tail = run_branch(pt, other, 1.0)  # longer than the run has left: it ends where the run ended
+    assert pt.duration == pytest.approx(0.6) and len(tail["t"]) == len(forked.t) - 12
+    np.testing.assert_allclose(tail["u"], forked.u[12:], rtol=0, atol=1e-9)
 
 
 def test_a_reseeded_branch_starts_from_the_same_state_with_other_planner_draws() -> None:

@@ -228,18 +228,22 @@ def test_a_pipeline_with_adapt_runs_the_adaptation_experiment_with_its_stages_ar
     refit = {"window_s": 4.0, "holdout_s": 2.5, "min_data_s": 3.0, "every_s": 1.5, "latency_s": 0.5,
              "stages": [{"horizon": 5, "epochs": 2}], "windows_per_epoch": 128, "margin": 0.0,
              "original_bound": 100.0}  # fmt: skip
-    drift = {"stiffness": {"start_s": 0.5, "duration_s": 1.0, "scale": 2.0}}
+    drift = {"stiffness": {"start_s": 0.5, "duration_s": 0.0, "scale": 2.0},
+             "payload": {"start_s": 0.5, "duration_s": 0.0, "mass_kg": 0.5}}  # fmt: skip
     body = _post(api, "/pipelines", {"preset": "smoke", "seed": 0, "adapt": {"drift": drift, "refit": refit,
                                                                              "steps": {"n": 3, "hold_s": 2.0}}})  # fmt: skip
     _done(api, body)
     rec = api.get(f"/pipelines/{body['id']}").json()
     m = rec["metrics"]
     assert m["candidates"] >= 1 and m["accepted"] == m["swaps"] <= m["candidates"]
+    assert m["accepted"] >= 1, m  # the hard drift and the loose gate: a refit child record below
     assert all(m[f"after_drift.{r}"] > 0 for r in ("frozen", "adaptive", "offline"))
     names = {a["name"] for a in api.get(f"/pipelines/{body['id']}/artifacts").json()}
     assert {"adapt.json", "adapt.md", "stages.json", "timeseries/adapt_adaptive.csv"} <= names
     adapt = json.loads(api.get(f"/pipelines/{body['id']}/artifacts/adapt.json").content)
     assert adapt["drift"]["stiffness"]["scale"] == 2.0 and adapt["candidates"] == m["candidates"]
+    # each swap's paired branch with the swapped-in model repeats the run's own next second (to its end)
+    assert len(adapt["swaps"]) == m["swaps"] and all(s["paired_check"] < 1e-6 for s in adapt["swaps"])
     stages = json.loads(api.get(f"/pipelines/{body['id']}/artifacts/stages.json").content)
     assert [s["state"] for s in stages["stages"]] == ["done"] * len(stages["stages"])
     keys = [s["key"] for s in stages["stages"]]
@@ -248,8 +252,14 @@ def test_a_pipeline_with_adapt_runs_the_adaptation_experiment_with_its_stages_ar
               for i in rec["children"]["models"]}  # fmt: skip
     assert {"surrogate", "combined", "combined_drifted"} <= set(models)
     assert models["combined_drifted"]["base_model_id"] == models["surrogate"]["id"]
-    refits = [v for k, v in models.items() if k.startswith("refit_")]
-    assert len(refits) == m["accepted"] and all(v["params"]["parent_model_id"] for v in refits)
+    refits = sorted((v for k, v in models.items() if k.startswith("refit_")), key=lambda v: v["id"])
+    assert len(refits) == m["accepted"]
+    parent = models["combined"]["id"]  # a chain from the pre-drift model, each on the N_sim and data under it
+    for v in refits:
+        assert v["kind"] == "combined" and "refit" in v["tags"] and v["params"]["parent_model_id"] == parent
+        assert v["base_model_id"] == models["surrogate"]["id"] and v["params"]["candidate"] >= 1
+        assert v["metrics"]["recent_error"] <= v["metrics"]["current_recent_error"]  # margin 0: not worse
+        parent = v["id"]
     exps = {api.get(f"/experiments/{i}").json()["name"]: api.get(f"/experiments/{i}").json()
             for i in rec["children"]["experiments"]}  # fmt: skip
     assert set(exps) == {"adapt_frozen", "adapt_adaptive", "adapt_offline"}
