@@ -305,12 +305,15 @@ def _one(role: str, spec: dict[str, Any], model: Any, ref: RandomStepsSpec, p: A
 NEXT_S = 1.0
 
 
-#: Seed of the ``frozen_reseeded`` branch's planner draws: this + the swap's row.
+#: Seed of the ``frozen_reseeded`` branch's planner draws: this + the swap's row (draw j of ``swap_draws`` and
+#: ``frozen_draws``: j × this + the row).
 RESEED = 1_000_003
+#: Planner draws per model in the paired swap check's expected next second (the run's own draws and this − 1 more).
+PAIRED_DRAWS = 4
 
 
 def paired_next_second(
-    point: Any, frozen: Any, offline: Any = None, seconds: float = NEXT_S
+    point: Any, frozen: Any, offline: Any = None, seconds: float = NEXT_S, draws: int = PAIRED_DRAWS
 ) -> dict[str, Any]:
     """The swap goal from the same state: the next ``seconds`` (s) after a swap's step, stepped from copies of the
     run just before it (:class:`~core.experiments.control.ForkPoint`: the same plant state, sensor noise and
@@ -318,8 +321,12 @@ def paired_next_second(
     replaces (``kept``), with the run's first model ``frozen`` (``frozen``), with ``frozen`` again but other
     planner draws (``frozen_reseeded``, seed :data:`RESEED` + the row: how far two runs of one model part in a
     second from one state) and, if given, with the model retrained offline on the drifted rig (``offline``).
+    With ``draws`` > 1 the swapped-in and the frozen model also run with ``draws`` − 1 further planner draws each
+    (seeds j × :data:`RESEED` + the row, j = 1, 2, ...): ``swap_draws`` and ``frozen_draws`` list each model's
+    ``draws`` seconds, the run's own draws first (so ``frozen_draws[1]`` is ``frozen_reseeded``), and their means
+    compare what each model does from that state in expectation rather than in one draw of a chaotic closed loop.
     Returns ``{"step", "t", "model_version", <branch>: mean tracking error (rad, true angles) over those
-    seconds}``."""
+    seconds, "swap_draws", "frozen_draws"}``."""
     from core.experiments.control import run_branch
 
     out: dict[str, Any] = {"step": point.k, "t": point.t, "model_version": point.version}
@@ -328,9 +335,17 @@ def paired_next_second(
                                                                                RESEED + point.k)]  # fmt: skip
     if offline is not None:
         branches.append(("offline", offline, None))
+    for j in range(1, draws):
+        branches.append((f"swap_{j}", point.model, j * RESEED + point.k))
+        if j > 1:
+            branches.append((f"frozen_{j}", frozen, j * RESEED + point.k))
     for name, model, reseed in branches:
         b = run_branch(point, model, seconds, reseed=reseed)
         out[name] = float(np.linalg.norm(b["ref"] - b["q"], axis=1).mean())
+    if draws > 1:
+        out["swap_draws"] = [out["swap"], *(out.pop(f"swap_{j}") for j in range(1, draws))]
+        out["frozen_draws"] = [out["frozen"], out["frozen_reseeded"],
+                               *(out.pop(f"frozen_{j}") for j in range(2, draws))]  # fmt: skip
     return out
 
 
@@ -451,6 +466,13 @@ def _summary(results: dict[str, Any], metrics: dict[str, Any], log: list[dict[st
                 sw["paired_spread"] = _ratio(fk["frozen_reseeded"], fk["frozen"])
             if "offline" in fk:  # what the model retrained offline on the drifted rig does in that second
                 sw["paired_offline_ratio"] = _ratio(fk["offline"], fk["frozen"])
+            if (
+                "swap_draws" in fk
+            ):  # the expected next second of each model from that state, over planner draws
+                sw["paired_draws"] = {"swap": list(fk["swap_draws"]), "frozen": list(fk["frozen_draws"])}
+                sw["paired_mean_ratio"] = _ratio(
+                    float(np.mean(fk["swap_draws"])), float(np.mean(fk["frozen_draws"]))
+                )
             sw["paired_check"] = abs(fk["swap"] - a)  # the swap branch repeats the run: 0 up to rounding
         swaps.append(sw)
     stretches = drift_stretches(results, d.end_s())
@@ -472,6 +494,8 @@ def _summary(results: dict[str, Any], metrics: dict[str, Any], log: list[dict[st
         "paired_over_margin": sum(1 for s in swaps if s.get("paired_ratio", 0.0) > 1.0 + rc.margin),
         "paired_spread_over_margin": sum(1 for s in swaps if s.get("paired_spread", 0.0) > 1.0 + rc.margin),
         "paired_offline_over_margin": sum(1 for s in swaps if s.get("paired_offline_ratio", 0.0) > 1.0 + rc.margin),
+        "worst_paired_mean_ratio": _worst(swaps, "paired_mean_ratio"),
+        "paired_mean_over_margin": sum(1 for s in swaps if s.get("paired_mean_ratio", 0.0) > 1.0 + rc.margin),
         "base_rate": base_rate(results, d.end_s(), rc.margin),
         "candidates": len(log),
         "accepted": sum(1 for h in log if h["decision"]["accepted"]),
@@ -529,6 +553,13 @@ def adapt_markdown(r: dict[str, Any]) -> str:
             f"{r.get('paired_spread_over_margin', 'n/a')}; in which the offline-retrained model was: "
             f"{r.get('paired_offline_over_margin', 'n/a')}."
         )
+        if "worst_paired_mean_ratio" in r and r["swaps"] and "paired_draws" in r["swaps"][0]:
+            k = len(r["swaps"][0]["paired_draws"]["swap"])
+            lines.append(
+                f"In expectation over {k} planner draws of each model from each swap's state, the worst next second "
+                f"with the swapped-in model / with the frozen model: **{r['worst_paired_mean_ratio']:.2f}**; swaps "
+                f"over the margin: {r['paired_mean_over_margin']} of {len(r['swaps'])}."
+            )
     lines.append("")
     st = r.get("stretches")
     if st:

@@ -95,6 +95,80 @@ def test_the_summary_joins_each_swap_with_its_branches_from_the_same_state() -> 
     assert "paired" not in _summary(results, metrics, [], DRIFT, DEFAULT_REFIT)["swaps"][0]
 
 
+def test_the_summary_reads_the_spread_the_offline_branch_and_the_expected_next_second() -> None:
+    """Per swap: the frozen model's own spread (other planner draws), the offline model's second, and the mean
+    over planner draws of each model; the counts over the margin (5 %)."""
+    n = 400
+    swaps = [{"kind": "model", "step": 250, "t": 5.0, "candidate": 2, "model_version": 1},
+             {"kind": "model", "step": 300, "t": 6.0, "candidate": 3, "model_version": 2}]  # fmt: skip
+    results = {"frozen": _result(np.full(n, 0.2)), "adaptive": _result(np.full(n, 0.3), swaps),
+               "offline": _result(np.full(n, 0.2))}  # fmt: skip
+    metrics = {r: {"mean_error_after_drift": 0.3} for r in results}
+    forks = [{"step": 250, "t": 5.0, "model_version": 1, "swap": 0.3, "kept": 0.3, "frozen": 0.2,
+              "frozen_reseeded": 0.22, "offline": 0.1, "swap_draws": [0.3, 0.1, 0.1, 0.1],
+              "frozen_draws": [0.2, 0.22, 0.2, 0.18]},
+             {"step": 300, "t": 6.0, "model_version": 2, "swap": 0.3, "kept": 0.3, "frozen": 0.3,
+              "frozen_reseeded": 0.3, "offline": 0.4, "swap_draws": [0.3, 0.4, 0.4, 0.5],
+              "frozen_draws": [0.3, 0.3, 0.3, 0.3]}]  # fmt: skip
+    s = _summary(results, metrics, [], DRIFT, DEFAULT_REFIT, forks)
+    a, b = s["swaps"]
+    assert a["paired_ratio"] == pytest.approx(1.5) and a["paired_spread"] == pytest.approx(1.1)
+    assert a["paired_offline_ratio"] == pytest.approx(0.5)
+    assert a["paired_mean_ratio"] == pytest.approx(
+        0.15 / 0.2
+    )  # worse in the run's own draw, better in expectation
+    assert a["paired_draws"] == {"swap": [0.3, 0.1, 0.1, 0.1], "frozen": [0.2, 0.22, 0.2, 0.18]}
+    assert b["paired_mean_ratio"] == pytest.approx(0.4 / 0.3) and b["paired_offline_ratio"] == pytest.approx(
+        4 / 3
+    )
+    assert (s["paired_over_margin"], s["paired_spread_over_margin"], s["paired_offline_over_margin"]) == (
+        1,
+        1,
+        1,
+    )
+    assert s["paired_mean_over_margin"] == 1 and s["worst_paired_mean_ratio"] == pytest.approx(4 / 3)
+    dec = {"accepted": True, "candidate_recent": 0.05, "current_recent": 0.08, "candidate_original": 0.1,
+           "original_bound": 0.3}  # fmt: skip
+    refits = [{"number": c, "t_request": 4.0, "t_answer": 5.0, "decision": dec} for c in (2, 3)]
+    md = adapt_markdown({**_report(), **s, "refits": refits})
+    assert "In expectation over 4 planner draws" in md and "**1.33**; swaps over the margin: 1 of 2" in md
+    assert (
+        "0.3000 / 0.3000 / 0.2000 / 0.2200 / 0.1000" in md
+    )  # swapped in / replaced / frozen / reseeded / offline
+
+
+def test_the_paired_branches_pair_their_planner_draws() -> None:
+    """From a real fork: the swap branch repeats the run, each model's draws are listed the run's own first, and
+    the draws are seeded alike for both models — with the swapped-in model as the 'frozen' one, both lists are
+    the same seconds."""
+    from core.experiments.adapt import paired_next_second
+    from core.experiments.control import ForkPoint, RunControl
+    from tests.experiments.conftest import RelaxModel
+    from tests.experiments.test_control import TriggerPlant, _run
+
+    other = RelaxModel(gain=0.006)
+    control = RunControl()
+    points: list[ForkPoint] = []
+    control.add_fork_sink(points.append)
+    res, _ = _run(control, TriggerPlant({12: lambda: control.swap_model(other, label="model 2")}))
+    (pt,) = points
+    own = float(np.linalg.norm(res.ref[12:22] - res.q[12:22], axis=1).mean())
+    out = paired_next_second(pt, RelaxModel(), seconds=0.2, draws=3)
+    assert (
+        out["swap"] == pytest.approx(own, abs=1e-12)
+        and len(out["swap_draws"]) == len(out["frozen_draws"]) == 3
+    )
+    assert out["swap_draws"][0] == out["swap"] and out["frozen_draws"][:2] == [
+        out["frozen"],
+        out["frozen_reseeded"],
+    ]
+    assert len(set(out["swap_draws"])) == 3  # other draws, other seconds
+    same = paired_next_second(pt, other, seconds=0.2, draws=3)
+    assert same["swap_draws"] == same["frozen_draws"] and "offline" not in same
+    single = paired_next_second(pt, other, seconds=0.2, draws=1)
+    assert "swap_draws" not in single and single["swap"] == same["swap"]
+
+
 def test_the_chance_level_counts_every_window_after_the_drift() -> None:
     """Every 0.25 s a 1 s window from the drift's end (4 s) on; a window is over the margin when the run's mean
     error in it exceeds (1 + margin) × the frozen run's."""
@@ -131,6 +205,14 @@ def test_the_stretches_after_the_drift_and_its_two_halves() -> None:
     s = _summary(results, metrics, [], DRIFT, DEFAULT_REFIT)
     assert s["second_half_adaptive_vs_offline"] == pytest.approx(2.0)
     assert s["second_half_adaptive_vs_frozen_reduction"] == pytest.approx(1 - second / 0.4)
+
+
+def _report() -> dict:  # type: ignore[type-arg]
+    m = {k: 0.1 for k in ("itae", "mean_error", "median_error", "std_error", "mean_error_before_drift",
+                          "mean_error_during_drift", "mean_error_after_drift")}  # fmt: skip
+    return {"preset": "quick", "seed": 0, "rig": {"plant": "rig"}, "drift": DRIFT.model_dump(mode="json"),
+            "drift_starts": DRIFT.resolved_starts(), "drift_end_s": DRIFT.end_s(),
+            "experiments": {"frozen": m, "adaptive": m, "offline": m}, "refits": []}  # fmt: skip
 
 
 def test_the_report_lists_every_candidate_and_the_swap() -> None:
