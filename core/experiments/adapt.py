@@ -329,23 +329,19 @@ def paired_next_second(
     seconds, "swap_draws", "frozen_draws"}``."""
     from core.experiments.control import run_branch
 
-    out: dict[str, Any] = {"step": point.k, "t": point.t, "model_version": point.version}
-    branches: list[tuple[str, Any, int | None]] = [("swap", point.model, None), ("kept", None, None),
-                                                   ("frozen", frozen, None), ("frozen_reseeded", frozen,
-                                                                               RESEED + point.k)]  # fmt: skip
-    if offline is not None:
-        branches.append(("offline", offline, None))
-    for j in range(1, draws):
-        branches.append((f"swap_{j}", point.model, j * RESEED + point.k))
-        if j > 1:
-            branches.append((f"frozen_{j}", frozen, j * RESEED + point.k))
-    for name, model, reseed in branches:
+    def second(model: Any, reseed: int | None = None) -> float:
         b = run_branch(point, model, seconds, reseed=reseed)
-        out[name] = float(np.linalg.norm(b["ref"] - b["q"], axis=1).mean())
+        return float(np.linalg.norm(b["ref"] - b["q"], axis=1).mean())
+
+    seeds = [None, *(j * RESEED + point.k for j in range(1, max(draws, 2)))]  # the run's own draws first
+    swap = [second(point.model, r) for r in seeds[:draws]]
+    frozen_d = [second(frozen, r) for r in seeds]
+    out: dict[str, Any] = {"step": point.k, "t": point.t, "model_version": point.version, "swap": swap[0],
+                           "kept": second(None), "frozen": frozen_d[0], "frozen_reseeded": frozen_d[1]}  # fmt: skip
+    if offline is not None:
+        out["offline"] = second(offline)
     if draws > 1:
-        out["swap_draws"] = [out["swap"], *(out.pop(f"swap_{j}") for j in range(1, draws))]
-        out["frozen_draws"] = [out["frozen"], out["frozen_reseeded"],
-                               *(out.pop(f"frozen_{j}") for j in range(2, draws))]  # fmt: skip
+        out["swap_draws"], out["frozen_draws"] = swap, frozen_d
     return out
 
 
@@ -454,7 +450,7 @@ def _summary(results: dict[str, Any], metrics: dict[str, Any], log: list[dict[st
         a, f = float(err_a[sel_a].mean()), float(err_f[sel_f].mean())
         sw = {"t": ts, "step": ev["step"], "candidate": ev.get("candidate"), "model_version":
               ev.get("model_version"), "next_second_adaptive": a, "next_second_frozen": f,
-              "next_second_ratio": a / f if f > 0 else float("nan")}  # fmt: skip
+              "next_second_ratio": _ratio(a, f)}  # fmt: skip
         fk = by_step.get(ev["step"])
         if fk is not None:
             sw["paired"] = {

@@ -154,6 +154,12 @@ class RunControl:
         with self._lock:
             return self._model_now, self.model_version, dict(self._model_info)
 
+    def _model_applied(self, change: _Change) -> None:
+        """The loop applied the model swap ``change``: what :meth:`current_model` answers from now on."""
+        with self._lock:
+            self.model_version = change.version
+            self._model_now, self._model_info = change.model, dict(change.info)
+
     def add_fork_sink(self, fn: Any) -> None:
         """Have ``fn(point)`` called on the loop's thread with a :class:`ForkPoint` before each step of a simulated run
         that applies a model swap (the plant and the planner copied; the run itself is not touched)."""
@@ -264,9 +270,7 @@ class LiveController:
         if change.kind == "model":
             self._planner = with_model(old, change.model, x_meas, self._device)
             self._model = change.model
-            with c._lock:
-                c.model_version = change.version
-                c._model_now, c._model_info = change.model, dict(change.info)
+            c._model_applied(change)
         else:
             taken = getattr(old, "apply_settings", None)
             in_place = bool(callable(taken) and taken(change.config))

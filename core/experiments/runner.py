@@ -860,7 +860,7 @@ def _fork(
     horizon: int,
     model_dt: float,
     preview: bool,
-    duration: float = float("inf"),
+    duration: float,
 ) -> None:
     """Hand the fork sinks a :class:`~core.experiments.control.ForkPoint` if this step applies a model swap."""
     pending = control.pending_model()
