@@ -27,7 +27,7 @@ import numpy as np
 from core.data.format import Dataset, Run
 from core.experiments.parts import json_default
 from core.experiments.presets import get_preset
-from core.experiments.references import RandomStepsSpec
+from core.experiments.references import RandomStepsSpec, make_reference
 from core.learning.config import Stage
 from core.learning.refit import GATE_HORIZON_S, RefitConfig
 from core.plants.registry import PlantContext
@@ -284,12 +284,13 @@ def _one(role: str, spec: dict[str, Any], model: Any, ref: RandomStepsSpec, p: A
 
     control = RunControl()
     worker = RefitWorker(orig_train, orig_val, rc, base_config=p.error, first_original=first)
-    adapter = OnlineAdapter(control, model, worker, rc, p.control_dt)
+    adapter = OnlineAdapter(control, model, worker, rc, p.control_dt, reference=make_reference(ref))
     control.add_row_sink(adapter.on_row)
     control.add_fork_sink(lambda point: forks.append(paired_next_second(point, model, offline)))
     try:
         res = _run(role, spec, model, ref, p, seed, device, bundle, context, progress, _experiment, control)
     finally:
+        adapter.close()
         worker.close()
     adapter_log.extend(adapter.history)
     pids.update({"control": os.getpid(), **{f"refit_{h['number']}": h["pid"] for h in adapter.history}})
@@ -310,11 +311,15 @@ NEXT_S = 1.0
 RESEED = 1_000_003
 #: Planner draws per model in the paired swap check's expected next second (the run's own draws and this − 1 more).
 PAIRED_DRAWS = 4
+#: The paired check's longer window (s): each draw's next two seconds too, which hold a reference step's transient
+#: wherever in a 2 s hold the swap fell (so a swap deferred to a settled moment is still scored over a transient).
+LONG_S = 2.0
 
 
 def paired_next_second(
-    point: Any, frozen: Any, offline: Any = None, seconds: float = NEXT_S, draws: int = PAIRED_DRAWS
-) -> dict[str, Any]:
+    point: Any, frozen: Any, offline: Any = None, seconds: float = NEXT_S, draws: int = PAIRED_DRAWS,
+    long_s: float = LONG_S,
+) -> dict[str, Any]:  # fmt: skip
     """The swap goal from the same state: the next ``seconds`` (s) after a swap's step, stepped from copies of the
     run just before it (:class:`~core.experiments.control.ForkPoint`: the same plant state, sensor noise and
     planner draws) — with the model swapped in (``swap``, which must repeat the run itself), with the model it
@@ -325,23 +330,32 @@ def paired_next_second(
     (seeds j × :data:`RESEED` + the row, j = 1, 2, ...): ``swap_draws`` and ``frozen_draws`` list each model's
     ``draws`` seconds, the run's own draws first (so ``frozen_draws[1]`` is ``frozen_reseeded``), and their means
     compare what each model does from that state in expectation rather than in one draw of a chaotic closed loop.
-    Returns ``{"step", "t", "model_version", <branch>: mean tracking error (rad, true angles) over those
-    seconds, "swap_draws", "frozen_draws"}``."""
+    Each branch runs max(``seconds``, ``long_s``) s; its first ``seconds`` are the figures above (the same as a
+    branch of ``seconds``: the steps are deterministic), and ``swap_draws_long`` / ``frozen_draws_long`` are the
+    draws' means over all ``long_s``. Returns ``{"step", "t", "model_version", <branch>: mean tracking error
+    (rad, true angles) over those seconds, "swap_draws", "frozen_draws", "long_s", "swap_draws_long",
+    "frozen_draws_long"}``."""
     from core.experiments.control import run_branch
 
-    def second(model: Any, reseed: int | None = None) -> float:
-        b = run_branch(point, model, seconds, reseed=reseed)
-        return float(np.linalg.norm(b["ref"] - b["q"], axis=1).mean())
+    n = max(1, round(seconds / point.control_dt))
+
+    def both(model: Any, reseed: int | None = None) -> tuple[float, float]:
+        b = run_branch(point, model, max(seconds, long_s), reseed=reseed)
+        e = np.linalg.norm(b["ref"] - b["q"], axis=1)
+        return float(e[:n].mean()), float(e.mean())
 
     seeds = [None, *(j * RESEED + point.k for j in range(1, max(draws, 2)))]  # the run's own draws first
-    swap = [second(point.model, r) for r in seeds[:draws]]
-    frozen_d = [second(frozen, r) for r in seeds]
-    out: dict[str, Any] = {"step": point.k, "t": point.t, "model_version": point.version, "swap": swap[0],
-                           "kept": second(None), "frozen": frozen_d[0], "frozen_reseeded": frozen_d[1]}  # fmt: skip
+    swap = [both(point.model, r) for r in seeds[:draws]]
+    frozen_d = [both(frozen, r) for r in seeds]
+    out: dict[str, Any] = {"step": point.k, "t": point.t, "model_version": point.version, "swap": swap[0][0],
+                           "kept": both(None)[0], "frozen": frozen_d[0][0],
+                           "frozen_reseeded": frozen_d[1][0]}  # fmt: skip
     if offline is not None:
-        out["offline"] = second(offline)
+        out["offline"] = both(offline)[0]
     if draws > 1:
-        out["swap_draws"], out["frozen_draws"] = swap, frozen_d
+        out["swap_draws"], out["frozen_draws"] = [a for a, _ in swap], [a for a, _ in frozen_d]
+        out["long_s"] = max(seconds, long_s)
+        out["swap_draws_long"], out["frozen_draws_long"] = [b for _, b in swap], [b for _, b in frozen_d]
     return out
 
 
@@ -469,6 +483,17 @@ def _summary(results: dict[str, Any], metrics: dict[str, Any], log: list[dict[st
                 sw["paired_mean_ratio"] = _ratio(
                     float(np.mean(fk["swap_draws"])), float(np.mean(fk["frozen_draws"]))
                 )
+            if (
+                "swap_draws_long" in fk
+            ):  # the same over the longer window (a transient in it wherever the swap fell)
+                sw["paired_long_s"] = fk["long_s"]
+                sw["paired_draws_long"] = {
+                    "swap": list(fk["swap_draws_long"]),
+                    "frozen": list(fk["frozen_draws_long"]),
+                }
+                sw["paired_mean_ratio_long"] = _ratio(
+                    float(np.mean(fk["swap_draws_long"])), float(np.mean(fk["frozen_draws_long"]))
+                )
             sw["paired_check"] = abs(fk["swap"] - a)  # the swap branch repeats the run: 0 up to rounding
         swaps.append(sw)
     stretches = drift_stretches(results, d.end_s())
@@ -492,6 +517,13 @@ def _summary(results: dict[str, Any], metrics: dict[str, Any], log: list[dict[st
         "paired_offline_over_margin": sum(1 for s in swaps if s.get("paired_offline_ratio", 0.0) > 1.0 + rc.margin),
         "worst_paired_mean_ratio": _worst(swaps, "paired_mean_ratio"),
         "paired_mean_over_margin": sum(1 for s in swaps if s.get("paired_mean_ratio", 0.0) > 1.0 + rc.margin),
+        "worst_paired_mean_ratio_long": _worst(swaps, "paired_mean_ratio_long"),
+        "paired_mean_over_margin_long": sum(
+            1 for s in swaps if s.get("paired_mean_ratio_long", 0.0) > 1.0 + rc.margin
+        ),
+        "paired_long_s": LONG_S,
+        "deferred": [{k: h.get(k) for k in ("number", "t_answer", "t_swap", "deferred_s", "settled")}
+                     for h in log if "t_swap" in h],
         "base_rate": base_rate(results, d.end_s(), rc.margin),
         "candidates": len(log),
         "accepted": sum(1 for h in log if h["decision"]["accepted"]),
@@ -556,6 +588,20 @@ def adapt_markdown(r: dict[str, Any]) -> str:
                 f"with the swapped-in model / with the frozen model: **{r['worst_paired_mean_ratio']:.2f}**; swaps "
                 f"over the margin: {r['paired_mean_over_margin']} of {len(r['swaps'])}."
             )
+        if "worst_paired_mean_ratio_long" in r and r["swaps"] and "paired_draws_long" in r["swaps"][0]:
+            lines.append(
+                f"The same over the next {float(r['paired_long_s']):g} s (a reference step's transient in it "
+                f"wherever the swap fell): worst **{r['worst_paired_mean_ratio_long']:.2f}**; swaps over the margin: "
+                f"{r['paired_mean_over_margin_long']} of {len(r['swaps'])}."
+            )
+    if r.get("deferred"):
+        dfs = [float(x["deferred_s"]) for x in r["deferred"]]
+        lines.append(
+            f"Swaps deferred to a settled moment of the reference (`swap_settled_s` "
+            f"{r.get('refit', {}).get('swap_settled_s')}): {sum(1 for x in dfs if x > 1e-9)} of {len(dfs)}, by "
+            f"{max(dfs):.2f} s at most; {sum(1 for x in r['deferred'] if not x['settled'])} swapped in unsettled "
+            f"after waiting every_s."
+        )
     lines.append("")
     st = r.get("stretches")
     if st:

@@ -23,6 +23,10 @@ The pieces, in the order the data flows:
   sends a request; when the answer comes it records the candidate and the gate decision as an event
   (``RunControl.record_event("refit", ...)``) and, if accepted, hot-swaps it (``RunControl.swap_model``: between
   two controller steps, warm start kept).
+- **Settled swaps** (``RefitConfig.swap_settled_s`` = s, off by default): an accepted candidate waits for the
+  first step at which the run's reference has held still over the last s and holds over the next s/2 (at most
+  ``every_s``), so that no model is swapped in during a transient (docs/learning.md, 24 Dec: every swap over the
+  swap goal's margin was swapped in as a new reference step began).
 - **Probation** (``RefitConfig.probation``, off by default: measured no better, docs/learning.md): the gate judges a candidate on data it was not trained
   on, but measured under another model's control. So after a swap the next request waits until ``holdout_s`` of
   data were measured under the new model, and carries the model it replaced: the worker first compares the two
@@ -105,6 +109,15 @@ class RefitConfig(BaseModel):
         description="Open-loop horizon of the gate's angle error (s; every 0.02 s model step of it averaged): 2, "
         "the paper's open-loop measure; the planner's own horizon (T·dt, 0.1 s at the presets) scores the "
         "predictions the controller acts on",
+    )
+    swap_settled_s: float | None = Field(
+        None,
+        gt=0,
+        le=60,
+        description="None: an accepted candidate is swapped in when it is answered; s: it waits for a settled "
+        "moment of the reference — held still over the last s and the next s/2 (no model swap inside a transient, "
+        "as in bumpless transfer; the adapter needs the run's reference) — but at most every_s; no request is sent "
+        "while it waits",
     )
     probation: bool = Field(
         False,
@@ -409,7 +422,8 @@ class OnlineAdapter:
     on_answer: called on the loop's thread with (the history entry, the candidate) after each answer was recorded
     and, if accepted, queued for the swap (keep it O(1): e.g. hand an accepted candidate to a recorder thread);
     on_follow: called on the loop's thread with the entry of :attr:`followed` when the adapter takes up a swap it
-    did not ask for.
+    did not ask for; reference: the run's :class:`~core.experiments.references.Reference` (run time, the rows'
+    ``t``), needed for ``cfg.swap_settled_s``.
 
     A model swapped in by anyone else (an operator's hot swap over the API or the live view) is followed: from
     the first row it ran, the next refit starts from, and is gated against, that model (a ``followed`` event and
@@ -425,9 +439,14 @@ class OnlineAdapter:
         control_dt: float,
         on_answer: Any = None,
         on_follow: Any = None,
+        reference: Any = None,
     ) -> None:
+        if cfg.swap_settled_s is not None and reference is None:
+            raise ValueError("reference: swap_settled_s needs the run's reference (when it holds still)")
         self.control, self.model, self.worker, self.cfg = control, model, worker, cfg
-        self.on_answer, self.on_follow = on_answer, on_follow
+        self.on_answer, self.on_follow, self.reference = on_answer, on_follow, reference
+        #: an accepted candidate waiting for a settled moment (swap_settled_s): (history entry, answer, replaced)
+        self._deferred: tuple[dict[str, Any], RefitAnswer, Any] | None = None
         self._own: set[int] = set()  # the model versions of this adapter's own swaps
         self._seen = 0
         #: One dict per swap by someone else that the adapter took up: t, model_version, source, model label, ….
@@ -452,6 +471,8 @@ class OnlineAdapter:
         self.buffer.append(t, x_meas, u)
         if self.control.model_version != self._seen:
             self._follow(rel)
+        if self._deferred is not None:
+            self._settle(float(t), rel)
         if self._pending is not None:
             req, fut = self._pending
             due = self.cfg.latency_s is not None and rel >= req.t_request + self.cfg.latency_s - 1e-9
@@ -464,6 +485,7 @@ class OnlineAdapter:
                 self._take(req, fut.result(), rel, self.buffer.total - 1)
         if (
             self._pending is None
+            and self._deferred is None
             and rel >= self._next_t - 1e-9
             and self.buffer.seconds >= self.cfg.min_data_s
         ):
@@ -487,6 +509,43 @@ class OnlineAdapter:
                                   **{k: v for k, v in entry.items() if k not in ("t", "model_version")})  # fmt: skip
         if self.on_follow is not None:
             self.on_follow(entry)
+        if self._deferred is not None:  # a candidate refit from the model just replaced: never swapped in
+            rec = self._deferred[0]
+            rec["decision"].update(accepted=False, gate_accepted=True,
+                                   reason=f"superseded while it waited for a settled moment: the run's model "
+                                          f"changed to version {version}")  # fmt: skip
+            rec["superseded"], self._deferred = True, None
+
+    def settled(self, t: float) -> bool:
+        """Whether the reference held still over [t − s, t + s/2] (s = ``cfg.swap_settled_s``; run time t, s)."""
+        s = float(self.cfg.swap_settled_s or 0.0)
+        ts = t + np.arange(-s, s / 2 + 1e-9, DT_MODEL)
+        q = np.asarray(self.reference.angles(ts), dtype=float)
+        return bool(np.ptp(q, axis=0).max() <= 1e-9)
+
+    def _settle(self, t: float, rel: float) -> None:
+        """Swap the waiting candidate in once the reference is settled, or once it waited ``every_s``."""
+        assert self._deferred is not None
+        rec, ans, replaced = self._deferred
+        waited = rel - rec["t_answer"]
+        is_settled = self.settled(t)
+        if not is_settled and waited < self.cfg.every_s - 1e-9:
+            return
+        self._deferred = None
+        rec.update(t_swap=rel, deferred_s=waited, settled=is_settled)
+        self._swap_in(rec, ans, replaced, rel)
+        self._next_t = max(self._next_t, rel)
+
+    def _swap_in(self, rec: dict[str, Any], ans: RefitAnswer, replaced: Any, rel: float) -> None:
+        rec["model_version"] = self.control.swap_model(
+            ans.candidate, label=f"refit {ans.number}", source="refit", candidate=ans.number,
+            t_request=ans.t_request, rollback=ans.rollback,
+        )  # fmt: skip
+        self._own.add(rec["model_version"])
+        self.model = ans.candidate
+        if self.cfg.probation:  # on probation: the next request once holdout_s ran under it
+            self._previous = replaced
+            self._next_t = max(self._next_t, rel + self.cfg.holdout_s)
 
     def _take(self, req: RefitRequest, ans: RefitAnswer, rel: float, step: int) -> None:
         decision = ans.decision.to_dict()
@@ -509,16 +568,11 @@ class OnlineAdapter:
         replaced = req.previous if ans.rollback else self.model
         if superseded:
             rec["superseded"] = True
+        elif ans.decision.accepted and self.cfg.swap_settled_s is not None:
+            self._deferred = (rec, ans, replaced)  # swapped in by _settle, from this row on
+            self._settle(float(self._t0 or 0.0) + rel, rel)
         elif ans.decision.accepted:
-            rec["model_version"] = self.control.swap_model(
-                ans.candidate, label=f"refit {ans.number}", source="refit", candidate=ans.number,
-                t_request=ans.t_request, rollback=ans.rollback,
-            )  # fmt: skip
-            self._own.add(rec["model_version"])
-            self.model = ans.candidate
-            if self.cfg.probation:  # on probation: the next request once holdout_s ran under it
-                self._previous = replaced
-                self._next_t = max(self._next_t, rel + self.cfg.holdout_s)
+            self._swap_in(rec, ans, replaced, rel)
         elif ans.rollback:  # the model on probation did worse than the one it replaced: that one again
             rec["model_version"] = self.control.swap_model(
                 replaced, label=f"rollback (refit {ans.number})", source="rollback", candidate=ans.number,
@@ -531,6 +585,9 @@ class OnlineAdapter:
             self.on_answer(rec, ans.candidate)
 
     def close(self) -> None:
+        if self._deferred is not None:  # the run ended while an accepted candidate waited: never swapped in
+            self._deferred[0]["not_swapped"] = "the run ended while it waited for a settled moment"
+            self._deferred = None
         if self._pending is not None:
             self._pending[1].cancel()
         self._pending = None

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import copy
 import os
+from concurrent.futures import Future
 
 import numpy as np
 import pytest
@@ -328,3 +329,93 @@ def test_the_gate_scores_at_its_configured_horizon(data: dict) -> None:
     )
     with pytest.raises(ValueError, match="gate_horizon_s"):
         rf.RefitConfig(gate_horizon_s=0.0)
+
+
+def test_a_settled_swap_waits_for_the_reference_to_hold_still_and_sends_no_request_meanwhile(
+    data: dict,
+) -> None:
+    """``swap_settled_s`` = 1: a candidate accepted as a reference step begins is swapped in at the first row at
+    which the reference held still over the last 1 s and holds over the next 0.5 s; no request is sent while it
+    waits, and the next one, from the swapped-in model, goes with the swap's row; a reference that never holds
+    still gets the swap after ``every_s``, marked unsettled; without the run's reference the option is refused by
+    name."""
+    good = data["model"]
+    cand = copy.deepcopy(good)
+    cfg = CFG.model_copy(update={"swap_settled_s": 1.0})
+    dec = rf.GateDecision(True, "accepted", 0.1, 0.2, 0.1, 0.1, 1.0, 0.05)
+
+    class Inbox:  # where the worker process would get the requests (it is tested for real above)
+        def __init__(self) -> None:
+            self.requests: list[tuple[float, rf.RefitRequest]] = []
+
+        def submit(self, req: rf.RefitRequest) -> Future:
+            self.requests.append((req.t_request, req))
+            return Future()  # never answered here
+
+    def run(ref: StepReference, t_answer: float, until: float) -> tuple[rf.OnlineAdapter, RunControl, list]:
+        control = RunControl()
+        adapter = rf.OnlineAdapter(control, good, worker=Inbox(), cfg=cfg, control_dt=0.02,  # type: ignore[arg-type]
+                                   reference=ref)  # fmt: skip
+        swapped_at = []
+        for k in range(round(until / 0.02) + 1):
+            t = 0.02 * k
+            if abs(t - t_answer) < 1e-9:
+                adapter._next_t = 0.0  # a request would be due at every row from now on
+                adapter._take(rf.RefitRequest(1, t - 1.0, good, data["recent"], 1),
+                              rf.RefitAnswer(1, t - 1.0, cand, dec, {}, 1), t, k)  # fmt: skip
+                if adapter._deferred is None:
+                    break
+            elif adapter._deferred is not None or t < t_answer:
+                adapter._next_t = adapter._next_t if t >= t_answer else 1e9  # none before the answer
+                adapter.on_row(t, np.zeros(8), np.zeros(4))
+                if adapter._deferred is None and t > t_answer:
+                    swapped_at.append(t)
+                    break
+        return adapter, control, swapped_at
+
+    steps = StepReference([[0.0, 0.0], [0.3, 0.0], [0.3, 0.4], [0.0, 0.4]], hold_s=2.0)  # steps at 2, 4, 6 s
+    adapter, control, swapped_at = run(steps, 4.0, 8.0)
+    assert swapped_at == [pytest.approx(5.0)]  # held still over [4, 5.5]; at 4.98 it had moved 0.98 s before
+    (change,) = control._take()
+    assert change.model is cand and adapter.model is cand
+    (h,) = adapter.history
+    assert h["t_swap"] == pytest.approx(5.0) and h["deferred_s"] == pytest.approx(1.0) and h["settled"]
+    assert adapter.settled(5.0) and not adapter.settled(4.98) and not adapter.settled(5.52)
+    inbox = adapter.worker
+    assert [t for t, _ in inbox.requests] == [pytest.approx(5.0)]  # type: ignore[attr-defined]
+    assert inbox.requests[0][1].model is cand  # type: ignore[attr-defined]
+    # answered in a settled moment: swapped in at once
+    adapter, control, _ = run(steps, 3.0, 8.0)
+    assert adapter.history[0]["deferred_s"] == 0.0 and [c.model for c in control._take()] == [cand]
+    # a reference that never holds still for 1.5 s: swapped in after every_s (2 s), unsettled
+    fast = StepReference([[0.1 * i, 0.0] for i in range(40)], hold_s=0.5)
+    adapter, control, swapped_at = run(fast, 4.0, 9.0)
+    assert swapped_at == [pytest.approx(4.0 + cfg.every_s)] and not adapter.history[0]["settled"]
+    with pytest.raises(ValueError, match="reference"):
+        rf.OnlineAdapter(RunControl(), good, worker=None, cfg=cfg, control_dt=0.02)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="swap_settled_s"):
+        rf.RefitConfig(swap_settled_s=0.0)
+
+
+def test_a_candidate_waiting_for_a_settled_moment_is_superseded_by_an_operator_s_swap(data: dict) -> None:
+    good = data["model"]
+    operator, cand = copy.deepcopy(good), copy.deepcopy(good)
+    control = RunControl()
+    ref = StepReference([[0.0, 0.0], [0.3, 0.0]], hold_s=4.0)  # a step at 4 s: not settled before 5 s
+    cfg = CFG.model_copy(update={"swap_settled_s": 1.0})
+    adapter = rf.OnlineAdapter(control, good, worker=None, cfg=cfg, control_dt=0.02, reference=ref)  # type: ignore[arg-type]
+    ctrl = control.wrap(NEMPC(good, PLANNER), model=good)
+    x, goal = np.zeros(8), REF.goal(0.0, PLANNER.horizon, PLANNER.dt)
+    adapter.on_row(0.0, x, np.zeros(4))
+    dec = rf.GateDecision(True, "accepted", 0.1, 0.2, 0.1, 0.1, 1.0, 0.05)
+    adapter._take(
+        rf.RefitRequest(1, 3.0, good, data["recent"], 1), rf.RefitAnswer(1, 3.0, cand, dec), 4.0, 200
+    )
+    assert adapter._deferred is not None and control.model_version == 0
+    control.swap_model(operator, label="model 7", source="user", record_id=7)
+    ctrl.step(x, goal)
+    adapter.on_row(4.02, x, np.zeros(4))  # the operator's model runs from this row: the candidate is dropped
+    assert adapter._deferred is None and adapter.model is operator
+    (h,) = adapter.history
+    assert h["superseded"] and not h["decision"]["accepted"] and h["decision"]["gate_accepted"]
+    assert "settled moment" in h["decision"]["reason"] and "model_version" not in h

@@ -74,6 +74,7 @@ class ExperimentAdaptation:
     def __init__(self, ctx: JobContext, spec: Any, cfg: RefitConfig, control: Any) -> None:
         from app.db.models import Model
         from core.data.format import load_dataset
+        from core.experiments.references import make_reference
         from core.learning.config import TrainConfig
         from core.learning.data import split_runs
         from core.learning.loader import RecordModelRef, load_model
@@ -109,7 +110,8 @@ class ExperimentAdaptation:
             orig_train, orig_val, cfg, base_config=tc, first_original=self.first_original
         )
         self.adapter = OnlineAdapter(control, self.model, self.worker, cfg, buffer_control_dt(spec),
-                                     on_answer=self._on_answer, on_follow=self._on_follow)  # fmt: skip
+                                     on_answer=self._on_answer, on_follow=self._on_follow,
+                                     reference=make_reference(spec.reference))  # fmt: skip
         control.add_row_sink(self.adapter.on_row)
         #: Candidate number → the model record made of it (accepted candidates only).
         self.recorded: dict[int, int] = {}
