@@ -110,6 +110,8 @@ def test_the_summary_reads_the_spread_the_offline_branch_and_the_expected_next_s
              {"step": 300, "t": 6.0, "model_version": 2, "swap": 0.3, "kept": 0.3, "frozen": 0.3,
               "frozen_reseeded": 0.3, "offline": 0.4, "swap_draws": [0.3, 0.4, 0.4, 0.5],
               "frozen_draws": [0.3, 0.3, 0.3, 0.3]}]  # fmt: skip
+    forks[0].update(long_s=2.0, swap_draws_long=[0.2] * 4, frozen_draws_long=[0.25] * 4)  # better over 2 s
+    forks[1].update(long_s=2.0, swap_draws_long=[0.33] * 4, frozen_draws_long=[0.3] * 4)  # 10 % worse
     s = _summary(results, metrics, [], DRIFT, DEFAULT_REFIT, forks)
     a, b = s["swaps"]
     assert a["paired_ratio"] == pytest.approx(1.5) and a["paired_spread"] == pytest.approx(1.1)
@@ -127,11 +129,26 @@ def test_the_summary_reads_the_spread_the_offline_branch_and_the_expected_next_s
         1,
     )
     assert s["paired_mean_over_margin"] == 1 and s["worst_paired_mean_ratio"] == pytest.approx(4 / 3)
+    assert a["paired_mean_ratio_long"] == pytest.approx(0.8) and b["paired_mean_ratio_long"] == pytest.approx(
+        1.1
+    )
+    assert s["worst_paired_mean_ratio_long"] == pytest.approx(1.1) and s["paired_mean_over_margin_long"] == 1
     dec = {"accepted": True, "candidate_recent": 0.05, "current_recent": 0.08, "candidate_original": 0.1,
            "original_bound": 0.3}  # fmt: skip
     refits = [{"number": c, "t_request": 4.0, "t_answer": 5.0, "decision": dec} for c in (2, 3)]
     md = adapt_markdown({**_report(), **s, "refits": refits})
     assert "In expectation over 4 planner draws" in md and "**1.33**; swaps over the margin: 1 of 2" in md
+    assert "over the next 2 s" in md and "worst **1.10**; swaps over the margin: 1 of 2" in md
+    assert "deferred to a settled moment" not in md  # swapped in when answered: nothing deferred
+    log = [{"number": 2, "t_answer": 4.0, "t_swap": 5.0, "deferred_s": 1.0, "settled": True, "decision": dec},
+           {"number": 3, "t_answer": 6.0, "t_swap": 6.0, "deferred_s": 0.0, "settled": True, "decision": dec}]  # fmt: skip
+    s2 = _summary(results, metrics, log, DRIFT, DEFAULT_REFIT, forks)
+    assert [d["deferred_s"] for d in s2["deferred"]] == [1.0, 0.0] and s2["accepted"] == 2
+    md2 = adapt_markdown({**_report(), **s2, "refits": refits, "refit": {"swap_settled_s": 1.0}})
+    assert (
+        "settled moment of the reference (`swap_settled_s` 1.0): 1 of 2, by 1.00 s at most; 0 swapped in"
+        in md2
+    )
     assert (
         "0.3000 / 0.3000 / 0.2000 / 0.2200 / 0.1000" in md
     )  # swapped in / replaced / frozen / reseeded / offline
@@ -167,6 +184,14 @@ def test_the_paired_branches_pair_their_planner_draws() -> None:
     assert same["swap_draws"] == same["frozen_draws"] and "offline" not in same
     single = paired_next_second(pt, other, seconds=0.2, draws=1)
     assert "swap_draws" not in single and single["swap"] == same["swap"]
+    # the longer window: the same branches run on; their first 0.2 s are the figures of a 0.2 s branch
+    longer = paired_next_second(pt, RelaxModel(), seconds=0.2, draws=3, long_s=0.3)
+    own_long = float(np.linalg.norm(res.ref[12:27] - res.q[12:27], axis=1).mean())
+    assert longer["long_s"] == 0.3 and longer["swap_draws_long"][0] == pytest.approx(own_long, abs=1e-12)
+    assert longer["swap_draws"] == out["swap_draws"] and longer["frozen_draws"] == out["frozen_draws"]
+    assert longer["swap_draws_long"] != longer["swap_draws"] and len(longer["frozen_draws_long"]) == 3
+    short = paired_next_second(pt, RelaxModel(), seconds=0.2, draws=3, long_s=0.0)
+    assert short["swap_draws_long"] == short["swap_draws"] and short["long_s"] == 0.2
 
 
 def test_the_chance_level_counts_every_window_after_the_drift() -> None:

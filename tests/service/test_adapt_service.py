@@ -245,6 +245,9 @@ def test_a_pipeline_with_adapt_runs_the_adaptation_experiment_with_its_stages_ar
     # each swap's paired branch with the swapped-in model repeats the run's own next second (to its end)
     assert len(adapt["swaps"]) == m["swaps"] and all(s["paired_check"] < 1e-6 for s in adapt["swaps"])
     assert m["worst_paired_mean_ratio"] == pytest.approx(max(s["paired_mean_ratio"] for s in adapt["swaps"]))
+    assert m["worst_paired_mean_ratio_long"] == pytest.approx(
+        max(s["paired_mean_ratio_long"] for s in adapt["swaps"])
+    )
     assert all(
         len(s["paired_draws"]["swap"]) == len(s["paired_draws"]["frozen"]) == 4 for s in adapt["swaps"]
     )

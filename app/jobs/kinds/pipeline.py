@@ -128,7 +128,7 @@ def adapt_metrics(result: dict[str, Any]) -> dict[str, Any]:
     metrics: dict[str, Any] = {f"after_drift.{k}": v for k, v in (result.get("after_drift") or {}).items()}
     for key in ("adaptive_vs_offline", "adaptive_vs_frozen_reduction", "worst_next_second_ratio",
                 "worst_paired_ratio", "worst_paired_mean_ratio", "paired_over_margin", "paired_mean_over_margin",
-                "candidates", "accepted"):  # fmt: skip
+                "worst_paired_mean_ratio_long", "paired_mean_over_margin_long", "candidates", "accepted"):  # fmt: skip
         metrics[key] = result.get(key)
     metrics["swaps"] = len(result.get("swaps") or [])
     metrics["total_s"] = (result.get("wall") or {}).get("total_s")
