@@ -229,6 +229,7 @@ def register(cli: typer.Typer) -> None:
                          refit: str | None, steps: str | None = None) -> None:  # fmt: skip
         """``reproduce --adapt`` (core/experiments/adapt.py): validate, run, print the goals' figures."""
         from core.experiments.adapt import adapt as run_adapt
+        from core.experiments.adapt import adapt_refit
         from core.experiments.presets import PRESETS
         from core.learning.refit import RefitConfig
         from core.plants.rig.drift import DriftConfig
@@ -244,8 +245,10 @@ def register(cli: typer.Typer) -> None:
         for flag, text, cls in (("--drift", drift, DriftConfig), ("--refit", refit, RefitConfig)):
             body = parse_json(flag, text, None)
             if body is not None:
-                try:
-                    typed[flag[2:]] = cls.model_validate(body)
+                if not isinstance(body, dict):
+                    fail(f"{flag}: must be a JSON object of {cls.__name__} fields")
+                try:  # --refit: the fields given go over the documented DEFAULT_REFIT
+                    typed[flag[2:]] = adapt_refit(body) if cls is RefitConfig else cls.model_validate(body)
                 except ValidationError as exc:
                     fail(f"{flag}: {_first_error(exc)}")
         step_fields = parse_json("--steps", steps, None)
@@ -337,7 +340,11 @@ def register(cli: typer.Typer) -> None:
         drift: str | None = typer.Option(
             None, help="--adapt: the drift, DriftConfig JSON (default: the documented)."
         ),
-        refit: str | None = typer.Option(None, help="--adapt: the online refit, RefitConfig JSON."),
+        refit: str | None = typer.Option(
+            None,
+            help="--adapt: the online refit, RefitConfig fields (JSON) over the documented DEFAULT_REFIT, e.g. "
+            '{"swap_settled_s": 1.0}.',
+        ),
         steps: str | None = typer.Option(
             None,
             help='--adapt: the step reference, RandomStepsSpec fields JSON (default {"n": 30, "hold_s": 4.0, '

@@ -60,6 +60,18 @@ DEFAULT_STEPS: dict[str, Any] = {"n": 60, "hold_s": 2.0, "bound": 0.8}
 ROLES = ("frozen", "adaptive", "offline")
 
 
+def adapt_refit(refit: RefitConfig | dict[str, Any] | None) -> RefitConfig:
+    """The online refit of the adaptation experiment: None gives ``DEFAULT_REFIT``; a dict holds RefitConfig
+    fields *over* ``DEFAULT_REFIT`` (``{"swap_settled_s": 1.0}`` is the documented refit with settled swaps; the
+    merged config is validated, so a field that conflicts with a default names itself); a RefitConfig is taken
+    as it is (its unset fields keep RefitConfig's own defaults). Raises pydantic's ValidationError."""
+    if refit is None:
+        return DEFAULT_REFIT
+    if isinstance(refit, RefitConfig):
+        return refit
+    return RefitConfig.model_validate({**DEFAULT_REFIT.model_dump(mode="json"), **refit})
+
+
 def _stage(progress: ProgressCallback | None, frac: float, msg: str) -> None:
     if progress is not None:
         progress(ProgressEvent(frac, msg))
@@ -127,7 +139,8 @@ def adapt(
 ) -> dict[str, Any]:
     """Run the three experiments (module docstring) and return the content of ``out/adapt.json``.
 
-    rig: RigConfig overrides of the robot (its ``drift`` is replaced by ``drift``); surrogate_bundle /
+    rig: RigConfig overrides of the robot (its ``drift`` is replaced by ``drift``); refit: a RefitConfig, or
+    RefitConfig fields over ``DEFAULT_REFIT`` (:func:`adapt_refit`); surrogate_bundle /
     combined_bundle: reuse this N_sim / this pre-drift combined model (its training data is regenerated with the
     same seed when not under ``out/datasets``); steps: RandomStepsSpec fields of the reference; parallel: run the
     frozen and the offline experiment in two spawned processes beside the adaptive one (the same results: each
@@ -146,13 +159,7 @@ def adapt(
         if isinstance(drift, DriftConfig)
         else (DriftConfig.model_validate(drift) if drift else DEFAULT_DRIFT)
     )
-    rc = (
-        refit
-        if isinstance(refit, RefitConfig)
-        else RefitConfig.model_validate(refit)
-        if refit
-        else DEFAULT_REFIT
-    )
+    rc = adapt_refit(refit)
     if (rig or {}).get("plant", "rig") != "rig":
         raise ValueError("rig: the adaptation experiment drifts the virtual rig (plant = rig)")
     spec0 = rig_spec({**(rig or {}), "drift": None})

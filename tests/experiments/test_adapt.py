@@ -14,6 +14,7 @@ from core.experiments.adapt import (
     DEFAULT_STEPS,
     _summary,
     adapt_markdown,
+    adapt_refit,
     after_drift_errors,
     base_rate,
     drift_stretches,
@@ -283,6 +284,8 @@ def test_the_documented_profile_fits_its_reference() -> None:
     [
         (["reproduce", "--adapt", "--drift", '{"stiffness": {"scale": 99}}'], "--drift"),
         (["reproduce", "--adapt", "--refit", '{"margin": 2}'], "--refit"),
+        (["reproduce", "--adapt", "--refit", '{"window_s": 8}'], "min_data_s"),  # over DEFAULT_REFIT's 10 s
+        (["reproduce", "--adapt", "--refit", "[1]"], "--refit"),
         (["reproduce", "--adapt", "--steps", '{"n": 0}'], "--steps"),
         (["reproduce", "--adapt", "--steps", '{"n": 4, "seed": 3}'], "--steps"),
         (["reproduce", "--adapt", "--steps", "[4]"], "--steps"),
@@ -295,3 +298,26 @@ def test_bad_adapt_input_exits_2_with_one_line(args: list[str], field: str, tmp_
     result = CliRunner().invoke(cli, [*args, "--out", str(tmp_path / "o")])
     assert result.exit_code == 2, result.output
     assert field in result.output and len(result.output.strip().splitlines()) == 1
+
+
+def test_refit_fields_go_over_the_documented_refit_in_core_the_cli_and_the_pipeline_schema() -> None:
+    """``{"swap_settled_s": 1}`` is DEFAULT_REFIT with settled swaps, not RefitConfig's own defaults (which differ
+    from the documented refit in 11 fields): in core, and in the pipeline's ``adapt.refit`` (validated merged)."""
+    from pydantic import ValidationError
+
+    from app.api.schemas.pipelines import PipelineAdapt
+    from core.learning.refit import RefitConfig
+
+    want = DEFAULT_REFIT.model_copy(update={"swap_settled_s": 1.0})
+    assert RefitConfig().model_dump() != DEFAULT_REFIT.model_dump()  # else this test pins nothing
+    assert adapt_refit({"swap_settled_s": 1.0}) == want
+    assert adapt_refit(None) is DEFAULT_REFIT and adapt_refit({}) == DEFAULT_REFIT
+    own = RefitConfig(margin=0.1)
+    assert adapt_refit(own) is own  # a typed config is taken as it is
+    schema = PipelineAdapt.model_validate({"refit": {"swap_settled_s": 1.0}})
+    assert schema.refit == want and schema.kwargs()["refit"] == want.model_dump(mode="json")
+    assert PipelineAdapt.model_validate({}).refit is None  # left out: adapt() takes DEFAULT_REFIT
+    with pytest.raises(ValidationError, match="min_data_s"):  # conflicts with a default: named
+        PipelineAdapt.model_validate({"refit": {"window_s": 8.0}})
+    with pytest.raises(ValidationError, match="margin"):
+        adapt_refit({"margin": 2})

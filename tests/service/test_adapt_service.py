@@ -242,6 +242,15 @@ def test_a_pipeline_with_adapt_runs_the_adaptation_experiment_with_its_stages_ar
     assert {"adapt.json", "adapt.md", "stages.json", "timeseries/adapt_adaptive.csv"} <= names
     adapt = json.loads(api.get(f"/pipelines/{body['id']}/artifacts/adapt.json").content)
     assert adapt["drift"]["stiffness"]["scale"] == 2.0 and adapt["candidates"] == m["candidates"]
+    # what ran: the fields given over the documented refit (lr, replay, step size left out: DEFAULT_REFIT's)
+    from core.experiments.adapt import DEFAULT_REFIT
+
+    assert adapt["refit"]["window_s"] == 4.0 and adapt["refit"]["margin"] == 0.0
+    assert {k: adapt["refit"][k] for k in ("lr", "replay_ratio", "step_size")} == {
+        "lr": DEFAULT_REFIT.lr,
+        "replay_ratio": DEFAULT_REFIT.replay_ratio,
+        "step_size": DEFAULT_REFIT.step_size,
+    }
     # each swap's paired branch with the swapped-in model repeats the run's own next second (to its end)
     assert len(adapt["swaps"]) == m["swaps"] and all(s["paired_check"] < 1e-6 for s in adapt["swaps"])
     assert m["worst_paired_mean_ratio"] == pytest.approx(max(s["paired_mean_ratio"] for s in adapt["swaps"]))
