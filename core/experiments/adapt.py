@@ -28,7 +28,6 @@ from core.data.format import Dataset, Run
 from core.experiments.parts import json_default
 from core.experiments.presets import get_preset
 from core.experiments.references import RandomStepsSpec, make_reference
-from core.learning.config import Stage
 from core.learning.refit import GATE_HORIZON_S, RefitConfig
 from core.plants.registry import PlantContext
 from core.plants.rig.drift import DriftConfig
@@ -45,14 +44,10 @@ DEFAULT_DRIFT = DriftConfig(
     leak={"start_s": 6.0, "duration_s": 6.0, "chamber": 2, "rate": 0.5},
     payload={"start_s": 9.0, "duration_s": 0.0, "mass_kg": 0.6},
 )
-#: The online refit of the documented runs (the best measured: replay 0.25 of the original data, a 25 s window,
-#: 4 epochs per stage; docs/learning.md).
-DEFAULT_REFIT = RefitConfig(
-    window_s=25.0, holdout_s=5.0, min_data_s=10.0, every_s=5.0, latency_s=3.0, replay_ratio=0.25,
-    original_bound=3.0, lr=2e-3, windows_per_epoch=3072,
-    stages=(Stage(horizon=5, epochs=4), Stage(horizon=10, epochs=4), Stage(horizon=20, epochs=4)),
-    step_size=0.5,  # half-way candidates: better on both rigs measured, and safer swaps (docs/learning.md)
-)  # fmt: skip
+#: The online refit of the documented runs: RefitConfig's defaults, the best measured (replay 0.25 of the original
+#: data, a 25 s window, 4 epochs per stage, half-way candidates: better on both rigs measured, and safer swaps;
+#: docs/learning.md).
+DEFAULT_REFIT = RefitConfig()
 #: Reference of the three runs: 60 random steps held 2 s (120 s: 108 s after the drift), targets in ±0.8 rad; twice
 #: the steps of the earlier 30 × 4 s, so each refit window holds twice the transients (docs/learning.md, 24 Dec:
 #: the offline and reduction goals met in five of six runs, three seeds × two rigs, with it; mostly missed on 30 × 4 s).
@@ -64,7 +59,8 @@ def adapt_refit(refit: RefitConfig | dict[str, Any] | None) -> RefitConfig:
     """The online refit of the adaptation experiment: None gives ``DEFAULT_REFIT``; a dict holds RefitConfig
     fields *over* ``DEFAULT_REFIT`` (``{"swap_settled_s": 1.0}`` is the documented refit with settled swaps; the
     merged config is validated, so a field that conflicts with a default names itself); a RefitConfig is taken
-    as it is (its unset fields keep RefitConfig's own defaults). Raises pydantic's ValidationError."""
+    as it is (``DEFAULT_REFIT`` is ``RefitConfig()``, so its unset fields are the same). Raises pydantic's
+    ValidationError."""
     if refit is None:
         return DEFAULT_REFIT
     if isinstance(refit, RefitConfig):

@@ -64,30 +64,36 @@ GATE_HORIZON_S = 2.0
 
 
 class RefitConfig(BaseModel):
-    """How and when N_err is refit online, and the gate (module docstring). Units: s."""
+    """How and when N_err is refit online, and the gate (module docstring). Units: s.
+
+    The defaults are the best refit measured on the quick preset's adaptation experiment (docs/learning.md: replay
+    0.25 of the original data, a 25 s window, 4 epochs per stage, half-way candidates); the adaptation experiment's
+    ``DEFAULT_REFIT`` is ``RefitConfig()`` (until 25 Dec 2026, 00:02 UTC, these defaults were an earlier, untuned refit)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
-    window_s: float = Field(30.0, gt=0, le=3600, description="Recent data kept for a refit (s)")
-    holdout_s: float = Field(8.0, ge=2.5, le=600, description="Newest data held out for the gate (s)")
-    min_data_s: float = Field(16.0, gt=0, le=3600, description="Data buffered before the first refit (s)")
-    every_s: float = Field(8.0, gt=0, le=3600, description="Plant time between two refit requests (s)")
+    window_s: float = Field(25.0, gt=0, le=3600, description="Recent data kept for a refit (s)")
+    holdout_s: float = Field(5.0, ge=2.5, le=600, description="Newest data held out for the gate (s)")
+    min_data_s: float = Field(10.0, gt=0, le=3600, description="Data buffered before the first refit (s)")
+    every_s: float = Field(5.0, gt=0, le=3600, description="Plant time between two refit requests (s)")
     latency_s: float | None = Field(
-        4.0, ge=0, le=600, description="Simulated runs: plant time from request to swap (s); None: on arrival"
+        3.0, ge=0, le=600, description="Simulated runs: plant time from request to swap (s); None: on arrival"
     )
-    replay_ratio: float = Field(1.0, ge=0, le=10, description="Replayed original data per recent data")
+    replay_ratio: float = Field(0.25, ge=0, le=10, description="Replayed original data per recent data")
     stages: tuple[Stage, ...] = Field(
-        (Stage(horizon=5, epochs=3), Stage(horizon=20, epochs=3)), min_length=1, max_length=4
+        (Stage(horizon=5, epochs=4), Stage(horizon=10, epochs=4), Stage(horizon=20, epochs=4)),
+        min_length=1,
+        max_length=4,
     )
-    lr: float = Field(1e-3, gt=0, le=1)
+    lr: float = Field(2e-3, gt=0, le=1)
     batch_size: StrictInt = Field(128, ge=1, le=4096)
-    windows_per_epoch: StrictInt = Field(2048, ge=16, le=100_000)
+    windows_per_epoch: StrictInt = Field(3072, ge=16, le=100_000)
     patience: StrictInt = Field(
         2, ge=1, le=100, description="Epochs without a better validation loss per stage"
     )
     margin: float = Field(0.05, ge=0, lt=1, description="Required relative gain on the recent held-out data")
     original_bound: float = Field(
-        1.5, ge=1, le=100, description="Largest error on the original validation set, × the first model's"
+        3.0, ge=1, le=100, description="Largest error on the original validation set, × the first model's"
     )
     seed: StrictInt = Field(0, ge=0, le=2**31 - 1, description="Seed of the replay draws and the training")
     trainable: Literal["all", "last_layer"] = Field(
@@ -96,7 +102,7 @@ class RefitConfig(BaseModel):
         "offline training learned kept: fewer parameters to fit on a few seconds of closed-loop data)",
     )
     step_size: float = Field(
-        1.0,
+        0.5,
         gt=0,
         le=1,
         description="The share of the way from the current N_err's weights to the refit ones that a candidate "

@@ -301,15 +301,18 @@ def test_bad_adapt_input_exits_2_with_one_line(args: list[str], field: str, tmp_
 
 
 def test_refit_fields_go_over_the_documented_refit_in_core_the_cli_and_the_pipeline_schema() -> None:
-    """``{"swap_settled_s": 1}`` is DEFAULT_REFIT with settled swaps, not RefitConfig's own defaults (which differ
-    from the documented refit in 11 fields): in core, and in the pipeline's ``adapt.refit`` (validated merged)."""
+    """``{"swap_settled_s": 1}`` is DEFAULT_REFIT with settled swaps: in core, and in the pipeline's
+    ``adapt.refit`` (validated merged). DEFAULT_REFIT is RefitConfig's defaults (one default refit everywhere:
+    the experiment's ``adapt`` too)."""
     from pydantic import ValidationError
 
     from app.api.schemas.pipelines import PipelineAdapt
     from core.learning.refit import RefitConfig
 
     want = DEFAULT_REFIT.model_copy(update={"swap_settled_s": 1.0})
-    assert RefitConfig().model_dump() != DEFAULT_REFIT.model_dump()  # else this test pins nothing
+    assert (
+        RefitConfig() == DEFAULT_REFIT and DEFAULT_REFIT.step_size == 0.5 and DEFAULT_REFIT.window_s == 25.0
+    )
     assert adapt_refit({"swap_settled_s": 1.0}) == want
     assert adapt_refit(None) is DEFAULT_REFIT and adapt_refit({}) == DEFAULT_REFIT
     own = RefitConfig(margin=0.1)

@@ -25,7 +25,7 @@ DRIFT = {"stiffness": {"start_s": 0.5, "duration_s": 0.0, "scale": 2.0},
 #: loose gate (no margin, a wide original bound).
 ADAPT = {"window_s": 10.0, "holdout_s": 2.5, "min_data_s": 6.0, "every_s": 3.0, "latency_s": 1.0,
          "replay_ratio": 0.0, "stages": [{"horizon": 5, "epochs": 6}], "windows_per_epoch": 256,
-         "batch_size": 64, "lr": 2e-3, "patience": 6, "margin": 0.0, "original_bound": 100.0, "seed": 1}  # fmt: skip
+         "batch_size": 64, "lr": 2e-3, "patience": 6, "margin": 0.0, "original_bound": 100.0, "seed": 1, "step_size": 1.0}  # fmt: skip
 PLANNER = {"planner": "nempc", "population": 48, "horizon": 5, "control_dt": 0.02, "seed": 2}
 #: A sine keeps exciting the robot: the recent window and its held-out end see the same kind of motion.
 REFERENCE = {"kind": "sine", "amplitude": [0.5, 0.5], "frequency_hz": [0.4, 0.6], "duration": 14.0}
