@@ -57,15 +57,12 @@ ROLES = ("frozen", "adaptive", "offline")
 
 def adapt_refit(refit: RefitConfig | dict[str, Any] | None) -> RefitConfig:
     """The online refit of the adaptation experiment: None gives ``DEFAULT_REFIT``; a dict holds RefitConfig
-    fields *over* ``DEFAULT_REFIT`` (``{"swap_settled_s": 1.0}`` is the documented refit with settled swaps; the
-    merged config is validated, so a field that conflicts with a default names itself); a RefitConfig is taken
-    as it is (``DEFAULT_REFIT`` is ``RefitConfig()``, so its unset fields are the same). Raises pydantic's
-    ValidationError."""
+    fields, the others at RefitConfig's defaults, which are ``DEFAULT_REFIT`` (``{"swap_settled_s": 1.0}`` is the
+    documented refit with settled swaps; a field that conflicts with a default names itself); a RefitConfig is
+    taken as it is. Raises pydantic's ValidationError."""
     if refit is None:
         return DEFAULT_REFIT
-    if isinstance(refit, RefitConfig):
-        return refit
-    return RefitConfig.model_validate({**DEFAULT_REFIT.model_dump(mode="json"), **refit})
+    return refit if isinstance(refit, RefitConfig) else RefitConfig.model_validate(refit)
 
 
 def _stage(progress: ProgressCallback | None, frac: float, msg: str) -> None:

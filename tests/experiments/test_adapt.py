@@ -302,7 +302,7 @@ def test_bad_adapt_input_exits_2_with_one_line(args: list[str], field: str, tmp_
 
 def test_refit_fields_go_over_the_documented_refit_in_core_the_cli_and_the_pipeline_schema() -> None:
     """``{"swap_settled_s": 1}`` is DEFAULT_REFIT with settled swaps: in core, and in the pipeline's
-    ``adapt.refit`` (validated merged). DEFAULT_REFIT is RefitConfig's defaults (one default refit everywhere:
+    ``adapt.refit``. DEFAULT_REFIT is RefitConfig's defaults (one default refit everywhere:
     the experiment's ``adapt`` too)."""
     from pydantic import ValidationError
 

@@ -205,7 +205,7 @@ def test_adapt_is_refused_with_422_naming_the_field(
         (
             {"refit": {"window_s": 8.0}},
             "body.adapt.refit.min_data_s",
-        ),  # merged over DEFAULT_REFIT: 10 s > 8 s
+        ),  # DEFAULT_REFIT's min_data_s, 10 s, > 8 s
         ({"drift": {"stiffness": {"scale": 99}}}, "body.adapt.drift.stiffness.scale"),
         ({"steps": {"n": 0}}, "body.adapt.steps.n"),
         (False, "body.adapt"),

@@ -9,7 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field, StrictInt, field_validator, m
 from app.api.schemas.common import Preset, RecordMeta, RecordPublic, Seed
 from app.api.schemas.legacy import legacy_plant
 from core.control.config import Precision
-from core.experiments.adapt import DEFAULT_REFIT, DEFAULT_STEPS
+from core.experiments.adapt import DEFAULT_STEPS
 from core.experiments.references import MAX_TARGETS, Hold
 from core.experiments.spec import BundleModelRef, HardwarePlantSpec, LearnedPlantSpec, RigPlantSpec
 from core.learning.refit import RefitConfig
@@ -45,17 +45,10 @@ class PipelineAdapt(BaseModel):
     )
     refit: RefitConfig | None = Field(
         None,
-        description="The online refit and its gate: RefitConfig fields over the documented DEFAULT_REFIT "
-        '(e.g. {"swap_settled_s": 1.0}; default: DEFAULT_REFIT)',
+        description="The online refit and its gate: RefitConfig fields, the others at its defaults, which are the "
+        'documented DEFAULT_REFIT (e.g. {"swap_settled_s": 1.0}; default: DEFAULT_REFIT)',
     )
     steps: AdaptSteps | None = Field(None, description="The reference of the three runs")
-
-    @field_validator("refit", mode="before")
-    @classmethod
-    def _over_default_refit(cls, v: Any) -> Any:
-        """The fields given go over ``DEFAULT_REFIT``, not over RefitConfig's own defaults (core.experiments.adapt.
-        adapt_refit): the merged config is what is validated and what runs."""
-        return {**DEFAULT_REFIT.model_dump(mode="json"), **v} if isinstance(v, dict) else v
 
     def kwargs(self) -> dict[str, Any]:
         """``reproduce(..., adapt=...)``'s keyword arguments (only the parts given)."""
