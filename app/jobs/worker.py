@@ -36,9 +36,32 @@ from core.version import __version__, code_revision
 
 EXIT_PARENT_GONE = 70
 EXIT_FENCED = 75
-#: Progress events are sent at most this often (the last one always).
+#: Progress events are sent at most this often (the last one, and the first of every stage, always).
 PROGRESS_MIN_INTERVAL_S = 0.25
 FLUSH_INTERVAL_S = 0.5
+
+
+class ProgressThrottle:
+    """Which progress events are stored as job events (and so streamed): at most one per ``min_interval_s``,
+    and always the last (``fraction`` 1) and the first of every new ``stage`` (a training curriculum's stage in
+    ``metrics["stage"]``), so a live curve can mark each stage at its first epoch however fast the epochs run."""
+
+    def __init__(self, min_interval_s: float = PROGRESS_MIN_INTERVAL_S) -> None:
+        self.min_interval_s = min_interval_s
+        self.last_sent: float | None = None
+        self.stage: float | None = None
+
+    def admit(self, ev: ProgressEvent, now: float) -> bool:
+        """``now``: a monotonic time (s). True when ``ev`` is to be sent; it then counts as the last sent."""
+        stage = ev.metrics.get("stage")
+        new_stage = stage is not None and stage != self.stage
+        due = self.last_sent is None or now - self.last_sent >= self.min_interval_s
+        if not (due or new_stage or ev.fraction >= 1.0):
+            return False
+        self.last_sent = now
+        if stage is not None:
+            self.stage = stage
+        return True
 
 
 @dataclass(frozen=True)
@@ -71,7 +94,7 @@ class _Reporter:
         #: series name -> why points were not stored (non-finite values), merged into the record's metrics
         self.null_reasons: dict[str, str] = {}
         self.latest: ProgressEvent | None = None
-        self.last_progress_sent = 0.0
+        self.throttle = ProgressThrottle()
         self.last_flush = 0.0
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._loop, name="job-reporter", daemon=True)
@@ -83,9 +106,8 @@ class _Reporter:
         )
         with self.lock:
             self.latest = ev
-            if now - self.last_progress_sent >= PROGRESS_MIN_INTERVAL_S or ev.fraction >= 1.0:
+            if self.throttle.admit(ev, now):
                 self.events.append({"type": "progress", "data": data})
-                self.last_progress_sent = now
 
     def log(self, level: str, message: str) -> None:
         with self.lock:

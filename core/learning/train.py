@@ -197,6 +197,8 @@ def fit(
                     done,
                     f"stage {si + 1}/{len(cfg.stages)} n={n} epoch {ep + 1}",
                     epoch=epoch_global + 1,
+                    stage=si + 1,
+                    horizon=n,
                     step=done,
                     loss=losses[-1] / n,
                 )
