@@ -527,6 +527,7 @@ def _summary(results: dict[str, Any], metrics: dict[str, Any], log: list[dict[st
         "base_rate": base_rate(results, d.end_s(), rc.margin),
         "candidates": len(log),
         "accepted": sum(1 for h in log if h["decision"]["accepted"]),
+        "recheck_rejected": sum(1 for h in log if (h.get("recheck") or {}).get("passed") is False),
     }  # fmt: skip
 
 
@@ -643,6 +644,10 @@ def adapt_markdown(r: dict[str, Any]) -> str:
             )
         )
         verdict = "accepted" if dd["accepted"] else "rejected"
+        rc_ = h.get("recheck")
+        if rc_:
+            verdict += (f" (recheck since the request: {rc_['candidate']:.4f} / {rc_['current']:.4f}, "
+                        f"{'passed' if rc_['passed'] else 'failed'})")  # fmt: skip
         if h.get("rollback"):
             pr = h.get("probation") or {}
             verdict = (f"rollback (on probation {pr.get('current', float('nan')):.4f}, before it "

@@ -32,7 +32,12 @@ The pieces, in the order the data flows:
   data were measured under the new model, and carries the model it replaced: the worker first compares the two
   on those newest data (the gate's open-loop 2 s error); if the replaced model is better by ``margin``, the
   answer is a **rollback** — the refit then starts from the replaced model and is gated against it, and the
-  adapter swaps the candidate in if it passes, else the replaced model back. ``latency_s`` = L (simulated runs): the answer takes effect exactly L s
+  adapter swaps the candidate in if it passes, else the replaced model back.
+- **Recheck** (``RefitConfig.recheck_bound`` = b, off by default): a candidate the gate accepted is scored once
+  more, just before its swap, on the steps measured since its request (under the current model's control, in
+  neither model's training or hold-out data; the gate's measure, in the worker): it is swapped in only if its
+  error there is at most b × the current model's (docs/learning.md, 25 Dec: the failing swaps' candidates of the
+  default refit scored 1.006–1.60 × there). ``latency_s`` = L (simulated runs): the answer takes effect exactly L s
   of plant time after its request (plant time stands still while the worker is slower: a reproducible run);
   None (real time): whenever it arrives, and the loop never waits.
 
@@ -130,6 +135,15 @@ class RefitConfig(BaseModel):
         description="After a swap, the next request waits until holdout_s of data were measured under the new "
         "model; the worker then compares it with the model it replaced on those data (open-loop 2 s, margin): if "
         "the replaced one is better it is swapped back (a rollback) and the refit starts from it",
+    )
+
+    recheck_bound: float | None = Field(
+        None,
+        gt=0,
+        le=10,
+        description="None: no recheck; b: a candidate the gate accepted is scored again, just before its swap, on "
+        "the steps measured since its request (the gate's measure; at least gate_horizon_s + 0.5 s of them, waited "
+        "for where fewer): swapped in only if its error there is at most b × the current model's",
     )
 
     @model_validator(mode="after")
@@ -392,6 +406,26 @@ def run_refit(req: RefitRequest) -> RefitAnswer:
     return RefitAnswer(req.number, req.t_request, cand, dec, info, os.getpid(), rollback, probation)
 
 
+@dataclass
+class RecheckRequest:
+    """A gate-accepted candidate and the current model, scored on the steps measured since the refit's request."""
+
+    number: int
+    candidate: Any
+    current: Any
+    fresh: Run
+
+
+def run_recheck(req: RecheckRequest) -> dict[str, float]:
+    """The recheck's errors (the gate's measure, rad): {"candidate", "current", "seconds"} (in the worker)."""
+    h = _WORKER["cfg"].gate_horizon_s
+    return {
+        "candidate": gate_error(req.candidate, [req.fresh], h),
+        "current": gate_error(req.current, [req.fresh], h),
+        "seconds": len(req.fresh.t) * DT_MODEL,
+    }
+
+
 class RefitWorker:
     """Refits and gates in one separate process (``spawn``), never in the caller's (the control process).
 
@@ -409,6 +443,9 @@ class RefitWorker:
 
     def submit(self, req: RefitRequest) -> Future[RefitAnswer]:
         return self._pool.submit(run_refit, req)
+
+    def submit_recheck(self, req: RecheckRequest) -> Future[dict[str, float]]:
+        return self._pool.submit(run_recheck, req)
 
     def close(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
@@ -459,9 +496,13 @@ class OnlineAdapter:
         self.followed: list[dict[str, Any]] = []
         self.buffer = RollingBuffer(cfg.window_s, control_dt)
         self._pending: tuple[RefitRequest, Future[RefitAnswer]] | None = None
+        #: a gate-accepted candidate in its recheck (recheck_bound): (request, answer, the recheck's future or None
+        #: while fewer than gate_horizon_s + 0.5 s were measured since the request)
+        self._recheck: tuple[RefitRequest, RefitAnswer, Future[dict[str, float]] | None] | None = None
         #: on probation: the model the current one replaced (sent with the next request, then forgotten)
         self._previous: Any = None
         self._t0: float | None = None
+        self._rel = 0.0  # the newest row's run time (s)
         self._next_t = cfg.min_data_s
         self._n = 0
         #: One dict per answered request: number, request and answer plant time, decision, info, pid, swap version.
@@ -474,6 +515,7 @@ class OnlineAdapter:
         if self._t0 is None:
             self._t0 = float(t)
         rel = float(t) - self._t0
+        self._rel = rel
         self.buffer.append(t, x_meas, u)
         if self.control.model_version != self._seen:
             self._follow(rel)
@@ -489,9 +531,12 @@ class OnlineAdapter:
             if fut.done() and (self.cfg.latency_s is None or due):
                 self._pending = None
                 self._take(req, fut.result(), rel, self.buffer.total - 1)
+        if self._recheck is not None:
+            self._rechecking(float(t), rel)
         if (
             self._pending is None
             and self._deferred is None
+            and self._recheck is None
             and rel >= self._next_t - 1e-9
             and self.buffer.seconds >= self.cfg.min_data_s
         ):
@@ -501,6 +546,27 @@ class OnlineAdapter:
             self._previous = None
             self._pending = (req, self.worker.submit(req))
             self._next_t = rel + self.cfg.every_s
+
+    def _rechecking(self, t: float, rel: float) -> None:
+        """Send the recheck once enough was measured since the request; take the answer once it is back (simulated
+        time, ``latency_s`` set: at once, the plant waiting for the worker)."""
+        assert self._recheck is not None
+        req, ans, fut = self._recheck
+        if fut is None:
+            if rel - req.t_request < self.cfg.gate_horizon_s + 0.5 - 1e-9:
+                return
+            run = self.buffer.snapshot(f"since_request_{req.number}")
+            keep = run.t >= t - (rel - req.t_request) - 1e-9
+            fresh = Run(run.t[keep], run.u[keep], run.x[keep], None, run.name)
+            fut = self.worker.submit_recheck(RecheckRequest(req.number, ans.candidate, self.model, fresh))
+            self._recheck = (req, ans, fut)
+        if self.cfg.latency_s is not None and not fut.done():
+            w0 = time.perf_counter()
+            fut.result()
+            self.waited_s += time.perf_counter() - w0
+        if fut.done():
+            self._recheck = None
+            self._take(req, ans, rel, self.buffer.total - 1, recheck=fut.result())
 
     def _follow(self, rel: float) -> None:
         """Take up the model the steps run with now if this adapter did not swap it in (class docstring)."""
@@ -553,31 +619,55 @@ class OnlineAdapter:
             self._previous = replaced
             self._next_t = max(self._next_t, rel + self.cfg.holdout_s)
 
-    def _take(self, req: RefitRequest, ans: RefitAnswer, rel: float, step: int) -> None:
+    def _take(
+        self,
+        req: RefitRequest,
+        ans: RefitAnswer,
+        rel: float,
+        step: int,
+        recheck: dict[str, float] | None = None,
+    ) -> None:
         decision = ans.decision.to_dict()
         superseded = req.model is not self.model  # the run's model changed while this candidate was refit
+        if (not superseded and ans.decision.accepted and self.cfg.recheck_bound is not None
+                and recheck is None):  # fmt: skip
+            self._recheck = (req, ans, None)  # scored again on the steps since the request, then taken
+            self._rechecking(float(self._t0 or 0.0) + rel, rel)
+            return
         if superseded:
             decision.update(accepted=False, gate_accepted=ans.decision.accepted,
                             reason=f"superseded: the run's model changed to version {self._seen} during the refit "
                                    f"(gate: {ans.decision.reason})")  # fmt: skip
+        elif recheck is not None:
+            b = float(self.cfg.recheck_bound or 0.0)
+            passed = bool(recheck["candidate"] <= b * recheck["current"])
+            recheck = {**recheck, "bound": b, "passed": passed}
+            if not passed:
+                decision.update(accepted=False, gate_accepted=True,
+                                reason=f"recheck: error {recheck['candidate']:.4f} on the {recheck['seconds']:.1f} s "
+                                       f"since the request is over {b:g} × the current model's "
+                                       f"{recheck['current']:.4f}")  # fmt: skip
         rec: dict[str, Any] = {"number": ans.number, "t_request": ans.t_request, "t_answer": rel,
                                "decision": decision, "info": ans.info, "pid": ans.pid}  # fmt: skip
         rec.update(rollback=ans.rollback, probation=ans.probation)
+        if recheck is not None:
+            rec["recheck"] = recheck
         self.control.record_event("refit", step=step, t=rel, candidate=ans.number, accepted=decision["accepted"],
                                   reason=decision["reason"], t_request=ans.t_request,
                                   recent_error=ans.decision.candidate_recent,
                                   current_recent_error=ans.decision.current_recent,
                                   original_error=ans.decision.candidate_original, pid=ans.pid,
-                                  rollback=ans.rollback, probation=ans.probation)  # fmt: skip
+                                  rollback=ans.rollback, probation=ans.probation,
+                                  **({} if recheck is None else {"recheck": recheck}))  # fmt: skip
         self.candidates.append(ans.candidate)
         # the candidate was refit from, and gated against, the current model — or after a rollback the one before
         replaced = req.previous if ans.rollback else self.model
         if superseded:
             rec["superseded"] = True
-        elif ans.decision.accepted and self.cfg.swap_settled_s is not None:
+        elif decision["accepted"] and self.cfg.swap_settled_s is not None:
             self._deferred = (rec, ans, replaced)  # swapped in by _settle, from this row on
             self._settle(float(self._t0 or 0.0) + rel, rel)
-        elif ans.decision.accepted:
+        elif decision["accepted"]:
             self._swap_in(rec, ans, replaced, rel)
         elif ans.rollback:  # the model on probation did worse than the one it replaced: that one again
             rec["model_version"] = self.control.swap_model(
@@ -594,6 +684,17 @@ class OnlineAdapter:
         if self._deferred is not None:  # the run ended while an accepted candidate waited: never swapped in
             self._deferred[0]["not_swapped"] = "the run ended while it waited for a settled moment"
             self._deferred = None
+        if self._recheck is not None:  # the run ended during a recheck: recorded, never swapped in
+            _, ans, fut = self._recheck
+            if fut is not None:
+                fut.cancel()
+            decision = ans.decision.to_dict()
+            decision.update(accepted=False, gate_accepted=True, reason="the run ended during its recheck")
+            self.history.append({"number": ans.number, "t_request": ans.t_request, "t_answer": self._rel,
+                                 "decision": decision, "info": ans.info, "pid": ans.pid, "rollback": ans.rollback,
+                                 "probation": ans.probation,
+                                 "not_swapped": "the run ended during its recheck"})  # fmt: skip
+            self._recheck = None
         if self._pending is not None:
             self._pending[1].cancel()
         self._pending = None

@@ -419,3 +419,78 @@ def test_a_candidate_waiting_for_a_settled_moment_is_superseded_by_an_operator_s
     (h,) = adapter.history
     assert h["superseded"] and not h["decision"]["accepted"] and h["decision"]["gate_accepted"]
     assert "settled moment" in h["decision"]["reason"] and "model_version" not in h
+
+
+def test_the_recheck_swaps_in_only_a_candidate_that_predicts_the_steps_since_its_request_as_well(
+    data: dict,
+) -> None:
+    """``recheck_bound`` = 1: a gate-accepted candidate is scored again, in the worker, on the steps measured since
+    its request (at least gate_horizon_s + 0.5 s of them, waited for where fewer, no request sent meanwhile) and
+    swapped in only if its error there is at most the current model's; a worse one is recorded rejected by name."""
+    current = data["model"]
+    exact = StepModel(
+        analytical=RelaxModel(gain=ROBOT_GAIN), err=copy.deepcopy(current.err), freeze_base=True
+    )
+    worse = StepModel(analytical=RelaxModel(gain=0.001), err=copy.deepcopy(current.err), freeze_base=True)
+    cfg = CFG.model_copy(update={"recheck_bound": 1.0})
+    rf._worker_init(data["original"], data["original"], cfg, None, FIRST)
+    dec = rf.GateDecision(True, "accepted", 0.1, 0.2, 0.1, 0.1, 1.0, 0.05)
+    run = data["recent"]  # measured on the drifted robot (ROBOT_GAIN), 50 Hz
+
+    class Worker:  # the worker process's functions, called in this one (the process is tested for real above)
+        def __init__(self) -> None:
+            self.rechecks: list[rf.RecheckRequest] = []
+            self.requests: list[float] = []
+
+        def submit(self, req: rf.RefitRequest) -> Future:
+            self.requests.append(req.t_request)
+            return Future()  # never answered here
+
+        def submit_recheck(self, req: rf.RecheckRequest) -> Future:
+            self.rechecks.append(req)
+            fut: Future = Future()
+            fut.set_result(rf.run_recheck(req))
+            return fut
+
+    def play(
+        cand: StepModel, t_request: float, t_answer: float
+    ) -> tuple[rf.OnlineAdapter, RunControl, Worker]:
+        control, worker = RunControl(), Worker()
+        adapter = rf.OnlineAdapter(control, current, worker=worker, cfg=cfg, control_dt=0.02)  # type: ignore[arg-type]
+        adapter._next_t = 1e9  # no request of its own before the answer
+        for k, t in enumerate(run.t):
+            adapter.on_row(float(t), run.x[k], run.u[k])
+            if abs(t - t_answer) < 1e-9:
+                adapter._next_t = 0.0  # a request would be due at every row from now on
+                adapter._take(rf.RefitRequest(1, t_request, current, run, 1),
+                              rf.RefitAnswer(1, t_request, cand, dec, {}, 1), float(t), k)  # fmt: skip
+            if t > t_answer and adapter._recheck is None:
+                break
+        return adapter, control, worker
+
+    adapter, control, worker = play(exact, 5.0, 8.0)  # 3 s since the request: checked at once
+    (req,) = worker.rechecks
+    assert req.candidate is exact and req.current is current
+    assert req.fresh.t[0] == pytest.approx(5.0) and len(req.fresh.t) == 151
+    (h,) = adapter.history
+    assert h["decision"]["accepted"] and h["recheck"]["passed"] and h["recheck"]["bound"] == 1.0
+    assert h["recheck"]["candidate"] < 0.5 * h["recheck"]["current"]  # the exact model predicts far better
+    assert h["t_answer"] == pytest.approx(8.0) and [c.model for c in control._take()] == [exact]
+    (ev,) = [e for e in control.events if e["kind"] == "refit"]
+    assert ev["accepted"] and ev["recheck"]["passed"]
+
+    adapter, control, worker = play(worse, 5.0, 8.0)
+    (h,) = adapter.history
+    assert not h["decision"]["accepted"] and h["decision"]["gate_accepted"]
+    assert h["decision"]["reason"].startswith("recheck: error") and not h["recheck"]["passed"]
+    assert h["recheck"]["candidate"] > h["recheck"]["current"]
+    assert control._take() == [] and adapter.model is current and "model_version" not in h
+
+    adapter, control, worker = play(exact, 5.0, 6.0)  # 1 s since the request: it waits for 2.5 s of data
+    (req,) = worker.rechecks
+    assert req.fresh.t[-1] == pytest.approx(7.5) and adapter.history[0]["t_answer"] == pytest.approx(7.5)
+    # none sent while the candidate waited for its recheck; the next goes with the swap's row
+    assert worker.requests == [pytest.approx(7.5)]
+    assert [c.model for c in control._take()] == [exact]
+    with pytest.raises(ValueError, match="recheck_bound"):
+        rf.RefitConfig(recheck_bound=0.0)
