@@ -33,11 +33,12 @@ The pieces, in the order the data flows:
   on those newest data (the gate's open-loop 2 s error); if the replaced model is better by ``margin``, the
   answer is a **rollback** — the refit then starts from the replaced model and is gated against it, and the
   adapter swaps the candidate in if it passes, else the replaced model back.
-- **Recheck** (``RefitConfig.recheck_bound`` = b, off by default): a candidate the gate accepted is scored once
+- **Recheck** (``RefitConfig.recheck_bound`` = b, 1 by default since 25 Dec 2026; None: off): a candidate the gate accepted is scored once
   more, just before its swap, on the steps measured since its request (under the current model's control, in
   neither model's training or hold-out data; the gate's measure, in the worker): it is swapped in only if its
   error there is at most b × the current model's (docs/learning.md, 25 Dec: the failing swaps' candidates of the
-  default refit scored 1.006–1.60 × there). ``latency_s`` = L (simulated runs): the answer takes effect exactly L s
+  default refit scored 1.006–1.60 × there; with b = 1 the after-drift error fell in 3 of 4 runs and no swap was
+  over the swap goal's margin over the next 2 s). ``latency_s`` = L (simulated runs): the answer takes effect exactly L s
   of plant time after its request (plant time stands still while the worker is slower: a reproducible run);
   None (real time): whenever it arrives, and the loop never waits.
 
@@ -72,7 +73,7 @@ class RefitConfig(BaseModel):
     """How and when N_err is refit online, and the gate (module docstring). Units: s.
 
     The defaults are the best refit measured on the quick preset's adaptation experiment (docs/learning.md: replay
-    0.25 of the original data, a 25 s window, 4 epochs per stage, half-way candidates); the adaptation experiment's
+    0.25 of the original data, a 25 s window, 4 epochs per stage, half-way candidates, the recheck at b = 1); the adaptation experiment's
     ``DEFAULT_REFIT`` is ``RefitConfig()`` (until 25 Dec 2026, 00:02 UTC, these defaults were an earlier, untuned refit)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
@@ -138,7 +139,7 @@ class RefitConfig(BaseModel):
     )
 
     recheck_bound: float | None = Field(
-        None,
+        1.0,
         gt=0,
         le=10,
         description="None: no recheck; b: a candidate the gate accepted is scored again, just before its swap, on "

@@ -311,7 +311,10 @@ def test_refit_fields_go_over_the_documented_refit_in_core_the_cli_and_the_pipel
 
     want = DEFAULT_REFIT.model_copy(update={"swap_settled_s": 1.0})
     assert (
-        RefitConfig() == DEFAULT_REFIT and DEFAULT_REFIT.step_size == 0.5 and DEFAULT_REFIT.window_s == 25.0
+        RefitConfig() == DEFAULT_REFIT
+        and DEFAULT_REFIT.step_size == 0.5
+        and DEFAULT_REFIT.window_s == 25.0
+        and DEFAULT_REFIT.recheck_bound == 1.0
     )
     assert adapt_refit({"swap_settled_s": 1.0}) == want
     assert adapt_refit(None) is DEFAULT_REFIT and adapt_refit({}) == DEFAULT_REFIT

@@ -25,7 +25,7 @@ from tests.experiments.conftest import RelaxModel, RelaxPlant
 
 CFG = rf.RefitConfig(window_s=8.0, holdout_s=3.0, min_data_s=5.0, every_s=2.0, latency_s=1.0, replay_ratio=0.5,
                      stages=(Stage(horizon=5, epochs=12),), windows_per_epoch=512, lr=5e-3, patience=12, margin=0.05,
-                     original_bound=100.0, seed=1, step_size=1.0)  # fmt: skip
+                     original_bound=100.0, seed=1, step_size=1.0, recheck_bound=None)  # fmt: skip
 ROBOT_GAIN, MODEL_GAIN = 0.004, 0.003  # the robot has drifted away from the model's base
 FIRST = 0.02  # rad: the first model's error on the original validation set (this base is exact there)
 

@@ -22,10 +22,11 @@ JOB_S = 600.0
 DRIFT = {"stiffness": {"start_s": 0.5, "duration_s": 0.0, "scale": 2.0},
          "payload": {"start_s": 0.5, "duration_s": 0.0, "mass_kg": 0.5}}  # fmt: skip
 #: Requests at 6, 9 and 12 s of plant time, each answered 1 s later; short trainings on the recent data alone; a
-#: loose gate (no margin, a wide original bound).
+#: loose gate (no margin, a wide original bound, no recheck).
 ADAPT = {"window_s": 10.0, "holdout_s": 2.5, "min_data_s": 6.0, "every_s": 3.0, "latency_s": 1.0,
          "replay_ratio": 0.0, "stages": [{"horizon": 5, "epochs": 6}], "windows_per_epoch": 256,
-         "batch_size": 64, "lr": 2e-3, "patience": 6, "margin": 0.0, "original_bound": 100.0, "seed": 1, "step_size": 1.0}  # fmt: skip
+         "batch_size": 64, "lr": 2e-3, "patience": 6, "margin": 0.0, "original_bound": 100.0, "seed": 1, "step_size": 1.0,
+         "recheck_bound": None}  # fmt: skip
 PLANNER = {"planner": "nempc", "population": 48, "horizon": 5, "control_dt": 0.02, "seed": 2}
 #: A sine keeps exciting the robot: the recent window and its held-out end see the same kind of motion.
 REFERENCE = {"kind": "sine", "amplitude": [0.5, 0.5], "frequency_hz": [0.4, 0.6], "duration": 14.0}
@@ -229,9 +230,18 @@ def test_a_pipeline_with_adapt_runs_the_adaptation_experiment_with_its_stages_ar
     api: httpx.Client,
 ) -> None:
     """Smoke sizes, three 6 s runs on a rig drifting from 0.5 s to 1.5 s (about a minute on a loaded machine)."""
-    refit = {"window_s": 4.0, "holdout_s": 2.5, "min_data_s": 3.0, "every_s": 1.5, "latency_s": 0.5,
-             "stages": [{"horizon": 5, "epochs": 2}], "windows_per_epoch": 128, "margin": 0.0,
-             "original_bound": 100.0}  # fmt: skip
+    refit = {
+        "window_s": 4.0,
+        "holdout_s": 2.5,
+        "min_data_s": 3.0,
+        "every_s": 1.5,
+        "latency_s": 0.5,
+        "stages": [{"horizon": 5, "epochs": 2}],
+        "windows_per_epoch": 128,
+        "margin": 0.0,
+        "original_bound": 100.0,
+        "recheck_bound": None,  # 6 s runs: no room for the recheck's 2.5 s since a request
+    }
     drift = {"stiffness": {"start_s": 0.5, "duration_s": 0.0, "scale": 2.0},
              "payload": {"start_s": 0.5, "duration_s": 0.0, "mass_kg": 0.5}}  # fmt: skip
     body = _post(api, "/pipelines", {"preset": "smoke", "seed": 0, "adapt": {"drift": drift, "refit": refit,
