@@ -3,6 +3,8 @@ closed-loop NEMPC experiment in real time, over UDP and over ROS 2 (smoke sizes)
 
 from __future__ import annotations
 
+import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -98,12 +100,18 @@ def test_closed_loop_nempc_runs_in_real_time_through_the_network(
     ref = StepReference([[0.4, -0.3], [-0.2, 0.3]], hold_s=0.6)
     _warm_up(ctrl)
     try:
+        w0 = time.monotonic()
         res = run_closed_loop(plant, ctrl, ref, duration_s=1.2, control_dt=0.02, mode="realtime")
+        wall, slip = time.monotonic() - w0, em.slip_s
     finally:
         plant.close()
     assert "safety_stop" not in res.meta
     n = len(res.t)
-    assert 2 <= n <= 61  # 1.2 s at 50 Hz, less the periods lost to deadline misses on a busy machine
+    # One row per 50 Hz tick of the lab's wall clock, less the periods lost to deadline misses on a busy machine,
+    # until 1.2 s of the robot's clock: 61 rows at most where the robot keeps up. The robot here is an emulator in
+    # this process; where it falls behind (its clock slips, its states arrive late) the run takes more wall time,
+    # never more than one row per tick of it.
+    assert 2 <= n <= max(61, math.floor(wall / 0.02) + 1), (n, wall, slip)
     if n < 55:  # periods went missing: the deadline statistics say so
         assert res.metrics["deadline_misses"] > 0 or res.metrics["hw_deadline_misses"] > 0
     assert res.x_true is None and res.meta["scored_on"] == "measured"
