@@ -37,7 +37,7 @@ The pieces, in the order the data flows:
   more, just before its swap, on the steps measured since its request (under the current model's control, in
   neither model's training or hold-out data; the gate's measure, in the worker): it is swapped in only if its
   error there is at most b × the current model's (docs/learning.md, 25 Dec: the failing swaps' candidates of the
-  default refit scored 1.006–1.60 × there; with b = 1 the after-drift error fell in 3 of 4 runs and no swap was
+  default refit scored 1.006–1.60 × there; with b = 1 the after-drift error fell in 4 of 6 runs and no swap was
   over the swap goal's margin over the next 2 s). ``latency_s`` = L (simulated runs): the answer takes effect exactly L s
   of plant time after its request (plant time stands still while the worker is slower: a reproducible run);
   None (real time): whenever it arrives, and the loop never waits.
