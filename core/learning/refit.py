@@ -411,7 +411,6 @@ def run_refit(req: RefitRequest) -> RefitAnswer:
 class RecheckRequest:
     """A gate-accepted candidate and the current model, scored on the steps measured since the refit's request."""
 
-    number: int
     candidate: Any
     current: Any
     fresh: Run
@@ -456,6 +455,12 @@ def first_original_error(model: Any, original_val: list[Run], horizon_s: float =
     """The first model's gate error (:func:`gate_error`: open-loop angle MAE over ``horizon_s``, rad, measured
     states) on the original validation runs."""
     return gate_error(model, original_val, horizon_s)
+
+
+def _entry(ans: RefitAnswer, decision: dict[str, Any], rel: float) -> dict[str, Any]:
+    """One answered request's history entry, answered at run time ``rel`` (s), with its final ``decision``."""
+    return {"number": ans.number, "t_request": ans.t_request, "t_answer": rel, "decision": decision,
+            "info": ans.info, "pid": ans.pid, "rollback": ans.rollback, "probation": ans.probation}  # fmt: skip
 
 
 # -------------------------------------------------------------------------------------------------- the schedule
@@ -533,7 +538,7 @@ class OnlineAdapter:
                 self._pending = None
                 self._take(req, fut.result(), rel, self.buffer.total - 1)
         if self._recheck is not None:
-            self._rechecking(float(t), rel)
+            self._rechecking(rel)
         if (
             self._pending is None
             and self._deferred is None
@@ -548,7 +553,7 @@ class OnlineAdapter:
             self._pending = (req, self.worker.submit(req))
             self._next_t = rel + self.cfg.every_s
 
-    def _rechecking(self, t: float, rel: float) -> None:
+    def _rechecking(self, rel: float) -> None:
         """Send the recheck once enough was measured since the request; take the answer once it is back (simulated
         time, ``latency_s`` set: at once, the plant waiting for the worker)."""
         assert self._recheck is not None
@@ -557,9 +562,9 @@ class OnlineAdapter:
             if rel - req.t_request < self.cfg.gate_horizon_s + 0.5 - 1e-9:
                 return
             run = self.buffer.snapshot(f"since_request_{req.number}")
-            keep = run.t >= t - (rel - req.t_request) - 1e-9
+            keep = run.t >= float(self._t0 or 0.0) + req.t_request - 1e-9
             fresh = Run(run.t[keep], run.u[keep], run.x[keep], None, run.name)
-            fut = self.worker.submit_recheck(RecheckRequest(req.number, ans.candidate, self.model, fresh))
+            fut = self.worker.submit_recheck(RecheckRequest(ans.candidate, self.model, fresh))
             self._recheck = (req, ans, fut)
         if self.cfg.latency_s is not None and not fut.done():
             w0 = time.perf_counter()
@@ -633,7 +638,7 @@ class OnlineAdapter:
         if (not superseded and ans.decision.accepted and self.cfg.recheck_bound is not None
                 and recheck is None):  # fmt: skip
             self._recheck = (req, ans, None)  # scored again on the steps since the request, then taken
-            self._rechecking(float(self._t0 or 0.0) + rel, rel)
+            self._rechecking(rel)
             return
         if superseded:
             decision.update(accepted=False, gate_accepted=ans.decision.accepted,
@@ -648,9 +653,7 @@ class OnlineAdapter:
                                 reason=f"recheck: error {recheck['candidate']:.4f} on the {recheck['seconds']:.1f} s "
                                        f"since the request is over {b:g} × the current model's "
                                        f"{recheck['current']:.4f}")  # fmt: skip
-        rec: dict[str, Any] = {"number": ans.number, "t_request": ans.t_request, "t_answer": rel,
-                               "decision": decision, "info": ans.info, "pid": ans.pid}  # fmt: skip
-        rec.update(rollback=ans.rollback, probation=ans.probation)
+        rec = _entry(ans, decision, rel)
         if recheck is not None:
             rec["recheck"] = recheck
         self.control.record_event("refit", step=step, t=rel, candidate=ans.number, accepted=decision["accepted"],
@@ -691,10 +694,9 @@ class OnlineAdapter:
                 fut.cancel()
             decision = ans.decision.to_dict()
             decision.update(accepted=False, gate_accepted=True, reason="the run ended during its recheck")
-            self.history.append({"number": ans.number, "t_request": ans.t_request, "t_answer": self._rel,
-                                 "decision": decision, "info": ans.info, "pid": ans.pid, "rollback": ans.rollback,
-                                 "probation": ans.probation,
-                                 "not_swapped": "the run ended during its recheck"})  # fmt: skip
+            self.history.append(
+                {**_entry(ans, decision, self._rel), "not_swapped": "the run ended during its recheck"}
+            )
             self._recheck = None
         if self._pending is not None:
             self._pending[1].cancel()
