@@ -226,7 +226,8 @@ def register(cli: typer.Typer) -> None:
 
     def _reproduce_adapt(preset: str, out: Path, seed: int, device: str, rig: str | None, threads: int | None,
                          surrogate: Path | None, combined: Path | None, drift: str | None,
-                         refit: str | None, steps: str | None = None) -> None:  # fmt: skip
+                         refit: str | None, steps: str | None = None,
+                         loop: dict[str, Any] | None = None) -> None:  # fmt: skip
         """``reproduce --adapt`` (core/experiments/adapt.py): validate, run, print the goals' figures."""
         from core.experiments.adapt import adapt as run_adapt
         from core.experiments.adapt import adapt_refit
@@ -265,7 +266,7 @@ def register(cli: typer.Typer) -> None:
         with _progress_bar(f"reproduce --adapt {preset}") as cb:
             try:
                 r = run_adapt(preset, out, seed, device, rig_over, cb, surrogate_bundle=surrogate,
-                              combined_bundle=combined, threads=threads, **typed)  # fmt: skip
+                              combined_bundle=combined, threads=threads, **typed, **(loop or {}))  # fmt: skip
             except ValidationError as exc:
                 fail(f"--rig: {_first_error(exc)}")
             except ValueError as exc:
@@ -335,7 +336,8 @@ def register(cli: typer.Typer) -> None:
             False,
             "--adapt",
             help="Instead: the combined model frozen / refit online / retrained offline on a "
-            "drifting rig (adapt.json, adapt.md; docs/learning.md).",
+            "drifting rig (adapt.json, adapt.md; docs/learning.md); with --mode realtime the three runs one after "
+            "another on the wall clock.",
         ),
         drift: str | None = typer.Option(
             None, help="--adapt: the drift, DriftConfig JSON (default: the documented)."
@@ -347,7 +349,7 @@ def register(cli: typer.Typer) -> None:
         ),
         steps: str | None = typer.Option(
             None,
-            help='--adapt: the step reference, RandomStepsSpec fields JSON (default {"n": 30, "hold_s": 4.0, '
+            help='--adapt: the step reference, RandomStepsSpec fields JSON (default {"n": 60, "hold_s": 2.0, '
             '"bound": 0.8}).',
         ),
         combined: Path | None = typer.Option(
@@ -365,10 +367,28 @@ def register(cli: typer.Typer) -> None:
 
         if error_history is not None and not 1 <= error_history <= 10:
             fail("--error-history: must be in 1..10")
+        if mode not in ("simulated", "realtime"):
+            fail(f"--mode: {mode!r} is not simulated or realtime")
+        if planning not in ("sync", "async") or (planning == "async" and mode != "realtime"):
+            fail(f"--planning: {planning!r} must be sync, or async with --mode realtime")
+        if max_plan_age_s is not None and (planning != "async" or not 0 < max_plan_age_s <= 10):
+            fail("--max-plan-age-s: a bound in (0, 10] s, with --mode realtime --planning async")
+        if delay_compensation and planning != "async":
+            fail("--delay-compensation: only with --mode realtime --planning async")
         if adapt:
+            ignored = {"--hybrid/--no-hybrid": hybrid is not None, "--error-history": error_history is not None,
+                       "--only": only is not None, "--seeds": seeds is not None, "--instances": instances is not None,
+                       "--executor": executor is not None, "--planners": planners.strip() != "nempc",
+                       "--precision": precision is not None, "--data-dir": data_dir is not None}  # fmt: skip
+            for flag, given in ignored.items():
+                if given:
+                    fail(f"{flag}: not an option of --adapt (its three runs are the preset's NEMPC with the "
+                         f"combined model, written to --out only)")  # fmt: skip
             _reproduce_adapt(
-                preset, out, seed, device, rig, threads, surrogate, combined, drift, refit, steps
-            )
+                preset, out, seed, device, rig, threads, surrogate, combined, drift, refit, steps,
+                {"mode": mode, "planning": planning, "max_plan_age_s": max_plan_age_s,
+                 "delay_compensation": delay_compensation},
+            )  # fmt: skip
             return
         if seeds is not None or instances is not None:
             _reproduce_fanout(preset, out, seed, device, rig, threads, figures, hybrid, only, data_dir, seeds,
@@ -385,17 +405,9 @@ def register(cli: typer.Typer) -> None:
         unknown = [p for p in planner_list if p not in planner_config_classes()]
         if unknown:
             fail(f"--planners: {unknown[0]!r} is not one of {', '.join(planner_config_classes())}")
-        if mode not in ("simulated", "realtime"):
-            fail(f"--mode: {mode!r} is not simulated or realtime")
-        if planning not in ("sync", "async") or (planning == "async" and mode != "realtime"):
-            fail(f"--planning: {planning!r} must be sync, or async with --mode realtime")
         rig_over = parse_json("--rig", rig, None)
         if rig_over is not None and not isinstance(rig_over, dict):
             fail("--rig: must be a JSON object")
-        if max_plan_age_s is not None and (planning != "async" or not 0 < max_plan_age_s <= 10):
-            fail("--max-plan-age-s: a bound in (0, 10] s, with --mode realtime --planning async")
-        if delay_compensation and planning != "async":
-            fail("--delay-compensation: only with --mode realtime --planning async")
         from core.control.config import Precision
 
         if precision is not None and precision not in get_args(Precision):

@@ -129,6 +129,10 @@ def adapt(
     threads: int | None = 1,
     context: PlantContext | None = None,
     parallel: bool = True,
+    mode: str = "simulated",
+    planning: str = "sync",
+    max_plan_age_s: float | None = None,
+    delay_compensation: bool = False,
 ) -> dict[str, Any]:
     """Run the three experiments (module docstring) and return the content of ``out/adapt.json``.
 
@@ -137,7 +141,14 @@ def adapt(
     combined_bundle: reuse this N_sim / this pre-drift combined model (its training data is regenerated with the
     same seed when not under ``out/datasets``); steps: RandomStepsSpec fields of the reference; parallel: run the
     frozen and the offline experiment in two spawned processes beside the adaptive one (the same results: each
-    run is seeded and simulated)."""
+    run is seeded and simulated).
+
+    mode ``"realtime"``: the three runs step the rig on the wall clock (``planning``, ``max_plan_age_s`` and
+    ``delay_compensation`` as in :class:`~core.experiments.spec.ExperimentSpec`), **one after another** (two
+    real-time loops beside each other would share the cores they are timed on, so ``parallel`` is not used), the
+    refit's answers are taken when they arrive (``latency_s`` is set to None, and recorded so) and no swap is
+    forked (paired branches need simulated time): the swap goal is read literally and against the chance level,
+    as on a robot. Not reproducible to the digit (the swaps fall where the worker's answers arrive)."""
     import torch
 
     from core.experiments.parts import rig_spec
@@ -153,6 +164,19 @@ def adapt(
         else (DriftConfig.model_validate(drift) if drift else DEFAULT_DRIFT)
     )
     rc = adapt_refit(refit)
+    if mode not in ("simulated", "realtime"):
+        raise ValueError(f"mode: {mode!r} is not simulated or realtime")
+    if planning not in ("sync", "async"):
+        raise ValueError(f"planning: {planning!r} is not sync or async")
+    loop: dict[str, Any] = {}
+    if mode == "realtime":  # answers taken when they arrive; the runs one after another (docstring)
+        rc = RefitConfig.model_validate({**rc.model_dump(), "latency_s": None})
+        parallel = False
+        # the rig steps in its own process, as a robot runs beside its controller (as reproduce's real time)
+        loop = {"mode": mode, "planning": planning, "max_plan_age_s": max_plan_age_s,
+                "delay_compensation": delay_compensation, "plant_process": True}  # fmt: skip
+    elif planning != "sync" or max_plan_age_s is not None or delay_compensation:
+        raise ValueError("planning: async planning (and its options) runs in real time (mode = realtime)")
     if (rig or {}).get("plant", "rig") != "rig":
         raise ValueError("rig: the adaptation experiment drifts the virtual rig (plant = rig)")
     spec0 = rig_spec({**(rig or {}), "drift": None})
@@ -234,7 +258,7 @@ def adapt(
                     res = _one(role, spec_drifting, frozen if role != "offline" else offline, ref, p, seed,
                                device, bundles[role], context, sub_callback(progress, *spans[role]), orig_train,
                                orig_val, rc, first, out, comb_path, wall, adapter_log, pids, forks,
-                               offline)  # fmt: skip
+                               offline, loop)  # fmt: skip
                     wall_role = time.perf_counter() - t1
                 res.write_csv(out / "timeseries" / f"adapt_{role}.csv")
                 from core.data.mcap import save_plan
@@ -251,7 +275,7 @@ def adapt(
                 pool.shutdown(wait=True, cancel_futures=True)
         summary = _summary(results, metrics, adapter_log, d, rc, forks)
         result = {
-            "preset": preset, "seed": seed, "device": device, "rig": spec0, "drift": d.model_dump(mode="json"),
+            "preset": preset, "seed": seed, "device": device, "mode": mode, "loop": loop or None, "rig": spec0, "drift": d.model_dump(mode="json"),
             "drift_starts": d.resolved_starts(), "drift_end_s": d.end_s(), "refit": rc.model_dump(mode="json"),
             "reference": ref.model_dump(mode="json"), "experiments": metrics, "refits": adapter_log,
             "first_model_original_error": first, "pids": pids, **summary,
@@ -269,9 +293,10 @@ def _one(role: str, spec: dict[str, Any], model: Any, ref: RandomStepsSpec, p: A
          bundle: Path, context: PlantContext | None, progress: ProgressCallback | None, orig_train: list[Run],
          orig_val: list[Run], rc: RefitConfig, first: float, out: Path, comb_path: Path, wall: dict[str, float],
          adapter_log: list[dict[str, Any]], pids: dict[str, int], forks: list[dict[str, Any]],
-         offline: Any = None) -> Any:  # fmt: skip
+         offline: Any = None, loop: dict[str, Any] | None = None) -> Any:  # fmt: skip
     """One of the three runs in this process (the adaptive one with its refit worker and adapter, and each swap's
-    paired next second appended to ``forks``: :func:`paired_next_second`)."""
+    paired next second appended to ``forks``: :func:`paired_next_second`, simulated time only); ``loop``: the
+    real-time options of :func:`adapt` (``{}``: simulated time)."""
     import os
 
     from core.experiments.parts import _experiment
@@ -279,16 +304,20 @@ def _one(role: str, spec: dict[str, Any], model: Any, ref: RandomStepsSpec, p: A
     from core.learning.refit import OnlineAdapter, RefitWorker
 
     if role != "adaptive":
-        return _run(role, spec, model, ref, p, seed, device, bundle, context, progress, _experiment)
+        return _run(
+            role, spec, model, ref, p, seed, device, bundle, context, progress, _experiment, loop=loop
+        )
     from core.experiments.control import RunControl
 
     control = RunControl()
     worker = RefitWorker(orig_train, orig_val, rc, base_config=p.error, first_original=first)
     adapter = OnlineAdapter(control, model, worker, rc, p.control_dt, reference=make_reference(ref))
     control.add_row_sink(adapter.on_row)
-    control.add_fork_sink(lambda point: forks.append(paired_next_second(point, model, offline)))
+    if not loop:  # the runner forks a swap in simulated time only
+        control.add_fork_sink(lambda point: forks.append(paired_next_second(point, model, offline)))
     try:
-        res = _run(role, spec, model, ref, p, seed, device, bundle, context, progress, _experiment, control)
+        res = _run(role, spec, model, ref, p, seed, device, bundle, context, progress, _experiment, control,
+                   loop=loop)  # fmt: skip
     finally:
         adapter.close()
         worker.close()
@@ -377,16 +406,17 @@ def _role_process(role: str, spec: dict[str, Any], bundle: str, ref: dict[str, A
 
 def _run(role: str, spec: dict[str, Any], model: Any, ref: RandomStepsSpec, p: Any, seed: int, device: str,
          bundle: Path, context: PlantContext | None, progress: ProgressCallback | None, experiment: Any,
-         control: Any = None) -> Any:  # fmt: skip
+         control: Any = None, loop: dict[str, Any] | None = None) -> Any:  # fmt: skip
     from core.experiments.run import run_experiment
     from core.experiments.spec import ExperimentSpec
 
     if control is None:
         return experiment(f"adapt_{role}", spec, model, ref, p, seed, device, progress=progress,
-                          model_ref={"kind": "bundle", "path": str(bundle)}, context=context)  # fmt: skip
+                          model_ref={"kind": "bundle", "path": str(bundle)}, context=context,
+                          loop=loop or None)  # fmt: skip
     es = ExperimentSpec.model_validate({"plant": spec, "model": {"kind": "bundle", "path": str(bundle)},
                                         "planner": p.planner_for(seed).model_dump(), "reference": ref.model_dump(),
-                                        "seed": seed})  # fmt: skip
+                                        "seed": seed, **(loop or {})})  # fmt: skip
     return run_experiment(es, model=model, device=device, progress=progress, name=f"adapt_{role}",
                           context=context, control=control)  # fmt: skip
 
@@ -531,6 +561,25 @@ def _summary(results: dict[str, Any], metrics: dict[str, Any], log: list[dict[st
     }  # fmt: skip
 
 
+def _realtime_lines(r: dict[str, Any]) -> list[str]:
+    """adapt.md's lines on the real-time loop (mode ``realtime``: the timing figures of docs/realtime.md)."""
+    if r.get("mode", "simulated") != "realtime":
+        return []
+    loop = r.get("loop") or {}
+    out = [f"Real time (the rig on the wall clock, planning {loop.get('planning', 'sync')}; the three runs one "
+           "after another; refit answers taken when they arrived, no paired branches):", ""]  # fmt: skip
+    for role in ROLES:
+        m = r["experiments"][role]
+        parts = [f"deadline misses {m.get('deadline_misses', float('nan')):.0f}",
+                 f"ticks skipped {m.get('ticks_skipped', 0.0):.0f}"]  # fmt: skip
+        for key, label in (("latency", "latency"), ("plan_age", "plan age")):
+            if f"{key}_p99_ms" in m:
+                parts.append(f"{label} median / p99 / max {m[f'{key}_median_ms']:.1f} / {m[f'{key}_p99_ms']:.1f} / "
+                             f"{m[f'{key}_max_ms']:.1f} ms")  # fmt: skip
+        out.append(f"- {role}: " + ", ".join(parts))
+    return [*out, ""]
+
+
 def adapt_markdown(r: dict[str, Any]) -> str:
     """Table 2 for the three models, the goals and the refits, in Markdown."""
     ex = r["experiments"]
@@ -542,6 +591,7 @@ def adapt_markdown(r: dict[str, Any]) -> str:
         f"Drift: `{json.dumps({k: v for k, v in r['drift'].items() if v not in (None, 0, 0.0)})}`; "
         f"starts {r['drift_starts']}, full from t = {r['drift_end_s']:g} s.",
         "",
+        *_realtime_lines(r),
         "| model | ITAE | mean error | median error | std | mean error before / during / after the drift | "
         "step time ms |",
         "|---|---|---|---|---|---|---|",

@@ -497,13 +497,17 @@ def reproduce(
     :mod:`core.experiments.planner_figures`) at the preset's budget; ``planner_budgets``: also at these rollout
     budgets, with the combined model on the rig (4 planners × budgets more experiments).
     adapt: instead, the adaptation experiment on a drifting rig (:func:`core.experiments.adapt.adapt`; its keyword
-    arguments: ``drift``, ``refit``, ``steps``, ``combined_bundle``); returns ``out/adapt.json``'s content.
+    arguments: ``drift``, ``refit``, ``steps``, ``combined_bundle``; ``mode``, ``planning``, ``max_plan_age_s`` and
+    ``delay_compensation`` are passed on: in real time its three runs go one after another); returns
+    ``out/adapt.json``'s content.
     """
     if adapt is not None:  # the combined model frozen / refit online / retrained offline on a drifting rig
         from core.experiments.adapt import adapt as run_adapt
 
         return run_adapt(preset, out, seed, device, rig, progress, surrogate_bundle=surrogate_bundle,
-                         threads=threads, context=context, **adapt)  # fmt: skip
+                         threads=threads, context=context, mode=mode, planning=planning,
+                         max_plan_age_s=max_plan_age_s, delay_compensation=delay_compensation,
+                         **adapt)  # fmt: skip
     if mode not in ("simulated", "realtime"):
         raise ValueError(f"mode: {mode!r} is not simulated or realtime")
     if combined_bundle is not None and surrogate_bundle is None:

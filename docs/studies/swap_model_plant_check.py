@@ -7,7 +7,9 @@ swapped-in model, with the model it replaced and with the frozen model, each on 
 on the plant "replaced model", two planner seeds each — and compared with the swap's paired ratio from the rig
 itself (``paired_mean_ratio``, docs/learning.md). Prints one JSON line per swap and writes them to ``--json``.
 
-    PYTHONPATH=. .venv/bin/python docs/studies/swap_model_plant_check.py out/pr4_s0_default [seconds] [--json F]
+    PYTHONPATH=. .venv/bin/python docs/studies/swap_model_plant_check.py FOLDER[:FIRST_MODEL] [seconds] [--json F]
+
+``FIRST_MODEL``: the run's first combined model, where the folder has none (``--combined`` runs).
 
 The folder needs ``adapt.json``, ``timeseries/adapt_adaptive.csv`` and the accepted candidates under ``models/``.
 """
@@ -44,8 +46,10 @@ class Shifted(Reference):
         return self.base.angles(np.asarray(t, dtype=float) + self.t0)
 
 
-def main(folder: Path, seconds: float, json_out: Path | None) -> None:
+def main(arg: str, seconds: float, json_out: Path | None) -> None:
     torch.set_num_threads(1)
+    folder_s, _, first = arg.partition(":")
+    folder = Path(folder_s)
     d = json.loads((folder / "adapt.json").read_text())
     ref, p = make_reference(d["reference"]), get_preset(d["preset"])
     rows = list(csv.DictReader((folder / "timeseries" / "adapt_adaptive.csv").open()))
@@ -54,7 +58,7 @@ def main(folder: Path, seconds: float, json_out: Path | None) -> None:
     def load(name: str) -> object:
         return load_model(BundleModelRef(path=str(folder / "models" / name)))
 
-    frozen = load("combined")
+    frozen = load_model(BundleModelRef(path=first)) if first else load("combined")
     replaced, out = frozen, []
     for s in d["swaps"]:
         cand = load(f"refit_{s['candidate']}")
@@ -91,4 +95,4 @@ if __name__ == "__main__":
     args = sys.argv[1:]
     jo = Path(args[args.index("--json") + 1]) if "--json" in args else None
     pos = [a for i, a in enumerate(args) if a != "--json" and (i == 0 or args[i - 1] != "--json")]
-    main(Path(pos[0]), float(pos[1]) if len(pos) > 1 else 1.0, jo)
+    main(pos[0], float(pos[1]) if len(pos) > 1 else 1.0, jo)
