@@ -274,6 +274,12 @@ def register(cli: typer.Typer) -> None:
         keys = ("after_drift", "adaptive_vs_offline", "adaptive_vs_frozen_reduction", "swaps", "accepted",
                 "candidates")  # fmt: skip
         typer.echo(json.dumps({"out": str(out), **{k: r[k] for k in keys}}, indent=2, default=str))
+        stopped = [n for n, m in r["experiments"].items() if m.get("safety_stop")]
+        if stopped:  # a real-time run that stopped early is not a result: say so, and exit non-zero
+            typer.echo(f"error: {len(stopped)} real-time run(s) stopped early ({', '.join(stopped)}): "
+                       f"{r['experiments'][stopped[0]]['safety_stop'].get('reason', '')} (see {out / 'adapt.md'})",
+                       err=True)  # fmt: skip
+            raise typer.Exit(1)
 
     @cli.command("reproduce")
     def reproduce_cmd(

@@ -269,6 +269,14 @@ def adapt(
                 )
                 results[role] = res
                 metrics[role] = {**res.metrics, **after_drift_errors(res, d), "wall_s": wall_role}
+                if (
+                    loop
+                ):  # real time: how much of the reference ran, and why a run ended early (as reproduce's)
+                    ran = float(res.t[-1]) + p.control_dt if len(res.t) else 0.0
+                    duration = make_reference(ref).duration
+                    metrics[role].update(completed_fraction=min(1.0, ran / duration) if duration else 1.0,
+                                         safety_stop=res.meta.get("safety_stop"),
+                                         plant_clock=res.meta.get("wall_clock"))  # fmt: skip
                 wall[f"{role}_s"] = wall_role
         finally:
             if pool is not None:
@@ -570,8 +578,11 @@ def _realtime_lines(r: dict[str, Any]) -> list[str]:
            "after another; refit answers taken when they arrived, no paired branches):", ""]  # fmt: skip
     for role in ROLES:
         m = r["experiments"][role]
-        parts = [f"deadline misses {m.get('deadline_misses', float('nan')):.0f}",
+        parts = [f"ran {100 * m.get('completed_fraction', float('nan')):.0f} % of the reference",
+                 f"deadline misses {m.get('deadline_misses', float('nan')):.0f}",
                  f"ticks skipped {m.get('ticks_skipped', 0.0):.0f}"]  # fmt: skip
+        if m.get("safety_stop"):
+            parts.insert(1, f"**stopped early**: {m['safety_stop'].get('reason', '')}")
         for key, label in (("latency", "latency"), ("plan_age", "plan age")):
             if f"{key}_p99_ms" in m:
                 parts.append(f"{label} median / p99 / max {m[f'{key}_median_ms']:.1f} / {m[f'{key}_p99_ms']:.1f} / "

@@ -377,9 +377,18 @@ class RefitAnswer:
 _WORKER: dict[str, Any] = {}
 
 
+#: The refit worker's scheduling niceness when answers are taken on arrival (``latency_s`` None: real time, a
+#: robot): below the control loop's, so that a refit competing for the cores never delays a planner generation or
+#: the plant's steps (25 Dec 2026: at the default 0, an asynchronous smoke run on 2 cores stopped on a 224 ms old
+#: plan right after a request). Simulated runs keep 0: their plant waits for the worker anyway.
+REALTIME_WORKER_NICE = 10
+
+
 def _worker_init(original_train: list[Run], original_val: list[Run], cfg: RefitConfig,
                  base_config: TrainConfig | None, first_original: float | None) -> None:  # fmt: skip
     torch.set_num_threads(1)
+    if cfg.latency_s is None:
+        os.nice(REALTIME_WORKER_NICE)
     _WORKER.update(train=original_train, val=original_val, cfg=cfg, base_config=base_config,
                    first_original=first_original)  # fmt: skip
 
@@ -426,12 +435,22 @@ def run_recheck(req: RecheckRequest) -> dict[str, float]:
     }
 
 
+def _worker_pid() -> int:
+    return os.getpid()
+
+
 class RefitWorker:
     """Refits and gates in one separate process (``spawn``), never in the caller's (the control process).
 
     original_train / original_val: the original N_err's training and validation runs (50 Hz views) for the replay
     and the gate; first_original: the first model's error on original_val (None: measured by the gate each time
-    against the current model)."""
+    against the current model).
+
+    The process is started, and its initializer run, **here**, before any run starts: a process pool spawns its
+    worker at the first submit, and the spawning thread blocks while the child imports torch and unpickles the
+    original runs (1.8 s measured on 25 Dec 2026 in a real-time run: 90 skipped control ticks at the first refit
+    request). ``pid``: the worker process's. With ``cfg.latency_s`` None (real time) it runs at niceness
+    :data:`REALTIME_WORKER_NICE`, below the control loop."""
 
     def __init__(self, original_train: list[Run], original_val: list[Run], cfg: RefitConfig, *,
                  base_config: TrainConfig | None = None, first_original: float | None = None) -> None:  # fmt: skip
@@ -440,6 +459,7 @@ class RefitWorker:
             max_workers=1, mp_context=mp.get_context("spawn"), initializer=_worker_init,
             initargs=(original_train, original_val, cfg, base_config, first_original),
         )  # fmt: skip
+        self.pid: int = self._pool.submit(_worker_pid).result()
 
     def submit(self, req: RefitRequest) -> Future[RefitAnswer]:
         return self._pool.submit(run_refit, req)

@@ -85,15 +85,18 @@ def test_a_refit_candidate_passes_the_gate_and_the_original_bound_can_stop_it(da
     assert not torch.equal(last_layer(ans.candidate.err).weight, last_layer(data["model"].err).weight)
 
 
-def test_the_refit_runs_in_another_process(data: dict) -> None:
+def test_the_refit_runs_in_another_process_started_before_the_first_request(data: dict) -> None:
+    """The worker process is up, and initialised, once RefitWorker returns: the first request does not spawn it
+    (a spawn blocks the submitting thread, the control loop, while the child imports torch)."""
     worker = rf.RefitWorker(data["original"], data["original"], CFG, first_original=FIRST)
     try:
+        assert worker.pid != os.getpid() and list(worker._pool._processes) == [worker.pid]
         ans = worker.submit(rf.RefitRequest(1, 10.0, data["model"], data["recent"], seed=3)).result(
             timeout=600
         )
     finally:
         worker.close()
-    assert ans.pid != os.getpid() and ans.pid > 0
+    assert ans.pid == worker.pid
     assert ans.decision.accepted == _answer(data).decision.accepted  # the same seed, the same verdict
 
 
