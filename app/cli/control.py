@@ -248,6 +248,11 @@ def register(cli: typer.Typer) -> None:
             if body is not None:
                 if not isinstance(body, dict):
                     fail(f"{flag}: must be a JSON object of {cls.__name__} fields")
+                if (cls is RefitConfig and (loop or {}).get("mode") == "realtime"
+                        and body.get("latency_s") is not None):  # fmt: skip
+                    fail(
+                        "--refit: latency_s must be null with --mode realtime (answers are taken on arrival)"
+                    )
                 try:  # --refit: the fields given go over the documented DEFAULT_REFIT
                     typed[flag[2:]] = adapt_refit(body) if cls is RefitConfig else cls.model_validate(body)
                 except ValidationError as exc:

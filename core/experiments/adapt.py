@@ -53,6 +53,12 @@ DEFAULT_REFIT = RefitConfig()
 #: the offline and reduction goals met in five of six runs, three seeds × two rigs, with it; mostly missed on 30 × 4 s).
 DEFAULT_STEPS: dict[str, Any] = {"n": 60, "hold_s": 2.0, "bound": 0.8}
 ROLES = ("frozen", "adaptive", "offline")
+#: Each run's span of the experiment's progress, in the order the runs are announced (the progress never goes
+#: back): parallel (the adaptive run here, the two others in processes beside it) or one after another.
+RUN_SPANS: dict[bool, dict[str, tuple[float, float]]] = {
+    True: {"adaptive": (0.55, 0.85), "frozen": (0.85, 0.92), "offline": (0.92, 0.99)},
+    False: {"frozen": (0.55, 0.68), "adaptive": (0.68, 0.87), "offline": (0.87, 0.99)},
+}
 
 
 def adapt_refit(refit: RefitConfig | dict[str, Any] | None) -> RefitConfig:
@@ -234,9 +240,7 @@ def adapt(
         adapter_log: list[dict[str, Any]] = []
         forks: list[dict[str, Any]] = []
         pids: dict[str, int] = {}
-        spans = {"frozen": (0.55, 0.68), "adaptive": (0.68, 0.87), "offline": (0.87, 0.99)}
-        if parallel:  # in the order they are announced (the progress never goes back)
-            spans = {"adaptive": (0.55, 0.85), "frozen": (0.85, 0.92), "offline": (0.92, 0.99)}
+        spans = RUN_SPANS[parallel]
         bundles = {"frozen": comb_path, "adaptive": comb_path, "offline": out / "models" / "combined_drifted"}
         pool = None
         futures: dict[str, Any] = {}

@@ -11,6 +11,10 @@ itself (``paired_mean_ratio``, docs/learning.md). Prints one JSON line per swap 
 
 ``FIRST_MODEL``: the run's first combined model, where the folder has none (``--combined`` runs).
 
+    PYTHONPATH=. .venv/bin/python docs/studies/swap_model_plant_check.py --summary F1.json F2.json ...
+
+scores each figure over several folders' JSON files: the failing swaps it catches, the others it would reject.
+
 The folder needs ``adapt.json``, ``timeseries/adapt_adaptive.csv`` and the accepted candidates under ``models/``.
 """
 
@@ -91,8 +95,35 @@ def main(arg: str, seconds: float, json_out: Path | None) -> None:
         json_out.write_text(json.dumps(out, indent=1))
 
 
+#: The figures the summary scores: each swap's check ratio, named.
+FIGURES = {
+    "robust (swapped-in vs frozen planner, the worse of the two plants)": lambda r: r["robust_ratio"],
+    "certainty-equivalent (the swapped-in model as the plant)": lambda r: r["certainty_equivalent_ratio"],
+    "the replaced model as the plant": lambda r: r["cand@base"] / r["frozen@base"],
+    "swapped-in vs replaced planner, the worse plant": lambda r: (
+        max(r["cand@cand"], r["cand@base"]) / max(r["base@cand"], r["base@base"])
+    ),
+}
+
+
+def summary(paths: list[Path], margin: float = 0.05) -> None:
+    """Over the JSON files of several folders: per figure, how many failing swaps (``truth_ratio``, the paired
+    ratio in expectation, over 1 + margin) score over 1 + margin, and how many of the others do (false alarms)."""
+    rows = [r for p in paths for r in json.loads(p.read_text())]
+    fail = [r for r in rows if r["truth_ratio"] > 1 + margin]
+    ok = [r for r in rows if r["truth_ratio"] <= 1 + margin]
+    print(f"{len(rows)} swaps, {len(fail)} over the margin in expectation")
+    for name, fig in FIGURES.items():
+        caught = sum(fig(r) > 1 + margin for r in fail)
+        alarms = sum(fig(r) > 1 + margin for r in ok)
+        print(f"{name}: {caught} of {len(fail)} failing swaps caught, {alarms} of {len(ok)} others rejected")
+
+
 if __name__ == "__main__":
     args = sys.argv[1:]
+    if args and args[0] == "--summary":
+        summary([Path(a) for a in args[1:]])
+        sys.exit(0)
     jo = Path(args[args.index("--json") + 1]) if "--json" in args else None
     pos = [a for i, a in enumerate(args) if a != "--json" and (i == 0 or args[i - 1] != "--json")]
     main(pos[0], float(pos[1]) if len(pos) > 1 else 1.0, jo)

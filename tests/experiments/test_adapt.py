@@ -269,6 +269,18 @@ def test_the_report_lists_every_candidate_and_the_swap() -> None:
     assert "recent 2 s error" in md  # the gate's horizon: the default (an older result records no refit)
     r["refit"] = {"gate_horizon_s": 0.1}
     assert "recent 0.1 s error: candidate / current" in adapt_markdown(r)
+    assert "Real time" not in adapt_markdown(r)  # simulated time (and older results): no timing lines
+    rt = {"completed_fraction": 1.0, "deadline_misses": 0.0, "ticks_skipped": 2.0, "plan_age_median_ms": 20.0,
+          "plan_age_p99_ms": 41.0, "plan_age_max_ms": 52.5, "safety_stop": None}  # fmt: skip
+    stop = {"kind": "plan_stale", "reason": "newest plan is 224 ms old (bound 100 ms); input held"}
+    r.update(mode="realtime", loop={"planning": "async"},
+             experiments={"frozen": {**m, **rt}, "adaptive": {**m, **rt, "completed_fraction": 0.64,
+                                                              "safety_stop": stop}, "offline": {**m, **rt}})  # fmt: skip
+    md = adapt_markdown(r)
+    assert "Real time (the rig on the wall clock, planning async" in md
+    assert "- frozen: ran 100 % of the reference, deadline misses 0, ticks skipped 2, plan age median / p99 / max " \
+           "20.0 / 41.0 / 52.5 ms" in md  # fmt: skip
+    assert "- adaptive: ran 64 % of the reference, **stopped early**: newest plan is 224 ms old" in md
 
 
 def test_the_documented_profile_fits_its_reference() -> None:
@@ -292,6 +304,18 @@ def test_the_documented_profile_fits_its_reference() -> None:
         (["reproduce", "--adapt", "--preset", "huge"], "--preset"),
         (["reproduce", "--adapt", "--rig", "[1]"], "--rig"),
         (["reproduce", "--adapt", "--rig", '{"plant": "analytical"}'], "rig"),
+        # flags of Table 2's reproduce that --adapt would not honour: refused, never silently ignored
+        (["reproduce", "--adapt", "--only", "rig_combined"], "--only"),
+        (["reproduce", "--adapt", "--seeds", "0,1"], "--seeds"),
+        (["reproduce", "--adapt", "--instances", "0,3"], "--instances"),
+        (["reproduce", "--adapt", "--planners", "nempc,mppi"], "--planners"),
+        (["reproduce", "--adapt", "--error-history", "3"], "--error-history"),
+        (["reproduce", "--adapt", "--no-hybrid"], "--hybrid"),
+        (["reproduce", "--adapt", "--precision", "bfloat16"], "--precision"),
+        (["reproduce", "--adapt", "--planning", "async"], "--planning"),  # async needs --mode realtime
+        (["reproduce", "--adapt", "--mode", "fast"], "--mode"),
+        (["reproduce", "--adapt", "--mode", "realtime", "--refit", '{"latency_s": 3}'], "latency_s"),
+        (["reproduce", "--adapt", "--mode", "realtime", "--max-plan-age-s", "0.5"], "--max-plan-age-s"),
     ],
 )
 def test_bad_adapt_input_exits_2_with_one_line(args: list[str], field: str, tmp_path) -> None:  # type: ignore[no-untyped-def]
@@ -327,3 +351,54 @@ def test_refit_fields_go_over_the_documented_refit_in_core_the_cli_and_the_pipel
         PipelineAdapt.model_validate({"refit": {"window_s": 8.0}})
     with pytest.raises(ValidationError, match="margin"):
         adapt_refit({"margin": 2})
+
+
+def test_the_steps_help_gives_the_documented_reference() -> None:
+    import json
+
+    out = CliRunner().invoke(cli, ["reproduce", "--help"], env={"COLUMNS": "400"}).output
+    assert json.dumps(DEFAULT_STEPS).replace(" ", "") in out.replace(" ", "").replace("│", "")
+
+
+def test_the_adaptation_experiment_in_real_time(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """``adapt(mode="realtime")``: the three runs one after another on the wall clock, the refit's answers taken on
+    arrival (latency_s recorded as None), no paired branches, and the real-time figures in adapt.json and adapt.md
+    (smoke sizes: three 8 s runs, synchronous planning, so a loaded machine misses deadlines but never stops)."""
+    import json
+
+    from core.experiments.adapt import adapt
+
+    refit = {"window_s": 4.0, "holdout_s": 2.5, "min_data_s": 3.0, "every_s": 1.5,
+             "stages": [{"horizon": 5, "epochs": 1}], "windows_per_epoch": 64, "margin": 0.0,
+             "original_bound": 100.0}  # fmt: skip
+    drift = {"stiffness": {"start_s": 0.5, "duration_s": 0.0, "scale": 2.0}}
+    r = adapt("smoke", tmp_path, 0, drift=drift, refit=refit, steps={"n": 4, "hold_s": 2.0}, mode="realtime")
+    assert r["mode"] == "realtime" and r["loop"]["planning"] == "sync" and r["loop"]["plant_process"] is True
+    assert r["refit"]["latency_s"] is None and r["refit"]["window_s"] == 4.0
+    assert json.loads((tmp_path / "adapt.json").read_text())["refit"]["latency_s"] is None
+    for role in ("frozen", "adaptive", "offline"):
+        m = r["experiments"][role]
+        assert m["safety_stop"] is None and m["completed_fraction"] == pytest.approx(1.0, abs=0.01)
+        assert "deadline_misses" in m and "latency_p99_ms" in m
+    assert r["candidates"] >= 1 and all(h["t_answer"] > h["t_request"] for h in r["refits"])
+    assert all("paired" not in s for s in r["swaps"])  # no fork in real time
+    assert "Real time (the rig on the wall clock, planning sync" in (tmp_path / "adapt.md").read_text()
+    with pytest.raises(ValueError, match="planning"):
+        adapt("smoke", tmp_path / "x", 0, planning="async")  # async planning needs real time
+
+
+def test_the_pipeline_runs_the_adaptation_experiment_in_real_time_with_its_runs_in_order() -> None:
+    """A pipeline's ``adapt`` with ``mode: realtime`` is accepted (latency_s left out: taken on arrival), and its
+    stages list the three runs one after another, as core announces them (``RUN_SPANS``)."""
+    from app.api.schemas.pipelines import PipelineCreate
+    from app.jobs.kinds.pipeline import plan_adapt_stages
+    from core.experiments.adapt import RUN_SPANS
+
+    body = PipelineCreate.model_validate({"preset": "smoke", "mode": "realtime", "planning": "async",
+                                          "adapt": {"refit": {"every_s": 4.0}}})  # fmt: skip
+    assert body.adapt is not None and body.adapt.refit is not None and body.adapt.refit.every_s == 4.0
+    for mode, parallel in (("realtime", False), ("simulated", True)):
+        runs = [s for s in plan_adapt_stages({"mode": mode}) if s.key.startswith("experiment ")]
+        assert [s.key for s in runs] == [f"experiment {r}" for r in RUN_SPANS[parallel]]
+        assert [(s.lo, s.hi) for s in runs] == list(RUN_SPANS[parallel].values())
+    assert [r for r in RUN_SPANS[False]] == ["frozen", "adaptive", "offline"]

@@ -224,6 +224,12 @@ def test_the_pipeline_s_adapt_option_refuses_a_fan_out_and_a_non_rig_plant(api: 
     r = api.post("/pipelines", json={"preset": "smoke", "adapt": True,
                                      "plant": {"plant": "learned", "model": {"kind": "paper"}}})  # fmt: skip
     assert r.status_code == 422 and r.json()["errors"][0]["field"] == "body.adapt", r.text
+    r = api.post("/pipelines", json={"preset": "smoke", "adapt": True, "precision": "bfloat16"})
+    assert r.status_code == 422 and r.json()["errors"][0]["field"] == "body.adapt", r.text
+    r = api.post(
+        "/pipelines", json={"preset": "smoke", "mode": "realtime", "adapt": {"refit": {"latency_s": 3}}}
+    )
+    assert r.status_code == 422 and "latency_s" in r.text, r.text  # answers are taken on arrival in real time
 
 
 def test_a_pipeline_with_adapt_runs_the_adaptation_experiment_with_its_stages_artifacts_and_children(

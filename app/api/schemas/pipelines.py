@@ -143,8 +143,14 @@ class PipelineCreate(RecordMeta):
                 raise ValueError(
                     "adapt: one adaptation experiment per pipeline (no seeds / instance_seeds fan-out)"
                 )
-            if self.mode != "simulated" or self.planners != ["nempc"]:
-                raise ValueError("adapt: the adaptation experiment runs simulated with the preset's NEMPC")
+            if self.planners != ["nempc"] or self.precision is not None:
+                raise ValueError("adapt: the adaptation experiment runs the preset's NEMPC at its precision")
+            rf = self.adapt.refit
+            if (self.mode == "realtime" and rf is not None and "latency_s" in rf.model_fields_set
+                    and rf.latency_s is not None):  # fmt: skip
+                raise ValueError(
+                    "adapt: refit.latency_s must be null in real time (answers taken on arrival)"
+                )
             if isinstance(self.plant, RigPlantSpec) and self.plant.drift is not None:
                 raise ValueError("adapt: give the drift as adapt.drift, not plant.drift")
         if kind != "rig" and (self.seeds or self.instance_seeds):

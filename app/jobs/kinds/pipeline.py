@@ -55,7 +55,9 @@ def run_pipeline(ctx: JobContext) -> dict[str, Any]:
     return {"metrics": pipeline_metrics(results)}
 
 
-#: The stages ``reproduce(adapt=...)`` announces (core/experiments/adapt.py, parallel runs) and their spans.
+#: The stages ``reproduce(adapt=...)`` announces before its runs (core/experiments/adapt.py) and their spans; the
+#: runs' stages follow, in the order and spans of ``RUN_SPANS`` (parallel in simulated time, one after another in
+#: real time).
 ADAPT_STAGES = (
     ("datasets: analytical", 0.0, 0.05),
     ("training N_sim", 0.05, 0.2),
@@ -63,20 +65,18 @@ ADAPT_STAGES = (
     ("training N_err before the drift", 0.25, 0.35),
     ("datasets: the drifted rig", 0.35, 0.4),
     ("training N_err on the drifted rig (offline)", 0.4, 0.55),
-    ("experiment adaptive", 0.55, 0.85),
-    ("experiment frozen", 0.85, 0.92),
-    ("experiment offline", 0.92, 0.99),
 )
 
 
 def plan_adapt_stages(params: dict[str, Any]) -> list[Stage]:
     """The stages of the adaptation experiment, planned ahead (the experiments' length from ``adapt.steps``)."""
-    from core.experiments.adapt import DEFAULT_STEPS
+    from core.experiments.adapt import DEFAULT_STEPS, RUN_SPANS
 
     steps = {**DEFAULT_STEPS, **((params.get("adapt") or {}).get("steps") or {})}
     length = float(steps["n"]) * float(steps["hold_s"])
+    runs = RUN_SPANS[params.get("mode", "simulated") != "realtime"]
     out = []
-    for key, lo, hi in ADAPT_STAGES:
+    for key, lo, hi in (*ADAPT_STAGES, *((f"experiment {r}", a, b) for r, (a, b) in runs.items())):
         group = group_of(key)
         exp = group == "experiment"
         out.append(Stage(key, label_of(key), group, lo, hi, length if exp else hi - lo,
@@ -116,7 +116,9 @@ def _run_pipeline_adapt(ctx: JobContext) -> dict[str, Any]:
     kwargs = {k: v for k, v in (p.get("adapt") or {}).items() if v is not None}
     with _staged(ctx, plan_adapt_stages(p)) as (children, board):
         result = reproduce(p.get("preset", "smoke"), ctx.artifact_dir, int(p.get("seed", 0)), ctx.device,
-                           p.get("plant"), board, context=ctx.plant_context(), adapt=kwargs)  # fmt: skip
+                           p.get("plant"), board, context=ctx.plant_context(), adapt=kwargs,
+                           mode=p.get("mode", "simulated"), planning=p.get("planning", "sync"),
+                           delay_compensation=bool(p.get("delay_compensation", False)))  # fmt: skip
         board(ProgressEvent(1.0, RECORDING))
         exps = {f"adapt_{role}": m for role, m in (result.get("experiments") or {}).items()}
         children.record(datasets=True, models=True, results={"experiments": exps})
