@@ -35,13 +35,15 @@ consumer never blocks or breaks the loop.
 from __future__ import annotations
 
 import csv
+import gc
 import logging
 import math
 import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Protocol
@@ -65,6 +67,32 @@ log = logging.getLogger(__name__)
 #: The interpreter's thread switch interval during a real-time run (s; CPython's default is 5 ms): the actuation
 #: tick and a wall-clock plant's thread wait at most this long for the GIL while another thread runs Python.
 REALTIME_SWITCH_S = 5e-4
+
+#: Real-time runs in this process that hold the interpreter's heap frozen (:func:`_heap_frozen`), and its lock.
+_FROZEN = {"runs": 0}
+_FROZEN_LOCK = threading.Lock()
+
+
+@contextmanager
+def _heap_frozen() -> Iterator[None]:
+    """A real-time run's loop: every object alive when it starts moved out of the cyclic garbage collector's reach
+    (``gc.collect()`` then ``gc.freeze()``; unfrozen when the last such run in the process ends). A full collection
+    walks every tracked object while holding the GIL: 144–280 ms with the datasets, models and earlier runs an
+    adaptation experiment holds (measured 25 Dec 2026, ``gc.callbacks``), which stopped an asynchronous run on a
+    stale plan (bound 100 ms). Objects made during the run are collected as before."""
+    with _FROZEN_LOCK:
+        if _FROZEN["runs"] == 0:
+            gc.collect()
+            gc.freeze()
+        _FROZEN["runs"] += 1
+    try:
+        yield
+    finally:
+        with _FROZEN_LOCK:
+            _FROZEN["runs"] -= 1
+            if _FROZEN["runs"] == 0:
+                gc.unfreeze()
+
 
 #: How many elite paths (after the best) a live frame carries (the live view draws up to 4).
 FRAME_ELITES = 4
@@ -624,8 +652,10 @@ def run_closed_loop(
             tracker.update(k, f"{name}: t = {t:.1f} s", mean_error=log_rows.err_sum / max(k, 1))
 
     switch_s = sys.getswitchinterval()
+    frozen = ExitStack()
     if mode == "realtime":  # a thread waiting for the GIL (the tick, the plant's clock) gets it within 0.5 ms
         sys.setswitchinterval(min(switch_s, REALTIME_SWITCH_S))
+        frozen.enter_context(_heap_frozen())  # no full garbage collection over the heap alive at the start
     try:
         if loop == "wall":
             assert is_realtime(runner_plant)
@@ -695,6 +725,7 @@ def run_closed_loop(
         safety_stop = exc.event.to_dict()
     finally:
         sys.setswitchinterval(switch_s)
+        frozen.close()
         if mailbox is not None:
             mailbox.close()
         if wrapped is not None:

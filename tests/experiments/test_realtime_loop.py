@@ -378,3 +378,35 @@ def test_delay_compensation_is_an_asynchronous_option_everywhere() -> None:
     assert PipelineCreate.model_validate(
         {"preset": "smoke", "mode": "realtime", "planning": "async", "delay_compensation": True}
     ).delay_compensation
+
+
+class FreezeProbe(RampPlanner):
+    """RampPlanner that records the garbage collector's frozen-object count at each step."""
+
+    def __init__(self) -> None:
+        super().__init__(sleep_s=0.01)
+        self.frozen: list[int] = []
+
+    def step(self, x_meas: np.ndarray, x_goal: np.ndarray) -> np.ndarray:
+        import gc
+
+        self.frozen.append(gc.get_freeze_count())
+        return super().step(x_meas, x_goal)
+
+
+@pytest.mark.parametrize("planning", ["sync", "async"])
+def test_a_real_time_run_keeps_the_heap_alive_at_its_start_out_of_the_collector(planning: str) -> None:
+    """The heap alive when a real-time loop starts is frozen (``gc.freeze``: a full collection over it held the GIL
+    for 144–280 ms and stopped an asynchronous run on a stale plan) and unfrozen when the run ends; simulated runs
+    leave the collector alone."""
+    import gc
+
+    assert gc.get_freeze_count() == 0
+    probe = FreezeProbe()
+    run_closed_loop(RelaxPlant(), probe, REF, duration_s=0.3, control_dt=0.02, mode="realtime", planning=planning,
+                    max_plan_age_s=0.6)  # fmt: skip
+    assert probe.frozen and min(probe.frozen) > 1000  # every step: the interpreter's objects frozen
+    assert gc.get_freeze_count() == 0  # and given back
+    sim = FreezeProbe()
+    run_closed_loop(RelaxPlant(), sim, REF, duration_s=0.1, control_dt=0.02)
+    assert sim.frozen and max(sim.frozen) == 0
