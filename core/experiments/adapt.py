@@ -273,9 +273,7 @@ def adapt(
                 )
                 results[role] = res
                 metrics[role] = {**res.metrics, **after_drift_errors(res, d), "wall_s": wall_role}
-                if (
-                    loop
-                ):  # real time: how much of the reference ran, and why a run ended early (as reproduce's)
+                if loop:  # real time: how much of the reference ran, why a run ended early (as reproduce's)
                     ran = float(res.t[-1]) + p.control_dt if len(res.t) else 0.0
                     duration = make_reference(ref).duration
                     metrics[role].update(completed_fraction=min(1.0, ran / duration) if duration else 1.0,
@@ -287,8 +285,8 @@ def adapt(
                 pool.shutdown(wait=True, cancel_futures=True)
         summary = _summary(results, metrics, adapter_log, d, rc, forks)
         result = {
-            "preset": preset, "seed": seed, "device": device, "mode": mode, "loop": loop or None, "rig": spec0, "drift": d.model_dump(mode="json"),
-            "drift_starts": d.resolved_starts(), "drift_end_s": d.end_s(), "refit": rc.model_dump(mode="json"),
+            "preset": preset, "seed": seed, "device": device, "mode": mode, "loop": loop or None, "rig": spec0,
+            "drift": d.model_dump(mode="json"), "drift_starts": d.resolved_starts(), "drift_end_s": d.end_s(), "refit": rc.model_dump(mode="json"),
             "reference": ref.model_dump(mode="json"), "experiments": metrics, "refits": adapter_log,
             "first_model_original_error": first, "pids": pids, **summary,
             "wall": {**wall, "total_s": time.perf_counter() - t_all}, "code_revision": code_revision(),

@@ -378,9 +378,10 @@ _WORKER: dict[str, Any] = {}
 
 
 #: The refit worker's scheduling niceness when answers are taken on arrival (``latency_s`` None: real time, a
-#: robot): below the control loop's, so that a refit competing for the cores never delays a planner generation or
-#: the plant's steps (25 Dec 2026: at the default 0, an asynchronous smoke run on 2 cores stopped on a 224 ms old
-#: plan right after a request). Simulated runs keep 0: their plant waits for the worker anyway.
+#: robot): below the control loop's, so that a refit competing for the cores yields them to the planner and the
+#: plant's process (a design choice, not measured against niceness 0; at 10, a quick-preset adaptation run on 2
+#: cores had plan age p99 43–63 ms against 25–38 ms without a refit, docs/learning.md). Simulated runs keep 0:
+#: their plant waits for the worker anyway.
 REALTIME_WORKER_NICE = 10
 
 

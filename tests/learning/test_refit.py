@@ -100,6 +100,22 @@ def test_the_refit_runs_in_another_process_started_before_the_first_request(data
     assert ans.decision.accepted == _answer(data).decision.accepted  # the same seed, the same verdict
 
 
+def test_in_real_time_the_refit_worker_runs_below_the_control_loop_s_priority(data: dict) -> None:
+    """latency_s None (answers on arrival, a robot): the worker's niceness is the control process's + 10."""
+    cfg = CFG.model_copy(update={"latency_s": None})
+    worker = rf.RefitWorker(data["original"], data["original"], cfg, first_original=FIRST)
+    try:
+        own = os.getpriority(os.PRIO_PROCESS, 0)
+        assert os.getpriority(os.PRIO_PROCESS, worker.pid) == min(19, own + rf.REALTIME_WORKER_NICE)
+    finally:
+        worker.close()
+    sim = rf.RefitWorker(data["original"], data["original"], CFG, first_original=FIRST)
+    try:
+        assert os.getpriority(os.PRIO_PROCESS, sim.pid) == os.getpriority(os.PRIO_PROCESS, 0)
+    finally:
+        sim.close()
+
+
 PLANNER = NEMPCConfig(population=48, horizon=4, dt=0.02, control_dt=0.02, seed=3)
 REF = StepReference([[0.3, -0.2], [-0.2, 0.4], [0.1, 0.3], [-0.3, -0.1], [0.2, 0.2]], hold_s=2.0)
 
