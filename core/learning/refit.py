@@ -448,9 +448,9 @@ class RefitWorker:
     against the current model).
 
     The process is started, and its initializer run, **here**, before any run starts: a process pool spawns its
-    worker at the first submit, and the spawning thread blocks while the child imports torch and unpickles the
-    original runs (1.8 s measured on 25 Dec 2026 in a real-time run: 90 skipped control ticks at the first refit
-    request). ``pid``: the worker process's. With ``cfg.latency_s`` None (real time) it runs at niceness
+    worker at the first submit, on the submitting thread, which then waits for the child to start (it is sent the
+    original runs) — in a real-time smoke run on 25 Dec 2026 no row for 1.8 s and 100 skipped control ticks at the
+    first refit request. ``pid``: the worker process's. With ``cfg.latency_s`` None (real time) it runs at niceness
     :data:`REALTIME_WORKER_NICE`, below the control loop."""
 
     def __init__(self, original_train: list[Run], original_val: list[Run], cfg: RefitConfig, *,
