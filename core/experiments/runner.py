@@ -76,13 +76,13 @@ _FROZEN_LOCK = threading.Lock()
 @contextmanager
 def _heap_frozen() -> Iterator[None]:
     """A real-time run's loop: every object alive when it starts moved out of the cyclic garbage collector's reach
-    (``gc.collect()`` then ``gc.freeze()``; unfrozen when the last such run in the process ends). A full collection
-    walks every tracked object while holding the GIL: 144–280 ms with the datasets, models and earlier runs an
-    adaptation experiment holds (measured 25 Dec 2026, ``gc.callbacks``), which stopped an asynchronous run on a
-    stale plan (bound 100 ms). Objects made during the run are collected as before."""
+    (``gc.freeze()``; unfrozen, and so collectable again, when the last such run in the process ends). A full
+    collection walks every tracked object while holding the GIL: 144–280 ms with the datasets, models and earlier
+    runs an adaptation experiment holds (measured 25 Dec 2026, ``gc.callbacks``), which stopped an asynchronous run
+    on a stale plan (bound 100 ms). Objects made during the run are collected as before. No collection first: it
+    would be that pause again, at the run's start (a first version did: real-time tests then started late)."""
     with _FROZEN_LOCK:
         if _FROZEN["runs"] == 0:
-            gc.collect()
             gc.freeze()
         _FROZEN["runs"] += 1
     try:

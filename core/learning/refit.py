@@ -553,11 +553,17 @@ class OnlineAdapter:
             due = self.cfg.latency_s is not None and rel >= req.t_request + self.cfg.latency_s - 1e-9
             if due and not fut.done():
                 w0 = time.perf_counter()
-                fut.result()  # simulated time: the plant waits for the worker (reproducible)
+                fut.exception()  # simulated time: the plant waits for the worker (reproducible)
                 self.waited_s += time.perf_counter() - w0
             if fut.done() and (self.cfg.latency_s is None or due):
                 self._pending = None
-                self._take(req, fut.result(), rel, self.buffer.total - 1)
+                exc = fut.exception()
+                if (
+                    exc is not None
+                ):  # the refit failed in the worker: recorded, the run goes on with its model
+                    self._failed(req, f"the refit failed in the worker: {exc}", rel)
+                else:
+                    self._take(req, fut.result(), rel, self.buffer.total - 1)
         if self._recheck is not None:
             self._rechecking(rel)
         if (
@@ -579,21 +585,50 @@ class OnlineAdapter:
         time, ``latency_s`` set: at once, the plant waiting for the worker)."""
         assert self._recheck is not None
         req, ans, fut = self._recheck
+        need_s = self.cfg.gate_horizon_s + 0.5 - 1e-9
         if fut is None:
-            if rel - req.t_request < self.cfg.gate_horizon_s + 0.5 - 1e-9:
+            if rel - req.t_request < need_s:
                 return
             run = self.buffer.snapshot(f"since_request_{req.number}")
             keep = run.t >= float(self._t0 or 0.0) + req.t_request - 1e-9
+            if int(keep.sum()) * DT_MODEL < need_s:  # real time: skipped ticks left fewer steps than seconds
+                return
             fresh = Run(run.t[keep], run.u[keep], run.x[keep], None, run.name)
             fut = self.worker.submit_recheck(RecheckRequest(ans.candidate, self.model, fresh))
             self._recheck = (req, ans, fut)
         if self.cfg.latency_s is not None and not fut.done():
             w0 = time.perf_counter()
-            fut.result()
+            fut.exception()  # waits
             self.waited_s += time.perf_counter() - w0
         if fut.done():
             self._recheck = None
+            exc = fut.exception()
+            if exc is not None:  # the recheck failed in the worker: the candidate is not swapped in
+                decision = ans.decision.to_dict()
+                decision.update(
+                    accepted=False, gate_accepted=True, reason=f"the recheck failed in the worker: {exc}"
+                )
+                rec = _entry(ans, decision, rel)
+                self.control.record_event("refit", step=self.buffer.total - 1, t=rel, candidate=ans.number,
+                                          accepted=False, reason=decision["reason"], t_request=ans.t_request,
+                                          pid=ans.pid)  # fmt: skip
+                self.candidates.append(ans.candidate)
+                self.history.append(rec)
+                return
             self._take(req, ans, rel, self.buffer.total - 1, recheck=fut.result())
+
+    def _failed(self, req: RefitRequest, reason: str, rel: float) -> None:
+        """A refit that raised in the worker: a rejected history entry and ``refit`` event (the errors NaN, no
+        candidate), and the run goes on with its model."""
+        nan = float("nan")
+        decision = {"accepted": False, "reason": reason, "candidate_recent": nan, "current_recent": nan,
+                    "candidate_original": nan, "current_original": nan, "original_bound": nan,
+                    "margin": self.cfg.margin}  # fmt: skip
+        self.control.record_event("refit", step=self.buffer.total - 1, t=rel, candidate=req.number, accepted=False,
+                                  reason=reason, t_request=req.t_request)  # fmt: skip
+        self.candidates.append(None)
+        self.history.append({"number": req.number, "t_request": req.t_request, "t_answer": rel, "decision": decision,
+                             "info": {}, "pid": None, "rollback": False, "probation": None, "failed": True})  # fmt: skip
 
     def _follow(self, rel: float) -> None:
         """Take up the model the steps run with now if this adapter did not swap it in (class docstring)."""

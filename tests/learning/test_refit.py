@@ -177,6 +177,33 @@ def test_the_adapter_refits_in_a_worker_records_every_decision_and_swaps_at_the_
         assert res.model_version is not None and res.model_version[e["step"] - 1] == e["model_version"] - 1
 
 
+def test_a_refit_that_fails_in_the_worker_is_recorded_and_the_run_goes_on(data: dict) -> None:
+    """Original validation runs shorter than the gate's 2 s horizon make every refit raise in the worker: each
+    answer is recorded as rejected with the worker's error, nothing is swapped, and every step of the run ran."""
+    from core.data.format import Run
+
+    short = [Run(r.t[:50], r.u[:50], r.x[:50], None, f"{r.name}[:1s]") for r in data["original"]]
+    worker = rf.RefitWorker(data["original"], short, CFG, first_original=FIRST)
+    control = RunControl()
+    model = data["model"]
+    adapter = rf.OnlineAdapter(control, model, worker, CFG, 0.02)
+    control.add_row_sink(adapter.on_row)
+    ctrl = control.wrap(NEMPC(model, PLANNER), model=model)
+    try:
+        res = run_closed_loop(RelaxPlant(gain=ROBOT_GAIN), ctrl, REF, duration_s=9.0, control_dt=0.02,
+                              control=control)  # fmt: skip
+    finally:
+        adapter.close()
+        worker.close()
+    assert len(res.t) == 450 and len(adapter.history) >= 2  # answers at 6 s and 8 s
+    for h in adapter.history:
+        assert h["failed"] and not h["decision"]["accepted"]
+        assert h["decision"]["reason"].startswith("the refit failed in the worker: runs: no run is longer")
+    refits = [e for e in res.meta["events"] if e["kind"] == "refit"]
+    assert len(refits) == len(adapter.history) and not any(e["accepted"] for e in refits)
+    assert not [e for e in res.meta["events"] if e["kind"] == "model"] and adapter.model is model
+
+
 def test_a_refit_needs_an_error_network_and_enough_data(data: dict) -> None:
     with pytest.raises(ValueError, match="error network"):
         rf.refit_error(RelaxModel(), [data["recent"]], CFG, seed=0)
