@@ -146,13 +146,12 @@ def test_a_real_refit_candidate_swapped_during_an_asynchronous_real_time_run_los
     assert ev["source"] == "refit" and ev["step"] == int(np.flatnonzero(mv == 1)[0])
 
 
-def test_the_adapter_refits_in_a_worker_records_every_decision_and_swaps_at_the_set_latency(
-    data: dict,
-) -> None:
+def _adapting_run(data: dict, cfg: rf.RefitConfig, original_val: list) -> tuple:
+    """A 9 s simulated run of NEMPC on the relaxing plant with an OnlineAdapter and a real RefitWorker (its gate's
+    original validation runs ``original_val``): (result, adapter)."""
     control = RunControl()
     model = data["model"]
-    cfg = CFG.model_copy(update={"margin": 0.0})  # the gate's margin is tested above; here: any gain swaps
-    worker = rf.RefitWorker(data["original"], data["original"], cfg, first_original=FIRST)
+    worker = rf.RefitWorker(data["original"], original_val, cfg, first_original=FIRST)
     adapter = rf.OnlineAdapter(control, model, worker, cfg, 0.02)
     control.add_row_sink(adapter.on_row)
     ctrl = control.wrap(NEMPC(model, PLANNER), model=model)
@@ -160,7 +159,16 @@ def test_the_adapter_refits_in_a_worker_records_every_decision_and_swaps_at_the_
         res = run_closed_loop(RelaxPlant(gain=ROBOT_GAIN), ctrl, REF, duration_s=9.0, control_dt=0.02,
                               control=control)  # fmt: skip
     finally:
+        adapter.close()
         worker.close()
+    return res, adapter
+
+
+def test_the_adapter_refits_in_a_worker_records_every_decision_and_swaps_at_the_set_latency(
+    data: dict,
+) -> None:
+    cfg = CFG.model_copy(update={"margin": 0.0})  # the gate's margin is tested above; here: any gain swaps
+    res, adapter = _adapting_run(data, cfg, data["original"])
     assert len(res.t) == 450  # simulated time: every step ran, the loop waited for the worker where it had to
     refits = [e for e in res.meta["events"] if e["kind"] == "refit"]
     swaps = [e for e in res.meta["events"] if e["kind"] == "model"]
@@ -183,18 +191,8 @@ def test_a_refit_that_fails_in_the_worker_is_recorded_and_the_run_goes_on(data: 
     from core.data.format import Run
 
     short = [Run(r.t[:50], r.u[:50], r.x[:50], None, f"{r.name}[:1s]") for r in data["original"]]
-    worker = rf.RefitWorker(data["original"], short, CFG, first_original=FIRST)
-    control = RunControl()
+    res, adapter = _adapting_run(data, CFG, short)
     model = data["model"]
-    adapter = rf.OnlineAdapter(control, model, worker, CFG, 0.02)
-    control.add_row_sink(adapter.on_row)
-    ctrl = control.wrap(NEMPC(model, PLANNER), model=model)
-    try:
-        res = run_closed_loop(RelaxPlant(gain=ROBOT_GAIN), ctrl, REF, duration_s=9.0, control_dt=0.02,
-                              control=control)  # fmt: skip
-    finally:
-        adapter.close()
-        worker.close()
     assert len(res.t) == 450 and len(adapter.history) >= 2  # answers at 6 s and 8 s
     for h in adapter.history:
         assert h["failed"] and not h["decision"]["accepted"]
